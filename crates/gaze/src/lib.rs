@@ -1,0 +1,1 @@
+//! `sightline-gaze`: gaze controllers behind one trait (Constant, Panning, Look Ahead, Optimised).

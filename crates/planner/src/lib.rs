@@ -1,0 +1,1 @@
+//! `sightline-planner`: the GPMP2-style receding-horizon trajectory optimiser for the holonomic base.
