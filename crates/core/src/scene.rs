@@ -67,6 +67,8 @@ pub struct Scene {
     #[serde(default)]
     pub gaze: GazeConfig,
     #[serde(default)]
+    pub planner: PlannerConfig,
+    #[serde(default)]
     pub driver: Driver,
 }
 
@@ -393,10 +395,140 @@ impl std::str::FromStr for GazeMethod {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+/// Gaze controller parameters; defaults are the paper's 3D values and the reference code's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GazeConfig {
     pub method: GazeMethod,
+    /// Seconds between gaze decisions (the paper: one per plan step).
+    pub period_s: f64,
+    /// The chosen head target is to be reached this long after the decision (reference: 0.5 s).
+    pub head_latency_s: f64,
+    /// Reward of an unobserved swept voxel in the near part of the trajectory (Eq. 2).
+    pub c1: f64,
+    /// Reward of an unobserved swept voxel in the far part.
+    pub c2: f64,
+    /// Exploration reward per sensor update since a voxel was last observed.
+    pub c3: f64,
+    /// Last plan step (counted from the sweep start) that is "near" (3D: 15 steps = 7.5 s).
+    pub tau_s: u32,
+    /// A voxel observed fewer than this many sensor updates ago counts as recently observed.
+    pub tau_c: u32,
+    /// Ages (sensor updates) are clipped at this value before the exploration reward.
+    pub max_age: u32,
+    /// Range of the gaze's field-of-view frustum (m).
+    pub view_range_m: f64,
+    /// The sweep and the scored camera pose start this many plan steps ahead of the current one.
+    pub sweep_offset: u32,
+    /// Candidate pan offsets from the measured head pan (rad).
+    pub pan_deltas: Vec<f64>,
+    /// Candidate tilt offsets from the measured head tilt (rad).
+    pub tilt_deltas: Vec<f64>,
+    /// Candidates outside these pan / tilt ranges score −∞.
+    pub candidate_pan_range: [f64; 2],
+    pub candidate_tilt_range: [f64; 2],
+    /// Look Ahead: how far ahead along the plan to look (s).
+    pub look_ahead_s: f64,
+    /// Panning: pan speed (rad/s) and the pan interval it sweeps.
+    pub panning_rate: f64,
+    pub panning_range: [f64; 2],
+}
+
+impl Default for GazeConfig {
+    fn default() -> Self {
+        Self {
+            method: GazeMethod::Optimised,
+            period_s: 0.5,
+            head_latency_s: 0.5,
+            c1: 1e6,
+            c2: 1e3,
+            c3: 1.0,
+            tau_s: 15,
+            tau_c: 150,
+            max_age: 1000,
+            view_range_m: 3.5,
+            sweep_offset: 2,
+            // The reference code's 16 pan × 9 tilt primitives.
+            pan_deltas: vec![
+                -3.14, -2.0, -1.5, -1.25, -1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.14,
+            ],
+            tilt_deltas: vec![-1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0],
+            candidate_pan_range: [-3.0, 1.7],
+            candidate_tilt_range: [-1.2, 0.1],
+            look_ahead_s: 2.0,
+            panning_rate: 1.1,
+            panning_range: [-3.5, 1.6],
+        }
+    }
+}
+
+/// A sphere of the planner's body model, in the base frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodySphere {
+    pub centre: [f64; 3],
+    pub radius: f64,
+}
+
+/// GPMP2 planner parameters; defaults are the reference code's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    /// Time between support states (s).
+    pub support_dt: f64,
+    /// Horizon = distance to goal / this speed (m/s), rounded to whole support steps.
+    pub horizon_speed: f64,
+    /// Constant-velocity GP prior's power spectral density (Qc = qc·I).
+    pub qc: f64,
+    /// Obstacle hinge loss safety margin ε (m) and its σ.
+    pub epsilon: f64,
+    pub sigma_obstacle: f64,
+    /// Collision checks interpolated between support states.
+    pub interpolation: u32,
+    /// Velocity limits (m/s, rad/s) enforced by a cost.
+    pub max_velocity: BaseLimits,
+    /// Levenberg–Marquardt initial damping and relative-decrease stopping threshold.
+    pub initial_lambda: f64,
+    pub relative_threshold: f64,
+    pub max_iterations: u32,
+    /// How often the current plan is checked (Hz).
+    pub replan_hz: f64,
+    /// Goal tolerance: |x|, |y| (m) and |θ| (rad).
+    pub goal_tolerance: BaseLimits,
+    /// The body model for obstacle costs (base frame).
+    pub body_spheres: Vec<BodySphere>,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        let s = |x: f64, y: f64, z: f64, radius: f64| BodySphere { centre: [x, y, z], radius };
+        Self {
+            support_dt: 0.5,
+            horizon_speed: 0.12,
+            qc: 0.1,
+            epsilon: 0.5,
+            sigma_obstacle: 0.05,
+            interpolation: 4,
+            max_velocity: BaseLimits { x: 0.15, y: 0.15, theta: 0.5 },
+            initial_lambda: 100.0,
+            relative_threshold: 1e-2,
+            max_iterations: 100,
+            replan_hz: 10.0,
+            goal_tolerance: BaseLimits { x: 0.05, y: 0.05, theta: 0.1 },
+            // The reference code's HSR sphere model (FACTS.md).
+            body_spheres: vec![
+                s(0.14, 0.0, 0.13, 0.22),
+                s(-0.14, 0.0, 0.13, 0.22),
+                s(0.0, 0.14, 0.13, 0.22),
+                s(0.0, -0.14, 0.13, 0.22),
+                s(-0.07, 0.07, 0.35, 0.27),
+                s(-0.07, -0.07, 0.35, 0.27),
+                s(-0.07, 0.07, 0.62, 0.27),
+                s(-0.07, -0.07, 0.62, 0.27),
+                s(0.0, 0.0, 0.87, 0.27),
+            ],
+        }
+    }
 }
 
 /// How the base is driven.
