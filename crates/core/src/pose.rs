@@ -39,11 +39,7 @@ impl BasePose {
 /// Wraps an angle into (−π, π].
 pub fn wrap_angle(angle: f64) -> f64 {
     let wrapped = (angle + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    if wrapped <= -std::f64::consts::PI {
-        wrapped + std::f64::consts::TAU
-    } else {
-        wrapped
-    }
+    if wrapped <= -std::f64::consts::PI { wrapped + std::f64::consts::TAU } else { wrapped }
 }
 
 #[cfg(test)]

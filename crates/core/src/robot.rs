@@ -186,8 +186,9 @@ impl RobotModel {
         let mut parent_joint: Vec<Option<ParentJoint>> = vec![None; link_names.len()];
         let mut limits = [None; 3];
         for joint in &urdf.joints {
-            let child = link_index(&joint.child.link)
-                .ok_or_else(|| invalid(format!("joint `{}` names unknown child link `{}`", joint.name, joint.child.link)))?;
+            let child = link_index(&joint.child.link).ok_or_else(|| {
+                invalid(format!("joint `{}` names unknown child link `{}`", joint.name, joint.child.link))
+            })?;
             let parent = link_index(&joint.parent.link).ok_or_else(|| {
                 invalid(format!("joint `{}` names unknown parent link `{}`", joint.name, joint.parent.link))
             })?;
@@ -218,7 +219,10 @@ impl RobotModel {
             }
             if actuation != Actuation::Fixed {
                 let l = &joint.limit;
-                if !(l.lower <= l.upper) || !(l.velocity > 0.0) || !l.lower.is_finite() || !l.upper.is_finite() {
+                if !(l.lower.is_finite() && l.upper.is_finite() && l.velocity.is_finite())
+                    || l.lower > l.upper
+                    || l.velocity <= 0.0
+                {
                     return Err(invalid(format!(
                         "joint `{}` needs <limit lower <= upper and velocity > 0> (got lower {}, upper {}, velocity {})",
                         joint.name, l.lower, l.upper, l.velocity
@@ -251,18 +255,19 @@ impl RobotModel {
         let topological_order = topological_order(roots[0], &parent_joint)
             .ok_or_else(|| invalid("the joints form a cycle".into()))?;
 
-        let take = |slot: usize, name: &str| limits[slot].ok_or_else(|| invalid(format!("missing joint `{name}`")));
+        let take =
+            |slot: usize, name: &str| limits[slot].ok_or_else(|| invalid(format!("missing joint `{name}`")));
         let torso_lift = take(0, TORSO_LIFT_JOINT)?;
         let head_pan = take(1, HEAD_PAN_JOINT)?;
         let head_tilt = take(2, HEAD_TILT_JOINT)?;
-        let camera_link = link_index(CAMERA_LINK).ok_or_else(|| invalid(format!("missing link `{CAMERA_LINK}`")))?;
+        let camera_link =
+            link_index(CAMERA_LINK).ok_or_else(|| invalid(format!("missing link `{CAMERA_LINK}`")))?;
 
         let mut collisions = Vec::new();
         for (link, urdf_link) in urdf.links.iter().enumerate() {
             for (k, collision) in urdf_link.collision.iter().enumerate() {
-                let shape = shape_from_urdf(&collision.geometry).map_err(|what| {
-                    invalid(format!("link `{}` collision {k}: {what}", urdf_link.name))
-                })?;
+                let shape = shape_from_urdf(&collision.geometry)
+                    .map_err(|what| invalid(format!("link `{}` collision {k}: {what}", urdf_link.name)))?;
                 collisions.push(LinkCollision {
                     link,
                     name: collision.name.clone().unwrap_or_else(|| format!("{}_{k}", urdf_link.name)),
@@ -326,9 +331,15 @@ impl RobotModel {
                     Actuation::Tilt => joints.head_tilt,
                 };
                 let motion = if joint.prismatic {
-                    Isometry3::from_parts(Translation3::from(joint.axis.into_inner() * q), UnitQuaternion::identity())
+                    Isometry3::from_parts(
+                        Translation3::from(joint.axis.into_inner() * q),
+                        UnitQuaternion::identity(),
+                    )
                 } else {
-                    Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&joint.axis, q))
+                    Isometry3::from_parts(
+                        Translation3::identity(),
+                        UnitQuaternion::from_axis_angle(&joint.axis, q),
+                    )
                 };
                 poses[link] = poses[joint.parent_link] * joint.parent_from_joint * motion;
             }
@@ -402,9 +413,13 @@ fn shape_from_urdf(geometry: &urdf_rs::Geometry) -> Result<CollisionShape, Strin
             radius: positive(*radius, "capsule radius")?,
             half_height: positive(*length, "capsule length")? / 2.0,
         },
-        urdf_rs::Geometry::Sphere { radius } => CollisionShape::Sphere { radius: positive(*radius, "sphere radius")? },
+        urdf_rs::Geometry::Sphere { radius } => {
+            CollisionShape::Sphere { radius: positive(*radius, "sphere radius")? }
+        }
         urdf_rs::Geometry::Mesh { filename, .. } => {
-            return Err(format!("mesh `{filename}`: only primitive shapes (box, cylinder, capsule, sphere) are supported"));
+            return Err(format!(
+                "mesh `{filename}`: only primitive shapes (box, cylinder, capsule, sphere) are supported"
+            ));
         }
     })
 }
@@ -468,7 +483,10 @@ mod tests {
     #[test]
     fn pan_rotates_the_view_about_z() {
         let model = hsr();
-        let left = optical_axis_in_base(&model, &JointState { head_pan: std::f64::consts::FRAC_PI_2, ..Default::default() });
+        let left = optical_axis_in_base(
+            &model,
+            &JointState { head_pan: std::f64::consts::FRAC_PI_2, ..Default::default() },
+        );
         assert!((left - Vector3::y()).norm() < 1e-9, "{left:?}");
         let tilted = JointState { head_pan: 0.7, head_tilt: -0.3, ..Default::default() };
         let axis = optical_axis_in_base(&model, &tilted);
@@ -480,7 +498,8 @@ mod tests {
     fn torso_lift_raises_the_camera() {
         let model = hsr();
         let low = model.base_from_camera(&JointState::default()).translation.z;
-        let high = model.base_from_camera(&JointState { torso_lift: 0.2, ..Default::default() }).translation.z;
+        let high =
+            model.base_from_camera(&JointState { torso_lift: 0.2, ..Default::default() }).translation.z;
         assert!((high - low - 0.2).abs() < 1e-12);
     }
 
@@ -523,11 +542,8 @@ mod tests {
         let text = RobotModel::from_urdf_str(&no_pan, "no_pan.urdf").unwrap_err().to_string();
         assert!(text.contains("renamed_joint") || text.contains("head_pan_joint"), "{text}");
 
-        let mesh = BUILTIN_HSR_URDF.replacen(
-            r#"<box size="0.12 0.14 0.53"/>"#,
-            r#"<mesh filename="arm.stl"/>"#,
-            1,
-        );
+        let mesh =
+            BUILTIN_HSR_URDF.replacen(r#"<box size="0.12 0.14 0.53"/>"#, r#"<mesh filename="arm.stl"/>"#, 1);
         let text = RobotModel::from_urdf_str(&mesh, "mesh.urdf").unwrap_err().to_string();
         assert!(text.contains("arm.stl") && text.contains("primitive"), "{text}");
 

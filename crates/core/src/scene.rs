@@ -435,6 +435,7 @@ pub struct GazeConfig {
 }
 
 impl Default for GazeConfig {
+    #[allow(clippy::approx_constant)]
     fn default() -> Self {
         Self {
             method: GazeMethod::Optimised,
@@ -448,7 +449,7 @@ impl Default for GazeConfig {
             max_age: 1000,
             view_range_m: 3.5,
             sweep_offset: 2,
-            // The reference code's 16 pan × 9 tilt primitives.
+            // The reference code's 16 pan × 9 tilt primitives (its ±3.14 are literal values, not π).
             pan_deltas: vec![
                 -3.14, -2.0, -1.5, -1.25, -1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.14,
             ],
@@ -571,14 +572,16 @@ impl Scene {
 
     /// Parses and validates scene text; `path` names it in errors and anchors a relative URDF path.
     pub fn load_str(text: &str, path: &Path) -> Result<LoadedScene, SceneError> {
-        let options = ron::Options::default().with_default_extension(ron::extensions::Extensions::IMPLICIT_SOME);
+        let options =
+            ron::Options::default().with_default_extension(ron::extensions::Extensions::IMPLICIT_SOME);
         let mut scene: Scene = options.from_str(text).map_err(|err| SceneError {
             path: path.to_owned(),
             position: Some((err.span.start.line, err.span.start.col)),
             message: err.code.to_string(),
         })?;
         if scene.name.is_empty() {
-            scene.name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
+            scene.name =
+                path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "scene".into());
         }
         let robot = match &scene.robot.urdf {
             None => RobotModel::builtin_hsr(),
@@ -654,7 +657,9 @@ impl Scene {
                 ));
             }
         }
-        for (limits, what) in [(r.max_velocity, "robot.max_velocity"), (r.max_acceleration, "robot.max_acceleration")] {
+        for (limits, what) in
+            [(r.max_velocity, "robot.max_velocity"), (r.max_acceleration, "robot.max_acceleration")]
+        {
             positive(limits.x, &format!("{what}.x"))?;
             positive(limits.y, &format!("{what}.y"))?;
             positive(limits.theta, &format!("{what}.theta"))?;
@@ -666,7 +671,10 @@ impl Scene {
             (joints.head_tilt, robot.head_tilt_limits(), "robot.head_tilt"),
         ] {
             if !limits.contains(value) {
-                return Err(format!("{what} {value} is outside the joint range {}…{}", limits.lower, limits.upper));
+                return Err(format!(
+                    "{what} {value} is outside the joint range {}…{}",
+                    limits.lower, limits.upper
+                ));
             }
         }
 
@@ -707,7 +715,7 @@ impl Scene {
                 }
                 let mut previous = 0.0;
                 for (i, w) in motion.waypoints.iter().enumerate() {
-                    if !(w.t > previous) || !w.t.is_finite() {
+                    if !w.t.is_finite() || w.t <= previous {
                         return Err(format!(
                             "{what}: waypoint times must increase from 0, but waypoint {i} has t = {} after {previous}",
                             w.t
@@ -818,7 +826,8 @@ impl Room {
 mod tests {
     use super::*;
 
-    const MINIMAL: &str = "(robot: (start: (x: -2.0, y: 0.0, theta: 0.0), goal: (x: 2.0, y: 0.0, theta: 0.0)))";
+    const MINIMAL: &str =
+        "(robot: (start: (x: -2.0, y: 0.0, theta: 0.0), goal: (x: 2.0, y: 0.0, theta: 0.0)))";
 
     fn load(text: &str) -> Result<LoadedScene, SceneError> {
         Scene::load_str(text, Path::new("test.ron"))
@@ -860,7 +869,10 @@ mod tests {
         let (centre, yaw) = obstacle.pose_at(3.0);
         assert!((centre - Vector3::new(2.0, 2.0, 0.1)).norm() < 1e-12 && (yaw - 0.5).abs() < 1e-12);
         assert!((obstacle.pose_at(10.0).0 - Vector3::new(2.0, 4.0, 0.1)).norm() < 1e-12);
-        let looping = Obstacle { motion: Some(Motion { looping: true, ..obstacle.motion.clone().unwrap() }), ..obstacle };
+        let looping = Obstacle {
+            motion: Some(Motion { looping: true, ..obstacle.motion.clone().unwrap() }),
+            ..obstacle
+        };
         assert!((looping.pose_at(5.0).0 - Vector3::new(1.0, 0.0, 0.1)).norm() < 1e-12);
     }
 
@@ -921,7 +933,10 @@ mod tests {
 
     #[test]
     fn too_many_voxels_are_rejected() {
-        let err = error(&MINIMAL.replace("(robot:", "(workspace: (nx: 4096, ny: 4096, nz: 256, voxel_size: 0.01), robot:"));
+        let err = error(
+            &MINIMAL
+                .replace("(robot:", "(workspace: (nx: 4096, ny: 4096, nz: 256, voxel_size: 0.01), robot:"),
+        );
         assert!(err.message.contains("2^31"), "{err}");
     }
 

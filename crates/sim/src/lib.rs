@@ -18,10 +18,10 @@ use rapier3d::prelude::{
     PhysicsWorld, QueryFilter, Ray,
 };
 use rapier3d::{glamx, math};
+use sightline_core::BasePose;
 use sightline_core::pose::wrap_angle;
 use sightline_core::robot::{CollisionShape, JointState, RobotModel};
 use sightline_core::scene::{BaseLimits, Driver, Obstacle, Scene, Shape};
-use sightline_core::BasePose;
 
 const ROBOT_GROUP: Group = Group::GROUP_1;
 const OBSTACLE_GROUP: Group = Group::GROUP_2;
@@ -175,8 +175,11 @@ impl World {
             let tilt = self.robot.head_tilt_limits();
             self.joints.head_pan =
                 approach(self.joints.head_pan, pan.clamp(head.pan), head.pan_speed.min(pan.velocity) * dt);
-            self.joints.head_tilt =
-                approach(self.joints.head_tilt, tilt.clamp(head.tilt), head.tilt_speed.min(tilt.velocity) * dt);
+            self.joints.head_tilt = approach(
+                self.joints.head_tilt,
+                tilt.clamp(head.tilt),
+                head.tilt_speed.min(tilt.velocity) * dt,
+            );
         }
 
         self.tick += 1;
@@ -242,7 +245,12 @@ impl World {
 
     /// The first obstacle along a ray from `origin_in_world` in direction `dir_in_world`
     /// (normalised here), up to `max_distance`; the robot's own body is never hit.
-    pub fn cast_ray(&self, origin_in_world: &Point3<f64>, dir_in_world: &Vector3<f64>, max_distance: f64) -> Option<RayHit> {
+    pub fn cast_ray(
+        &self,
+        origin_in_world: &Point3<f64>,
+        dir_in_world: &Vector3<f64>,
+        max_distance: f64,
+    ) -> Option<RayHit> {
         let dir = dir_in_world.normalize();
         let ray = Ray::new(to_glam(&origin_in_world.coords), to_glam(&dir));
         self.query_pipeline().cast_ray(&ray, max_distance as f32, true).map(|(handle, toi)| RayHit {
@@ -334,7 +342,8 @@ impl StraightLineDriver {
         let (dx, dy) = (goal.x - base.x, goal.y - base.y);
         let distance = dx.hypot(dy);
         let speed = self.speed * (distance / Self::SLOWDOWN).min(1.0);
-        let (vx_world, vy_world) = if distance > 1e-9 { (dx / distance * speed, dy / distance * speed) } else { (0.0, 0.0) };
+        let (vx_world, vy_world) =
+            if distance > 1e-9 { (dx / distance * speed, dy / distance * speed) } else { (0.0, 0.0) };
         let (s, c) = base.theta.sin_cos();
         let omega = (2.0 * wrap_angle(goal.theta - base.theta)).clamp(-self.max_omega, self.max_omega);
         BaseVelocity { vx: c * vx_world + s * vy_world, vy: -s * vx_world + c * vy_world, omega }
@@ -350,8 +359,12 @@ fn robot_shape_builder(shape: &CollisionShape) -> ColliderBuilder {
         CollisionShape::Box { half_extents } => {
             ColliderBuilder::cuboid(half_extents.x as f32, half_extents.y as f32, half_extents.z as f32)
         }
-        CollisionShape::Cylinder { radius, half_height } => ColliderBuilder::cylinder(half_height as f32, radius as f32),
-        CollisionShape::Capsule { radius, half_height } => ColliderBuilder::capsule_z(half_height as f32, radius as f32),
+        CollisionShape::Cylinder { radius, half_height } => {
+            ColliderBuilder::cylinder(half_height as f32, radius as f32)
+        }
+        CollisionShape::Capsule { radius, half_height } => {
+            ColliderBuilder::capsule_z(half_height as f32, radius as f32)
+        }
         CollisionShape::Sphere { radius } => ColliderBuilder::ball(radius as f32),
     }
 }
@@ -359,7 +372,9 @@ fn robot_shape_builder(shape: &CollisionShape) -> ColliderBuilder {
 fn obstacle_shape_builder(shape: &Shape) -> ColliderBuilder {
     match *shape {
         Shape::Box { half_extents: [x, y, z] } => ColliderBuilder::cuboid(x as f32, y as f32, z as f32),
-        Shape::Cylinder { radius, half_height } => ColliderBuilder::cylinder(half_height as f32, radius as f32),
+        Shape::Cylinder { radius, half_height } => {
+            ColliderBuilder::cylinder(half_height as f32, radius as f32)
+        }
     }
 }
 
@@ -408,7 +423,8 @@ mod tests {
         (loaded.scene, loaded.robot)
     }
 
-    const WALL: &str = r#"(name: "wall", shape: Box(half_extents: (0.05, 2.0, 1.0)), centre: (2.0, 0.0, 1.0))"#;
+    const WALL: &str =
+        r#"(name: "wall", shape: Box(half_extents: (0.05, 2.0, 1.0)), centre: (2.0, 0.0, 1.0))"#;
 
     #[test]
     fn driving_into_a_wall_is_detected() {
@@ -505,8 +521,9 @@ mod tests {
 
     #[test]
     fn cylinder_obstacles_stand_upright() {
-        let (scene, robot) =
-            scene(r#"(name: "post", shape: Cylinder(radius: 0.1, half_height: 0.25), centre: (1.0, 0.0, 0.25))"#);
+        let (scene, robot) = scene(
+            r#"(name: "post", shape: Cylinder(radius: 0.1, half_height: 0.25), centre: (1.0, 0.0, 0.25))"#,
+        );
         let world = World::new(&scene, &robot);
         assert!(world.cast_ray(&Point3::new(0.0, 0.0, 0.45), &Vector3::x(), 10.0).is_some());
         assert!(world.cast_ray(&Point3::new(0.0, 0.0, 0.55), &Vector3::x(), 10.0).is_none());

@@ -1,1 +1,393 @@
-//! placeholder
+//! `sightline-viz`: everything rerun.
+//!
+//! It owns the entity layout, the timelines (`tick` as a sequence, `sim_time`
+//! as a duration), the default blueprint, and the sinks: an `.rrd` file, a
+//! running viewer over gRPC, and rerun's bundled web viewer served from this
+//! process (offline: the wasm ships inside the `rerun` crate). Other crates
+//! hand it plain data; rerun's own math types (glam 0.30) never leak out —
+//! poses cross this boundary as nalgebra isometries and become plain arrays.
+//!
+//! Entity layout:
+//! - `world`: z up (static `ViewCoordinates`).
+//! - `world/robot/<link>`: the link's pose each tick; `…/<link>/<shape>` its
+//!   collision shapes (static).
+//! - `world/obstacles/<name>`: the obstacle's shape (static) and pose (static
+//!   for static obstacles, each tick for moving ones).
+//! - `world/goal`: the goal pose. `world/contacts`: ground-truth contacts.
+//! - `log`: text events (contacts are warnings).
+
+use std::net::{IpAddr, SocketAddr, TcpListener};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use nalgebra::{Isometry3, Vector3};
+use rerun::RecordingStream;
+use rerun::blueprint::{Blueprint, Spatial3DView, TextLogView, Vertical};
+use rerun::sink::{FileSink, GrpcSink, LogSink};
+use sightline_core::BasePose;
+use sightline_core::robot::{CollisionShape, RobotModel};
+use sightline_core::scene::{Obstacle, Shape};
+
+/// The application id every Sightline recording carries.
+pub const APP_ID: &str = "sightline";
+
+/// Default history kept by the served gRPC server for late-joining viewers.
+pub const DEFAULT_SERVER_MEMORY_LIMIT: &str = "1GiB";
+
+#[derive(Debug, thiserror::Error)]
+pub enum VizError {
+    #[error("cannot write recording {path}: {message}")]
+    File { path: PathBuf, message: String },
+    #[error("invalid viewer address `{url}`: {message}")]
+    Url { url: String, message: String },
+    #[error("cannot serve the web viewer: {0}")]
+    Serve(String),
+    #[error("recording failed: {0}")]
+    Stream(String),
+}
+
+/// Options for serving rerun's web viewer from this process.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServeWebOptions {
+    pub bind: IpAddr,
+    /// gRPC port the viewer streams from; a free one when `None`.
+    pub grpc_port: Option<u16>,
+    /// HTTP port of the web viewer; a free one when `None`.
+    pub web_port: Option<u16>,
+    /// How much history the server keeps for late-joining viewers (e.g. "1GiB", "25%").
+    pub memory_limit: String,
+}
+
+impl Default for ServeWebOptions {
+    fn default() -> Self {
+        Self {
+            bind: IpAddr::from([127, 0, 0, 1]),
+            grpc_port: None,
+            web_port: None,
+            memory_limit: DEFAULT_SERVER_MEMORY_LIMIT.to_owned(),
+        }
+    }
+}
+
+/// Where the recording goes.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Sinks {
+    pub file: Option<PathBuf>,
+    /// A running viewer's gRPC URL, e.g. `rerun+http://127.0.0.1:9876/proxy`.
+    pub connect: Option<String>,
+    pub serve_web: Option<ServeWebOptions>,
+}
+
+/// The web viewer served by this process; serving stops when dropped.
+pub struct WebServer {
+    url: String,
+    _web: re_web_viewer_server::WebViewerServer,
+}
+
+impl std::fmt::Debug for WebServer {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("WebServer").field("url", &self.url).finish()
+    }
+}
+
+impl WebServer {
+    /// The URL to open in a browser, with the viewer's `?url=` already pointing at the stream.
+    pub fn url(&self) -> &str {
+        &self.url
+    }
+}
+
+/// A rerun recording of one episode.
+pub struct Recorder {
+    stream: RecordingStream,
+    web: Option<WebServer>,
+    robot_links: Vec<String>,
+    obstacle_paths: Vec<String>,
+}
+
+impl std::fmt::Debug for Recorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Recorder").field("web", &self.web).finish_non_exhaustive()
+    }
+}
+
+impl Recorder {
+    /// Opens the sinks. An unwritable file is an error; an unreachable viewer is not
+    /// (the gRPC sink keeps retrying in the background and the run goes on).
+    pub fn new(recording_name: &str, sinks: &Sinks) -> Result<Self, VizError> {
+        let mut log_sinks: Vec<Box<dyn LogSink>> = Vec::new();
+        if let Some(path) = &sinks.file {
+            let sink = FileSink::new(path.clone())
+                .map_err(|err| VizError::File { path: path.clone(), message: err.to_string() })?;
+            log_sinks.push(Box::new(sink));
+        }
+        if let Some(url) = &sinks.connect {
+            let uri: rerun::external::re_uri::ProxyUri =
+                url.parse().map_err(|err: rerun::external::re_uri::Error| VizError::Url {
+                    url: url.clone(),
+                    message: err.to_string(),
+                })?;
+            log_sinks.push(Box::new(GrpcSink::new(uri)));
+        }
+        let mut web = None;
+        if let Some(options) = &sinks.serve_web {
+            let (sink, server) = serve_web(options)?;
+            log_sinks.push(sink);
+            web = Some(server);
+        }
+        let stream = rerun::RecordingStreamBuilder::new(APP_ID)
+            .recording_name(recording_name)
+            .set_sinks(log_sinks)
+            .map_err(|err| VizError::Stream(err.to_string()))?;
+        Ok(Self::with_stream(stream, web))
+    }
+
+    /// A recording kept in memory, for tests.
+    pub fn in_memory(recording_name: &str) -> Result<(Self, rerun::sink::MemorySinkStorage), VizError> {
+        let (stream, storage) = rerun::RecordingStreamBuilder::new(APP_ID)
+            .recording_name(recording_name)
+            .memory()
+            .map_err(|err| VizError::Stream(err.to_string()))?;
+        Ok((Self::with_stream(stream, None), storage))
+    }
+
+    fn with_stream(stream: RecordingStream, web: Option<WebServer>) -> Self {
+        Self { stream, web, robot_links: Vec::new(), obstacle_paths: Vec::new() }
+    }
+
+    pub fn web_server(&self) -> Option<&WebServer> {
+        self.web.as_ref()
+    }
+
+    /// Takes the web server out so it can outlive the recording (keep serving after the run).
+    pub fn take_web_server(&mut self) -> Option<WebServer> {
+        self.web.take()
+    }
+
+    /// Everything that does not change during the episode: frames, the blueprint,
+    /// robot and obstacle shapes, static obstacle poses and the goal.
+    pub fn log_setup(
+        &mut self,
+        robot: &RobotModel,
+        obstacles: &[Obstacle],
+        goal: &BasePose,
+    ) -> Result<(), VizError> {
+        let rec = &self.stream;
+        default_blueprint()
+            .send(rec, rerun::blueprint::BlueprintActivation::default())
+            .map_err(stream_err)?;
+        rec.log_static("world", &rerun::ViewCoordinates::RIGHT_HAND_Z_UP()).map_err(stream_err)?;
+
+        self.robot_links = robot.link_names().iter().map(|name| format!("world/robot/{name}")).collect();
+        for collision in robot.collisions() {
+            let path = format!("{}/{}", self.robot_links[collision.link], collision.name);
+            rec.log_static(path.as_str(), &transform(&collision.link_from_shape)).map_err(stream_err)?;
+            log_robot_shape(rec, &path, &collision.shape)?;
+        }
+
+        self.obstacle_paths = obstacles.iter().map(|o| format!("world/obstacles/{}", o.name)).collect();
+        for (obstacle, path) in obstacles.iter().zip(&self.obstacle_paths) {
+            let color =
+                if obstacle.name.starts_with("wall") { [150, 150, 160, 255] } else { [220, 140, 60, 255] };
+            match obstacle.shape {
+                Shape::Box { half_extents } => rec.log_static(
+                    path.as_str(),
+                    &rerun::Boxes3D::from_half_sizes([to_f32(half_extents)])
+                        .with_colors([color])
+                        .with_fill_mode(rerun::FillMode::Solid),
+                ),
+                Shape::Cylinder { radius, half_height } => rec.log_static(
+                    path.as_str(),
+                    &rerun::Cylinders3D::from_lengths_and_radii([2.0 * half_height as f32], [radius as f32])
+                        .with_colors([color])
+                        .with_fill_mode(rerun::FillMode::Solid),
+                ),
+            }
+            .map_err(stream_err)?;
+            if obstacle.is_static() {
+                let (centre, yaw) = obstacle.pose_at(0.0);
+                rec.log_static(path.as_str(), &transform(&pose_from_centre_yaw(&centre, yaw)))
+                    .map_err(stream_err)?;
+            }
+        }
+
+        let goal_pose = goal.world_from_base();
+        rec.log_static(
+            "world/goal",
+            &rerun::Arrows3D::from_vectors([to_f32(goal_pose * Vector3::x() * 0.4)])
+                .with_origins([[goal.x as f32, goal.y as f32, 0.01]])
+                .with_colors([[60, 200, 90, 255]])
+                .with_labels(["goal"]),
+        )
+        .map_err(stream_err)?;
+        Ok(())
+    }
+
+    /// Sets the timelines for everything logged next.
+    pub fn set_time(&self, tick: u64, time_s: f64) {
+        self.stream.set_time_sequence("tick", tick as i64);
+        self.stream.set_duration_secs("sim_time", time_s);
+    }
+
+    /// The pose of every robot link in the world (indexed like the model's link names).
+    pub fn log_robot(&self, world_from_links: &[Isometry3<f64>]) -> Result<(), VizError> {
+        for (path, pose) in self.robot_links.iter().zip(world_from_links) {
+            self.stream.log(path.as_str(), &transform(pose)).map_err(stream_err)?;
+        }
+        Ok(())
+    }
+
+    /// Poses of the moving obstacles (indexed like the obstacles given to [`Self::log_setup`]).
+    pub fn log_moving_obstacles(
+        &self,
+        obstacles: &[Obstacle],
+        poses: &[(Vector3<f64>, f64)],
+    ) -> Result<(), VizError> {
+        for ((obstacle, path), (centre, yaw)) in obstacles.iter().zip(&self.obstacle_paths).zip(poses) {
+            if !obstacle.is_static() {
+                self.stream
+                    .log(path.as_str(), &transform(&pose_from_centre_yaw(centre, *yaw)))
+                    .map_err(stream_err)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// A ground-truth contact: a marker where the robot is and a warning in the log.
+    pub fn log_contact(&self, base: &BasePose, obstacle: &str, time_s: f64) -> Result<(), VizError> {
+        self.stream
+            .log(
+                "world/contacts",
+                &rerun::Points3D::new([[base.x as f32, base.y as f32, 0.05]])
+                    .with_radii([0.12])
+                    .with_colors([[230, 40, 40, 255]])
+                    .with_labels([format!("contact: {obstacle}")]),
+            )
+            .map_err(stream_err)?;
+        self.log_text(rerun::TextLogLevel::WARN, &format!("t = {time_s:.2} s: contact with `{obstacle}`"))
+    }
+
+    /// A line in the recording's log at the given level (`rerun::TextLogLevel::INFO`, ...).
+    pub fn log_text(&self, level: &str, text: &str) -> Result<(), VizError> {
+        self.stream.log("log", &rerun::TextLog::new(text).with_level(level)).map_err(stream_err)
+    }
+
+    /// Flushes every sink, waiting at most `timeout` (a viewer that went away must not hang the exit).
+    pub fn flush(&self, timeout: Duration) -> Result<(), VizError> {
+        self.stream.flush_with_timeout(timeout).map_err(|err| VizError::Stream(err.to_string()))
+    }
+
+    /// The underlying stream, for crates that log their own entities.
+    pub fn stream(&self) -> &RecordingStream {
+        &self.stream
+    }
+}
+
+/// The first view a person sees: the 3D scene over the event log.
+pub fn default_blueprint() -> Blueprint {
+    Blueprint::new(Vertical::new([
+        Spatial3DView::new("scene").with_origin("world").into(),
+        TextLogView::new("events").with_origin("log").into(),
+    ]))
+    .with_auto_views(false)
+}
+
+fn serve_web(options: &ServeWebOptions) -> Result<(Box<dyn LogSink>, WebServer), VizError> {
+    let memory_limit = rerun::MemoryLimit::parse(&options.memory_limit)
+        .map_err(|err| VizError::Serve(format!("bad history limit `{}`: {err}", options.memory_limit)))?;
+    let grpc_port = match options.grpc_port {
+        Some(port) => port,
+        None => free_port(options.bind)?,
+    };
+    let web_port = match options.web_port {
+        Some(port) => port,
+        None => free_port(options.bind)?,
+    };
+    let server_options = rerun::ServerOptions { memory_limit, ..Default::default() };
+    let sink = rerun::grpc_server::GrpcServerSink::new(&options.bind.to_string(), grpc_port, server_options)
+        .map_err(|err| VizError::Serve(err.to_string()))?;
+    let host = if options.bind.is_unspecified() { "127.0.0.1".to_owned() } else { options.bind.to_string() };
+    let proxy =
+        format!("rerun+http://{}/proxy", SocketAddr::new(host.parse().unwrap_or(options.bind), grpc_port));
+    let web = rerun::serve_web_viewer(rerun::web_viewer::WebViewerConfig {
+        bind_ip: options.bind.to_string(),
+        web_port: re_web_viewer_server::WebViewerServerPort(web_port),
+        connect_to: vec![proxy.clone()],
+        open_browser: false,
+        ..Default::default()
+    })
+    .map_err(|err| VizError::Serve(err.to_string()))?;
+    let url =
+        format!("http://{}/?url={proxy}", SocketAddr::new(host.parse().unwrap_or(options.bind), web_port));
+    Ok((Box::new(sink), WebServer { url, _web: web }))
+}
+
+fn free_port(bind: IpAddr) -> Result<u16, VizError> {
+    TcpListener::bind((bind, 0))
+        .and_then(|listener| listener.local_addr())
+        .map(|addr| addr.port())
+        .map_err(|err| VizError::Serve(format!("no free port on {bind}: {err}")))
+}
+
+/// Whether `path` can be created or overwritten (checked before a run starts).
+pub fn check_writable(path: &Path) -> Result<(), std::io::Error> {
+    let existed = path.exists();
+    std::fs::OpenOptions::new().append(true).create(true).open(path)?;
+    if !existed {
+        std::fs::remove_file(path)?;
+    }
+    Ok(())
+}
+
+fn log_robot_shape(rec: &RecordingStream, path: &str, shape: &CollisionShape) -> Result<(), VizError> {
+    let color = [230, 230, 235, 255];
+    match *shape {
+        CollisionShape::Box { half_extents } => rec.log_static(
+            path,
+            &rerun::Boxes3D::from_half_sizes([to_f32(half_extents)])
+                .with_colors([color])
+                .with_fill_mode(rerun::FillMode::Solid),
+        ),
+        CollisionShape::Cylinder { radius, half_height } => rec.log_static(
+            path,
+            &rerun::Cylinders3D::from_lengths_and_radii([2.0 * half_height as f32], [radius as f32])
+                .with_colors([color])
+                .with_fill_mode(rerun::FillMode::Solid),
+        ),
+        CollisionShape::Capsule { radius, half_height } => rec.log_static(
+            path,
+            &rerun::Capsules3D::from_lengths_and_radii([2.0 * half_height as f32], [radius as f32])
+                .with_translations([[0.0, 0.0, -half_height as f32]])
+                .with_colors([color]),
+        ),
+        CollisionShape::Sphere { radius } => rec.log_static(
+            path,
+            &rerun::Ellipsoids3D::from_radii([radius as f32])
+                .with_colors([color])
+                .with_fill_mode(rerun::FillMode::Solid),
+        ),
+    }
+    .map_err(stream_err)
+}
+
+fn pose_from_centre_yaw(centre: &Vector3<f64>, yaw: f64) -> Isometry3<f64> {
+    Isometry3::new(*centre, Vector3::z() * yaw)
+}
+
+/// A rerun transform from a nalgebra isometry, through plain arrays.
+pub fn transform(pose: &Isometry3<f64>) -> rerun::Transform3D {
+    let q = pose.rotation.quaternion();
+    rerun::Transform3D::from_translation_rotation(
+        to_f32(pose.translation.vector),
+        rerun::Quaternion::from_xyzw([q.i as f32, q.j as f32, q.k as f32, q.w as f32]),
+    )
+}
+
+fn to_f32(v: impl Into<[f64; 3]>) -> [f32; 3] {
+    let [x, y, z] = v.into();
+    [x as f32, y as f32, z as f32]
+}
+
+fn stream_err(err: rerun::RecordingStreamError) -> VizError {
+    VizError::Stream(err.to_string())
+}
