@@ -1,1 +1,31 @@
-//! `sightline-planner`: the GPMP2-style receding-horizon trajectory optimiser for the holonomic base.
+//! `sightline-planner`: the GPMP2-style receding-horizon trajectory optimiser
+//! for the holonomic base.
+//!
+//! It owns the trajectory problem (support states of pose and world-frame
+//! velocity every `support_dt`, a constant-velocity GP prior, start and goal
+//! priors, hinge costs on the body spheres' distance at support and
+//! GP-interpolated states, and velocity-limit hinges), its Levenberg–Marquardt
+//! solve with a block-banded Cholesky, the [`Trajectory`] it produces, the
+//! receding-horizon check that decides when to replan ([`RecedingHorizon`]),
+//! the goal test and the base's tracking controller ([`track`]).
+//!
+//! It does not own the map: it reads any signed distance field through
+//! [`DistanceQuery`] (unknown space is free, as the field reports it), and it
+//! never sees the simulator or the sensor. [`BoxField`] and [`SampledField`]
+//! are map-free fields for tests, benches and scripted scenes.
+
+mod banded;
+mod control;
+mod field;
+mod gp;
+mod planner;
+mod problem;
+mod receding;
+mod solver;
+mod trajectory;
+
+pub use control::{BodyVelocity, TrackingGains, goal_reached, track};
+pub use field::{BoxField, BoxFootprint, DistanceQuery, SampledField};
+pub use planner::{Clearance, Plan, PlanError, PlanRequest, Planner, PlannerOptions};
+pub use receding::{RecedingHorizon, ReplanReason, Update};
+pub use trajectory::{BaseState, Trajectory};

@@ -1,0 +1,211 @@
+//! What the planner asks of a distance field, and two fields that answer it
+//! without a map: exact box footprints (tests, benches, scripted scenes) and a
+//! grid sampling of any field with bilinear interpolation (the cost profile of
+//! a voxel map's ESDF).
+
+use nalgebra::{Point3, Vector3};
+
+/// A signed distance field over the world, in metres: positive in free space,
+/// negative inside obstacles. Space the map has not observed counts as free.
+pub trait DistanceQuery {
+    /// The distance at `p` and its gradient (unit length where the field is
+    /// exact, zero where it is flat).
+    fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>);
+
+    fn distance(&self, p: &Point3<f64>) -> f64 {
+        self.distance_and_gradient(p).0
+    }
+}
+
+impl<T: DistanceQuery + ?Sized> DistanceQuery for &T {
+    fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        (**self).distance_and_gradient(p)
+    }
+
+    fn distance(&self, p: &Point3<f64>) -> f64 {
+        (**self).distance(p)
+    }
+}
+
+/// The footprint of a box standing on the floor: a rectangle in the xy plane,
+/// rotated by `yaw` about its centre. The box extends from the floor upwards
+/// without limit, as the ground distance field sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BoxFootprint {
+    pub centre: [f64; 2],
+    pub half_extents: [f64; 2],
+    pub yaw: f64,
+}
+
+impl BoxFootprint {
+    pub fn axis_aligned(centre: [f64; 2], half_extents: [f64; 2]) -> Self {
+        Self { centre, half_extents, yaw: 0.0 }
+    }
+
+    /// Exact signed distance from `(x, y)` to the rectangle and its gradient.
+    pub fn signed_distance(&self, x: f64, y: f64) -> (f64, [f64; 2]) {
+        let (s, c) = self.yaw.sin_cos();
+        let (dx, dy) = (x - self.centre[0], y - self.centre[1]);
+        let (lx, ly) = (c * dx + s * dy, -s * dx + c * dy);
+        let qx = lx.abs() - self.half_extents[0];
+        let qy = ly.abs() - self.half_extents[1];
+        let (d, gx, gy) = if qx > 0.0 || qy > 0.0 {
+            let (ox, oy) = (qx.max(0.0), qy.max(0.0));
+            let d = ox.hypot(oy);
+            (d, ox / d * lx.signum(), oy / d * ly.signum())
+        } else if qx > qy {
+            (qx, lx.signum(), 0.0)
+        } else {
+            (qy, 0.0, ly.signum())
+        };
+        (d, [c * gx - s * gy, s * gx + c * gy])
+    }
+}
+
+/// The exact ground distance field of a set of boxes: the minimum of their
+/// signed distances (exact outside, a lower bound on penetration inside where
+/// boxes overlap). Ignores z. Infinite, with zero gradient, when empty.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BoxField {
+    pub boxes: Vec<BoxFootprint>,
+}
+
+impl BoxField {
+    pub fn new(boxes: Vec<BoxFootprint>) -> Self {
+        Self { boxes }
+    }
+}
+
+impl DistanceQuery for BoxField {
+    fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        let mut best = (f64::INFINITY, Vector3::zeros());
+        for b in &self.boxes {
+            let (d, g) = b.signed_distance(p.x, p.y);
+            if d < best.0 {
+                best = (d, Vector3::new(g[0], g[1], 0.0));
+            }
+        }
+        best
+    }
+}
+
+/// A field sampled on a regular xy grid and read back by bilinear
+/// interpolation, as a voxel map's ESDF is. Values are capped at
+/// `max_distance`; outside the grid the nearest edge value is used.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampledField {
+    origin: [f64; 2],
+    resolution: f64,
+    nx: usize,
+    ny: usize,
+    values: Vec<f64>,
+}
+
+impl SampledField {
+    /// Samples `field` at `origin + (i, j)·resolution` for `i < nx`, `j < ny`.
+    ///
+    /// # Panics
+    /// If the grid is smaller than 2 × 2 or the resolution is not positive.
+    pub fn sample(
+        field: &impl DistanceQuery,
+        origin: [f64; 2],
+        resolution: f64,
+        nx: usize,
+        ny: usize,
+        max_distance: f64,
+    ) -> Self {
+        assert!(nx >= 2 && ny >= 2 && resolution > 0.0, "a sampled field needs a 2 × 2 grid or larger");
+        let mut values = Vec::with_capacity(nx * ny);
+        for j in 0..ny {
+            for i in 0..nx {
+                let p =
+                    Point3::new(origin[0] + i as f64 * resolution, origin[1] + j as f64 * resolution, 0.0);
+                values.push(field.distance(&p).min(max_distance));
+            }
+        }
+        Self { origin, resolution, nx, ny, values }
+    }
+
+    fn value(&self, i: usize, j: usize) -> f64 {
+        self.values[j * self.nx + i]
+    }
+}
+
+impl DistanceQuery for SampledField {
+    fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        let h = self.resolution;
+        let max_u = (self.nx - 1) as f64;
+        let max_v = (self.ny - 1) as f64;
+        let u = ((p.x - self.origin[0]) / h).clamp(0.0, max_u);
+        let v = ((p.y - self.origin[1]) / h).clamp(0.0, max_v);
+        // The cell's lower corner, kept one short of the last node so (i + 1, j + 1) exists.
+        let i = (u.floor() as usize).min(self.nx - 2);
+        let j = (v.floor() as usize).min(self.ny - 2);
+        let (fu, fv) = (u - i as f64, v - j as f64);
+        let (d00, d10) = (self.value(i, j), self.value(i + 1, j));
+        let (d01, d11) = (self.value(i, j + 1), self.value(i + 1, j + 1));
+        let d = d00 * (1.0 - fu) * (1.0 - fv) + d10 * fu * (1.0 - fv) + d01 * (1.0 - fu) * fv + d11 * fu * fv;
+        let gx = ((d10 - d00) * (1.0 - fv) + (d11 - d01) * fv) / h;
+        let gy = ((d01 - d00) * (1.0 - fu) + (d11 - d10) * fu) / h;
+        (d, Vector3::new(gx, gy, 0.0))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn rotated_box() -> BoxFootprint {
+        BoxFootprint { centre: [0.3, -0.2], half_extents: [0.4, 0.15], yaw: 0.6 }
+    }
+
+    #[test]
+    fn box_distance_matches_hand_computed_points() {
+        let b = BoxFootprint::axis_aligned([1.0, 1.0], [0.5, 0.25]);
+        let (d, g) = b.signed_distance(2.0, 1.0);
+        assert!((d - 0.5).abs() < 1e-12 && (g[0] - 1.0).abs() < 1e-12 && g[1].abs() < 1e-12);
+        let (d, _) = b.signed_distance(1.5 + 0.3, 1.25 + 0.4);
+        assert!((d - 0.5).abs() < 1e-12);
+        let (d, g) = b.signed_distance(1.0, 1.2);
+        assert!((d + 0.05).abs() < 1e-12 && (g[1] - 1.0).abs() < 1e-12);
+    }
+
+    proptest! {
+        #[test]
+        fn box_gradient_matches_finite_differences(x in -1.5..2.0f64, y in -1.5..1.5f64) {
+            let b = rotated_box();
+            let (d, g) = b.signed_distance(x, y);
+            let h = 1e-6;
+            let gx = (b.signed_distance(x + h, y).0 - b.signed_distance(x - h, y).0) / (2.0 * h);
+            let gy = (b.signed_distance(x, y + h).0 - b.signed_distance(x, y - h).0) / (2.0 * h);
+            // Away from the medial axis inside, where the gradient jumps.
+            let (s, c) = b.yaw.sin_cos();
+            let (lx, ly) = (c * (x - 0.3) + s * (y + 0.2), -s * (x - 0.3) + c * (y + 0.2));
+            let medial = d < 0.0 && ((lx.abs() - 0.4) - (ly.abs() - 0.15)).abs() < 1e-4;
+            prop_assume!(!medial && lx.abs() > 1e-4 && ly.abs() > 1e-4);
+            prop_assert!((gx - g[0]).abs() < 1e-5 && (gy - g[1]).abs() < 1e-5);
+            prop_assert!((g[0].hypot(g[1]) - 1.0).abs() < 1e-9);
+        }
+
+        #[test]
+        fn sampled_field_agrees_with_the_exact_field(x in -1.0..1.8f64, y in -1.4..1.2f64) {
+            let exact = BoxField::new(vec![rotated_box()]);
+            let h = 0.02;
+            let sampled = SampledField::sample(&exact, [-2.0, -2.0], h, 200, 200, 5.0);
+            let p = Point3::new(x, y, 0.4);
+            // Bilinear interpolation of a 1-Lipschitz field is within h·√2 of it.
+            prop_assert!((sampled.distance(&p) - exact.distance(&p)).abs() <= h * 2f64.sqrt());
+            // Inside a cell the bilinear patch is smooth: its gradient is the patch's derivative.
+            let (fu, fv) = (((x + 2.0) / h).fract(), ((y + 2.0) / h).fract());
+            prop_assume!(fu > 1e-3 && fu < 1.0 - 1e-3 && fv > 1e-3 && fv < 1.0 - 1e-3);
+            let (_, g) = sampled.distance_and_gradient(&p);
+            let e = 1e-7;
+            let fd = |q: Point3<f64>| sampled.distance(&q);
+            let gx = (fd(Point3::new(x + e, y, 0.0)) - fd(Point3::new(x - e, y, 0.0))) / (2.0 * e);
+            let gy = (fd(Point3::new(x, y + e, 0.0)) - fd(Point3::new(x, y - e, 0.0))) / (2.0 * e);
+            prop_assert!((gy - g.y).abs() < 1e-4);
+            prop_assert!((gx - g.x).abs() < 1e-4);
+        }
+    }
+}

@@ -1,0 +1,396 @@
+//! One planning call: build the GPMP2 problem from the current state, the
+//! goal and the distance field, optimise it, and check the result.
+
+use std::f64::consts::TAU;
+
+use nalgebra::{Point3, Vector6};
+use sightline_core::scene::{BaseLimits, PlannerConfig};
+use sightline_core::{BasePose, wrap_angle};
+
+use crate::field::DistanceQuery;
+use crate::problem::{Problem, Weights};
+use crate::solver::{LmSettings, Stop, levenberg_marquardt};
+use crate::trajectory::{BaseState, Trajectory};
+
+/// Planner knobs that the scene's [`PlannerConfig`] does not carry. The
+/// defaults follow GPMP2 and GTSAM where those have one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannerOptions {
+    /// σ of the start and goal priors (GPMP2's "fix" σ).
+    pub fix_sigma: f64,
+    /// σ of the velocity-limit hinge (m/s, rad/s).
+    pub velocity_limit_sigma: f64,
+    /// The velocity hinge starts this far inside the limits, so that the soft
+    /// cost keeps the optimum within them.
+    pub velocity_limit_margin: f64,
+    /// Levenberg–Marquardt: λ is multiplied or divided by this (GTSAM: 10)…
+    pub lambda_factor: f64,
+    /// …and the optimiser gives up improving once λ exceeds this (GTSAM: 1e5).
+    pub lambda_upper_bound: f64,
+    pub lambda_lower_bound: f64,
+    /// Stop once the cost, or its decrease in one step, is below this (GTSAM: 1e-5).
+    pub absolute_threshold: f64,
+    /// Time step (s) of the dense collision check of a plan on the field.
+    pub collision_check_dt: f64,
+    /// The clearance (m) between the body spheres and the field's obstacles
+    /// below which a pose counts as in collision.
+    pub min_clearance: f64,
+    /// The plan is on time while the base is within this of the planned pose
+    /// (|x|, |y| in m, |θ| in rad).
+    pub on_time_tolerance: BaseLimits,
+    /// The remaining plan's obstacle cost may rise this much on an updated
+    /// field before it counts as risen (absorbs rounding only).
+    pub cost_rise_tolerance: f64,
+}
+
+impl Default for PlannerOptions {
+    fn default() -> Self {
+        Self {
+            fix_sigma: 1e-4,
+            velocity_limit_sigma: 1e-2,
+            velocity_limit_margin: 0.01,
+            lambda_factor: 10.0,
+            lambda_upper_bound: 1e5,
+            lambda_lower_bound: 0.0,
+            absolute_threshold: 1e-5,
+            // Within the velocity limits no body sphere centre moves more than 1 cm between checks.
+            collision_check_dt: 0.03,
+            min_clearance: 0.0,
+            on_time_tolerance: BaseLimits { x: 0.1, y: 0.1, theta: 0.2 },
+            cost_rise_tolerance: 1e-6,
+        }
+    }
+}
+
+/// Why planning failed; the episode stops, waits and retries.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error("invalid planner configuration: {0}")]
+    InvalidConfig(String),
+    #[error("invalid planning request: {0}")]
+    InvalidRequest(String),
+    #[error("the start pose is in collision (clearance {clearance:.3} m)")]
+    StartInCollision { clearance: f64 },
+    #[error("the goal pose is in collision (clearance {clearance:.3} m)")]
+    GoalInCollision { clearance: f64 },
+    #[error("the optimiser did not converge in {iterations} iterations (cost {cost})")]
+    NotConverged { iterations: u32, cost: f64 },
+    #[error("the optimised trajectory collides at t = {time:.2} s (clearance {clearance:.3} m)")]
+    NoCollisionFreePlan { time: f64, clearance: f64 },
+}
+
+/// What to plan: from `start` at `time` to `goal` at rest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanRequest<'a> {
+    pub time: f64,
+    pub start: BaseState,
+    pub goal: BasePose,
+    /// Support intervals; by default distance / horizon speed in support steps.
+    pub intervals: Option<usize>,
+    /// A previous plan to start the optimisation from; a straight line otherwise.
+    pub warm_start: Option<&'a Trajectory>,
+}
+
+impl PlanRequest<'_> {
+    pub fn new(time: f64, start: BaseState, goal: BasePose) -> Self {
+        Self { time, start, goal, intervals: None, warm_start: None }
+    }
+}
+
+/// An optimised, collision-checked plan.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    pub trajectory: Trajectory,
+    pub goal: BasePose,
+    /// Levenberg–Marquardt iterations (linearisations).
+    pub iterations: u32,
+    pub initial_cost: f64,
+    pub cost: f64,
+    /// The smallest clearance of the body spheres along the plan (m).
+    pub clearance: f64,
+    obstacle_cost_by_interval: Vec<f64>,
+}
+
+impl Plan {
+    /// The obstacle cost of each support interval on the field it was planned on.
+    pub fn obstacle_cost_by_interval(&self) -> &[f64] {
+        &self.obstacle_cost_by_interval
+    }
+}
+
+/// Where a trajectory comes closest to the obstacles.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Clearance {
+    /// Smallest distance from a body sphere's surface to an obstacle (m).
+    pub clearance: f64,
+    pub time: f64,
+}
+
+/// The GPMP2 planner for the holonomic base.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Planner {
+    config: PlannerConfig,
+    options: PlannerOptions,
+}
+
+impl Planner {
+    pub fn new(config: PlannerConfig) -> Result<Self, PlanError> {
+        Self::with_options(config, PlannerOptions::default())
+    }
+
+    pub fn with_options(config: PlannerConfig, options: PlannerOptions) -> Result<Self, PlanError> {
+        let positive = [
+            ("support_dt", config.support_dt),
+            ("horizon_speed", config.horizon_speed),
+            ("qc", config.qc),
+            ("sigma_obstacle", config.sigma_obstacle),
+            ("max_velocity.x", config.max_velocity.x),
+            ("max_velocity.y", config.max_velocity.y),
+            ("max_velocity.theta", config.max_velocity.theta),
+            ("initial_lambda", config.initial_lambda),
+            ("fix_sigma", options.fix_sigma),
+            ("velocity_limit_sigma", options.velocity_limit_sigma),
+            ("collision_check_dt", options.collision_check_dt),
+        ];
+        for (name, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(PlanError::InvalidConfig(format!("{name} must be positive, is {value}")));
+            }
+        }
+        if options.lambda_factor.is_nan() || options.lambda_factor <= 1.0 {
+            return Err(PlanError::InvalidConfig("lambda_factor must exceed 1".into()));
+        }
+        if config.max_iterations == 0 {
+            return Err(PlanError::InvalidConfig("max_iterations must be at least 1".into()));
+        }
+        if config.body_spheres.is_empty() {
+            return Err(PlanError::InvalidConfig("the body model needs at least one sphere".into()));
+        }
+        let limits = [config.max_velocity.x, config.max_velocity.y, config.max_velocity.theta];
+        if limits.iter().any(|&l| l <= options.velocity_limit_margin) {
+            return Err(PlanError::InvalidConfig("velocity_limit_margin must be below every limit".into()));
+        }
+        Ok(Self { config, options })
+    }
+
+    pub fn config(&self) -> &PlannerConfig {
+        &self.config
+    }
+
+    pub fn options(&self) -> &PlannerOptions {
+        &self.options
+    }
+
+    /// The reference's horizon: distance to goal at the horizon speed, in
+    /// whole support steps; at least one step, and enough to turn to the goal
+    /// heading within the turn-rate limit.
+    pub fn horizon_intervals(&self, start: &BasePose, goal: &BasePose) -> usize {
+        let c = &self.config;
+        let by_distance = start.distance_to(goal) / c.horizon_speed / c.support_dt;
+        let by_turn = wrap_angle(goal.theta - start.theta).abs() / c.max_velocity.theta / c.support_dt;
+        (by_distance.max(by_turn).ceil() as usize).max(1)
+    }
+
+    /// Whether `pose` is within the goal tolerance of `goal`.
+    pub fn goal_reached(&self, pose: &BasePose, goal: &BasePose) -> bool {
+        crate::control::goal_reached(pose, goal, &self.config.goal_tolerance)
+    }
+
+    /// The smallest distance from a body sphere's surface to an obstacle at `pose`.
+    pub fn pose_clearance(&self, field: &(impl DistanceQuery + ?Sized), pose: &BasePose) -> f64 {
+        let world_from_base = pose.world_from_base();
+        self.config
+            .body_spheres
+            .iter()
+            .map(|s| field.distance(&(world_from_base * Point3::from(s.centre))) - s.radius)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Whether a clearance counts as a collision (NaN does).
+    pub fn collides(&self, clearance: f64) -> bool {
+        clearance.is_nan() || clearance < self.options.min_clearance
+    }
+
+    /// The trajectory's clearance from `from_time` to its end, checked every
+    /// `collision_check_dt` and at every support state.
+    pub fn clearance(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        trajectory: &Trajectory,
+        from_time: f64,
+    ) -> Clearance {
+        let from = from_time.clamp(trajectory.start_time(), trajectory.end_time());
+        let step = self.options.collision_check_dt;
+        let samples = ((trajectory.end_time() - from) / step).ceil() as usize;
+        let times = (0..=samples)
+            .map(|k| (from + k as f64 * step).min(trajectory.end_time()))
+            .chain((0..trajectory.len()).map(|i| trajectory.time_at_index(i)).filter(|&t| t >= from));
+        let mut worst = Clearance { clearance: f64::INFINITY, time: from };
+        for time in times {
+            let clearance = self.pose_clearance(field, &trajectory.pose_at(time));
+            // A NaN clearance (a broken field) counts as the worst.
+            if clearance.is_nan() || clearance < worst.clearance {
+                worst = Clearance { clearance, time };
+            }
+        }
+        worst
+    }
+
+    /// The obstacle cost of each support interval of `trajectory` on `field`
+    /// (see [`Plan::obstacle_cost_by_interval`]).
+    pub fn obstacle_cost_by_interval(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        trajectory: &Trajectory,
+    ) -> Vec<f64> {
+        if trajectory.len() < 2 {
+            return Vec::new();
+        }
+        let x: Vec<_> = trajectory.states().iter().map(|s| s.to_vector()).collect();
+        let problem = self.problem(field, trajectory.support_dt(), x.len(), x[0], x[x.len() - 1]);
+        problem.obstacle_cost_by_interval(&x)
+    }
+
+    fn weights(&self) -> Weights {
+        let c = &self.config;
+        let margin = self.options.velocity_limit_margin;
+        Weights {
+            qc: c.qc,
+            fix_sigma: self.options.fix_sigma,
+            epsilon: c.epsilon,
+            sigma_obstacle: c.sigma_obstacle,
+            velocity_sigma: self.options.velocity_limit_sigma,
+            velocity_limits: [
+                c.max_velocity.x - margin,
+                c.max_velocity.y - margin,
+                c.max_velocity.theta - margin,
+            ],
+            interpolation: c.interpolation as usize,
+        }
+    }
+
+    pub(crate) fn problem<'a, F: DistanceQuery + ?Sized>(
+        &'a self,
+        field: &'a F,
+        dt: f64,
+        states: usize,
+        start: Vector6<f64>,
+        goal: Vector6<f64>,
+    ) -> Problem<'a, F> {
+        Problem::new(field, &self.config.body_spheres, self.weights(), dt, states, start, goal)
+    }
+
+    fn settings(&self) -> LmSettings {
+        let (c, o) = (&self.config, &self.options);
+        LmSettings {
+            initial_lambda: c.initial_lambda,
+            lambda_factor: o.lambda_factor,
+            lambda_upper_bound: o.lambda_upper_bound,
+            lambda_lower_bound: o.lambda_lower_bound,
+            relative_threshold: c.relative_threshold,
+            absolute_threshold: o.absolute_threshold,
+            max_iterations: c.max_iterations,
+        }
+    }
+
+    /// Plans from the request's start state to its goal on `field`.
+    pub fn plan(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        request: &PlanRequest<'_>,
+    ) -> Result<Plan, PlanError> {
+        if !(request.start.is_finite() && request.goal.is_finite() && request.time.is_finite()) {
+            return Err(PlanError::InvalidRequest("start, goal and time must be finite".into()));
+        }
+        if request.intervals == Some(0) {
+            return Err(PlanError::InvalidRequest("a plan needs at least one support interval".into()));
+        }
+        let start_pose = request.start.pose;
+        // The goal heading nearest the start's, so the plan turns the short way.
+        let goal_pose = BasePose {
+            theta: start_pose.theta + wrap_angle(request.goal.theta - start_pose.theta),
+            ..request.goal
+        };
+        let clearance = self.pose_clearance(field, &start_pose);
+        if self.collides(clearance) {
+            return Err(PlanError::StartInCollision { clearance });
+        }
+        let clearance = self.pose_clearance(field, &goal_pose);
+        if self.collides(clearance) {
+            return Err(PlanError::GoalInCollision { clearance });
+        }
+
+        let intervals = request.intervals.unwrap_or_else(|| self.horizon_intervals(&start_pose, &goal_pose));
+        let dt = self.config.support_dt;
+        let start = request.start.to_vector();
+        let goal = BaseState::at_rest(goal_pose).to_vector();
+        let initial = match request.warm_start {
+            Some(old) if old.end_time() > request.time => {
+                warm_start(old, request.time, &start, intervals, dt)
+            }
+            _ => straight_line(&start, &goal, intervals, dt),
+        };
+        let problem = self.problem(field, dt, intervals + 1, start, goal);
+        let outcome = levenberg_marquardt(&problem, initial, &self.settings());
+        if matches!(outcome.stop, Stop::MaxIterations | Stop::NonFinite) || !outcome.cost.is_finite() {
+            return Err(PlanError::NotConverged { iterations: outcome.iterations, cost: outcome.cost });
+        }
+        let obstacle_cost_by_interval = problem.obstacle_cost_by_interval(&outcome.x);
+        let states = outcome.x.iter().map(BaseState::from_vector).collect();
+        let trajectory = Trajectory::new(request.time, dt, states);
+        let worst = self.clearance(field, &trajectory, request.time);
+        if self.collides(worst.clearance) {
+            return Err(PlanError::NoCollisionFreePlan { time: worst.time, clearance: worst.clearance });
+        }
+        Ok(Plan {
+            trajectory,
+            goal: request.goal,
+            iterations: outcome.iterations,
+            initial_cost: outcome.initial_cost,
+            cost: outcome.cost,
+            clearance: worst.clearance,
+            obstacle_cost_by_interval,
+        })
+    }
+}
+
+/// Constant velocity from the start to the goal; the end states keep their
+/// own velocities (the measured one, and rest).
+fn straight_line(start: &Vector6<f64>, goal: &Vector6<f64>, intervals: usize, dt: f64) -> Vec<Vector6<f64>> {
+    let delta = goal.fixed_rows::<3>(0) - start.fixed_rows::<3>(0);
+    let velocity = delta / (intervals as f64 * dt);
+    let mut x: Vec<_> = (0..=intervals)
+        .map(|k| {
+            let pose = start.fixed_rows::<3>(0) + delta * (k as f64 / intervals as f64);
+            Vector6::new(pose.x, pose.y, pose.z, velocity.x, velocity.y, velocity.z)
+        })
+        .collect();
+    x[0] = *start;
+    x[intervals] = *goal;
+    x
+}
+
+/// The remaining part of `old` from `time`, stretched over the new horizon,
+/// with its headings shifted onto the start's branch and the start replaced
+/// by the current state.
+fn warm_start(
+    old: &Trajectory,
+    time: f64,
+    start: &Vector6<f64>,
+    intervals: usize,
+    dt: f64,
+) -> Vec<Vector6<f64>> {
+    let remaining = old.end_time() - time;
+    let scale = remaining / (intervals as f64 * dt);
+    let turns = ((start[2] - old.pose_at(time).theta) / TAU).round();
+    let mut x: Vec<_> = (0..=intervals)
+        .map(|k| {
+            let mut s = old.state_at(time + k as f64 * dt * scale);
+            s.pose.theta += turns * TAU;
+            s.velocity_in_world *= scale;
+            s.to_vector()
+        })
+        .collect();
+    x[0] = *start;
+    x
+}

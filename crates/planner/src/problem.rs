@@ -1,0 +1,397 @@
+//! The GPMP2 factor graph over the support states, written as residual rows.
+//!
+//! Variables are the support states `x_i = (x, y, θ, ẋ, ẏ, θ̇)` in the world
+//! frame. Costs, each ½‖whitened residual‖²:
+//! - start and goal priors (tight, GPMP2's "fix" σ) on `x_0` and `x_N`;
+//! - the constant-velocity GP prior between consecutive states;
+//! - an obstacle hinge `max(0, ε + r − d)/σ_obs` per body sphere, at every
+//!   support state and at the GP-interpolated states between them;
+//! - a velocity-limit hinge per axis of the base frame at every support state.
+//!
+//! Every factor touches one state or two consecutive ones; one enumeration of
+//! the rows feeds the cost, the normal equations and (in tests) a dense
+//! Jacobian, so they cannot disagree.
+
+use nalgebra::{Matrix2, Point3, Vector3, Vector6};
+use sightline_core::scene::BodySphere;
+
+use crate::banded::NormalEquations;
+use crate::field::DistanceQuery;
+use crate::gp::{self, Interpolation};
+
+/// Receives residual rows: residual `r`, Jacobian `first` on state `i` and,
+/// for two-state factors, `second` on state `i + 1`.
+pub(crate) trait RowSink {
+    fn row(&mut self, r: f64, i: usize, first: &Vector6<f64>, second: Option<&Vector6<f64>>);
+}
+
+impl RowSink for NormalEquations {
+    fn row(&mut self, r: f64, i: usize, first: &Vector6<f64>, second: Option<&Vector6<f64>>) {
+        // Inactive hinges contribute nothing; they are most of the obstacle rows.
+        let zero = |v: &Vector6<f64>| v.iter().all(|&e| e == 0.0);
+        if r == 0.0 && zero(first) && second.is_none_or(zero) {
+            return;
+        }
+        self.add_row(r, i, first, second);
+    }
+}
+
+/// Sums ½ r².
+#[derive(Debug, Default)]
+struct CostSink(f64);
+
+impl RowSink for CostSink {
+    fn row(&mut self, r: f64, _: usize, _: &Vector6<f64>, _: Option<&Vector6<f64>>) {
+        self.0 += 0.5 * r * r;
+    }
+}
+
+/// The weights and limits a problem is built from (all in SI units).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Weights {
+    pub(crate) qc: f64,
+    pub(crate) fix_sigma: f64,
+    pub(crate) epsilon: f64,
+    pub(crate) sigma_obstacle: f64,
+    pub(crate) velocity_sigma: f64,
+    /// Velocity limits in the base frame: forward, left, turn.
+    pub(crate) velocity_limits: [f64; 3],
+    pub(crate) interpolation: usize,
+}
+
+#[derive(Debug)]
+pub(crate) struct Problem<'a, F: ?Sized> {
+    field: &'a F,
+    spheres: &'a [BodySphere],
+    weights: Weights,
+    start: Vector6<f64>,
+    goal: Vector6<f64>,
+    states: usize,
+    dt: f64,
+    whiten: Matrix2<f64>,
+    interpolations: Vec<Interpolation>,
+}
+
+impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
+    /// A problem over `states ≥ 2` support states `dt` apart.
+    pub(crate) fn new(
+        field: &'a F,
+        spheres: &'a [BodySphere],
+        weights: Weights,
+        dt: f64,
+        states: usize,
+        start: Vector6<f64>,
+        goal: Vector6<f64>,
+    ) -> Self {
+        debug_assert!(states >= 2);
+        let checks = weights.interpolation;
+        let interpolations =
+            (1..=checks).map(|j| Interpolation::new(dt, dt * j as f64 / (checks + 1) as f64)).collect();
+        let whiten = gp::whitening(dt, weights.qc);
+        Self { field, spheres, weights, start, goal, states, dt, whiten, interpolations }
+    }
+
+    pub(crate) fn states(&self) -> usize {
+        self.states
+    }
+
+    pub(crate) fn cost(&self, x: &[Vector6<f64>]) -> f64 {
+        let mut sink = CostSink::default();
+        self.visit(x, &mut sink);
+        sink.0
+    }
+
+    pub(crate) fn linearize(&self, x: &[Vector6<f64>], eq: &mut NormalEquations) {
+        eq.clear();
+        self.visit(x, eq);
+    }
+
+    /// The obstacle cost attributed to each interval: interval `i` holds the
+    /// checks strictly inside it and support state `i + 1` (interval 0 also
+    /// support state 0).
+    pub(crate) fn obstacle_cost_by_interval(&self, x: &[Vector6<f64>]) -> Vec<f64> {
+        let mut costs = vec![0.0; self.states - 1];
+        for (i, state) in x.iter().enumerate() {
+            let pose = Vector3::new(state[0], state[1], state[2]);
+            let c = self.pose_obstacle_cost(&pose);
+            costs[i.saturating_sub(1)] += c;
+        }
+        for i in 0..self.states - 1 {
+            for at in &self.interpolations {
+                costs[i] += self.pose_obstacle_cost(&interpolated_pose(&x[i], &x[i + 1], at));
+            }
+        }
+        costs
+    }
+
+    fn pose_obstacle_cost(&self, pose: &Vector3<f64>) -> f64 {
+        self.spheres.iter().map(|s| 0.5 * self.sphere_row(pose, s).0.powi(2)).sum()
+    }
+
+    /// Every residual row of the problem, in a fixed order.
+    pub(crate) fn visit(&self, x: &[Vector6<f64>], sink: &mut impl RowSink) {
+        debug_assert_eq!(x.len(), self.states);
+        let last = self.states - 1;
+        let w = &self.weights;
+        let fix = 1.0 / w.fix_sigma;
+        for (state, target, i) in [(&x[0], &self.start, 0), (&x[last], &self.goal, last)] {
+            for k in 0..6 {
+                sink.row((state[k] - target[k]) * fix, i, &(Vector6::ith(k, fix)), None);
+            }
+        }
+        for i in 0..last {
+            self.gp_rows(&x[i], &x[i + 1], i, sink);
+            for at in &self.interpolations {
+                let pose = interpolated_pose(&x[i], &x[i + 1], at);
+                for sphere in self.spheres {
+                    let (r, g) = self.sphere_row(&pose, sphere);
+                    let first = pose_to_state(&g, at.lambda[(0, 0)], at.lambda[(0, 1)]);
+                    let second = pose_to_state(&g, at.psi[(0, 0)], at.psi[(0, 1)]);
+                    sink.row(r, i, &first, Some(&second));
+                }
+            }
+        }
+        for (i, state) in x.iter().enumerate() {
+            let pose = Vector3::new(state[0], state[1], state[2]);
+            for sphere in self.spheres {
+                let (r, g) = self.sphere_row(&pose, sphere);
+                sink.row(r, i, &pose_to_state(&g, 1.0, 0.0), None);
+            }
+            self.velocity_rows(state, i, sink);
+        }
+    }
+
+    /// The GP prior's error `Φ x_i − x_{i+1}`, whitened per axis.
+    fn gp_rows(&self, a: &Vector6<f64>, b: &Vector6<f64>, i: usize, sink: &mut impl RowSink) {
+        let r = &self.whiten;
+        let dt = self.dt;
+        for axis in 0..3 {
+            let (p, v) = (axis, axis + 3);
+            let e_p = a[p] + dt * a[v] - b[p];
+            let e_v = a[v] - b[v];
+            // Row 0 of R e: r00 e_p + r01 e_v; row 1: r11 e_v.
+            let mut first = Vector6::zeros();
+            let mut second = Vector6::zeros();
+            first[p] = r[(0, 0)];
+            first[v] = r[(0, 0)] * dt + r[(0, 1)];
+            second[p] = -r[(0, 0)];
+            second[v] = -r[(0, 1)];
+            sink.row(r[(0, 0)] * e_p + r[(0, 1)] * e_v, i, &first, Some(&second));
+            let mut first = Vector6::zeros();
+            let mut second = Vector6::zeros();
+            first[v] = r[(1, 1)];
+            second[v] = -r[(1, 1)];
+            sink.row(r[(1, 1)] * e_v, i, &first, Some(&second));
+        }
+    }
+
+    /// The hinge residual of one body sphere at `pose` and its gradient with
+    /// respect to the pose.
+    fn sphere_row(&self, pose: &Vector3<f64>, sphere: &BodySphere) -> (f64, Vector3<f64>) {
+        let w = &self.weights;
+        let (s, c) = pose[2].sin_cos();
+        let [cx, cy, cz] = sphere.centre;
+        let centre_in_world = Point3::new(pose[0] + c * cx - s * cy, pose[1] + s * cx + c * cy, cz);
+        let (d, grad) = self.field.distance_and_gradient(&centre_in_world);
+        let violation = w.epsilon + sphere.radius - d;
+        // A NaN distance passes through, so that the solver reports a non-finite cost.
+        if violation <= 0.0 {
+            return (0.0, Vector3::zeros());
+        }
+        let inv = 1.0 / w.sigma_obstacle;
+        let d_theta = grad.x * (-s * cx - c * cy) + grad.y * (c * cx - s * cy);
+        (violation * inv, -inv * Vector3::new(grad.x, grad.y, d_theta))
+    }
+
+    /// Hinges on the base-frame velocity `(c ẋ + s ẏ, −s ẋ + c ẏ, θ̇)`.
+    fn velocity_rows(&self, state: &Vector6<f64>, i: usize, sink: &mut impl RowSink) {
+        let w = &self.weights;
+        let inv = 1.0 / w.velocity_sigma;
+        let (s, c) = state[2].sin_cos();
+        let (vx, vy) = (state[3], state[4]);
+        let forward = c * vx + s * vy;
+        let left = -s * vx + c * vy;
+        // Jacobians of each base-frame component with respect to (θ, ẋ, ẏ, θ̇).
+        let rows = [
+            (forward, Vector6::new(0.0, 0.0, left, c, s, 0.0)),
+            (left, Vector6::new(0.0, 0.0, -forward, -s, c, 0.0)),
+            (state[5], Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 1.0)),
+        ];
+        for ((v, jacobian), limit) in rows.into_iter().zip(w.velocity_limits) {
+            let (r, sign) = if v > limit {
+                (v - limit, 1.0)
+            } else if v < -limit {
+                (-limit - v, -1.0)
+            } else {
+                (0.0, 0.0)
+            };
+            sink.row(r * inv, i, &(jacobian * (sign * inv)), None);
+        }
+    }
+}
+
+/// The pose part of the GP mean `Λ x_a + Ψ x_b` (coefficients of the position row).
+pub(crate) fn interpolated_pose(a: &Vector6<f64>, b: &Vector6<f64>, at: &Interpolation) -> Vector3<f64> {
+    let (l0, l1) = (at.lambda[(0, 0)], at.lambda[(0, 1)]);
+    let (p0, p1) = (at.psi[(0, 0)], at.psi[(0, 1)]);
+    Vector3::from_fn(|k, _| l0 * a[k] + l1 * a[k + 3] + p0 * b[k] + p1 * b[k + 3])
+}
+
+/// Chains a pose gradient `g` through `pose = pos_coeff · p + vel_coeff · v`.
+fn pose_to_state(g: &Vector3<f64>, pos_coeff: f64, vel_coeff: f64) -> Vector6<f64> {
+    Vector6::new(
+        g.x * pos_coeff,
+        g.y * pos_coeff,
+        g.z * pos_coeff,
+        g.x * vel_coeff,
+        g.y * vel_coeff,
+        g.z * vel_coeff,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::field::{BoxField, BoxFootprint};
+    use nalgebra::{DMatrix, DVector};
+    use proptest::prelude::*;
+    use sightline_core::scene::PlannerConfig;
+
+    /// Stacks the rows into a dense residual vector and Jacobian.
+    struct DenseRows {
+        states: usize,
+        residuals: Vec<f64>,
+        jacobian: Vec<DVector<f64>>,
+    }
+
+    impl RowSink for DenseRows {
+        fn row(&mut self, r: f64, i: usize, first: &Vector6<f64>, second: Option<&Vector6<f64>>) {
+            let mut row = DVector::zeros(6 * self.states);
+            row.fixed_rows_mut::<6>(6 * i).copy_from(first);
+            if let Some(second) = second {
+                row.fixed_rows_mut::<6>(6 * (i + 1)).copy_from(second);
+            }
+            self.residuals.push(r);
+            self.jacobian.push(row);
+        }
+    }
+
+    fn dense<F: DistanceQuery>(problem: &Problem<'_, F>, x: &[Vector6<f64>]) -> (DVector<f64>, DMatrix<f64>) {
+        let mut rows = DenseRows { states: x.len(), residuals: Vec::new(), jacobian: Vec::new() };
+        problem.visit(x, &mut rows);
+        let j = DMatrix::from_rows(&rows.jacobian.iter().map(|r| r.transpose()).collect::<Vec<_>>());
+        (DVector::from_vec(rows.residuals), j)
+    }
+
+    fn weights(config: &PlannerConfig) -> Weights {
+        Weights {
+            qc: config.qc,
+            fix_sigma: 1e-2,
+            epsilon: config.epsilon,
+            sigma_obstacle: config.sigma_obstacle,
+            velocity_sigma: 1e-2,
+            velocity_limits: [0.15, 0.15, 0.5],
+            interpolation: config.interpolation as usize,
+        }
+    }
+
+    fn field() -> BoxField {
+        BoxField::new(vec![BoxFootprint { centre: [1.0, 0.45], half_extents: [0.2, 0.15], yaw: 0.4 }])
+    }
+
+    /// A wobbly trajectory past the box, close enough for most hinges to be active.
+    fn states(noise: &[f64]) -> Vec<Vector6<f64>> {
+        (0..8)
+            .map(|k| {
+                let t = k as f64 / 7.0;
+                let n = &noise[6 * k..6 * k + 6];
+                Vector6::new(
+                    2.0 * t + 0.05 * n[0],
+                    0.1 * n[1],
+                    0.3 * n[2] + 1.5 * t,
+                    0.2 + 0.1 * n[3],
+                    0.1 * n[4],
+                    0.6 * n[5],
+                )
+            })
+            .collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+
+        #[test]
+        fn analytic_jacobian_matches_finite_differences(noise in proptest::collection::vec(-1.0..1.0f64, 48)) {
+            let config = PlannerConfig::default();
+            let field = field();
+            let x = states(&noise);
+            let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
+            let problem = Problem::new(&field, &config.body_spheres, weights(&config), 0.5, x.len(), x[0] * 0.9, goal);
+            let (r, j) = dense(&problem, &x);
+            prop_assert!(r.iter().filter(|&&v| v != 0.0).count() > 50, "too few active rows");
+            let h = 1e-6;
+            let mut max_error: f64 = 0.0;
+            for col in 0..6 * x.len() {
+                let mut plus = x.clone();
+                let mut minus = x.clone();
+                plus[col / 6][col % 6] += h;
+                minus[col / 6][col % 6] -= h;
+                let (rp, rm) = (dense(&problem, &plus).0, dense(&problem, &minus).0);
+                let fd = (&rp - &rm) / (2.0 * h);
+                for row in 0..r.len() {
+                    // A hinge switching inside ±h has no derivative to compare.
+                    if (rp[row] == 0.0) != (rm[row] == 0.0) {
+                        continue;
+                    }
+                    let scale = 1.0 + j[(row, col)].abs();
+                    max_error = max_error.max((fd[row] - j[(row, col)]).abs() / scale);
+                }
+            }
+            prop_assert!(max_error < 1e-4, "max relative error {max_error}");
+        }
+
+        #[test]
+        fn banded_normal_equations_match_the_dense_reference(
+            noise in proptest::collection::vec(-1.0..1.0f64, 48),
+            lambda in 1e-2..1e3f64,
+        ) {
+            let config = PlannerConfig::default();
+            let field = field();
+            let x = states(&noise);
+            let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
+            let problem = Problem::new(&field, &config.body_spheres, weights(&config), 0.5, x.len(), x[0], goal);
+            let (r, j) = dense(&problem, &x);
+            prop_assert!((problem.cost(&x) - 0.5 * r.norm_squared()).abs() <= 1e-9 * (1.0 + problem.cost(&x)));
+            let mut eq = NormalEquations::zeros(x.len());
+            problem.linearize(&x, &mut eq);
+            let h = j.transpose() * &j;
+            let g = j.transpose() * &r;
+            prop_assert!((eq.to_dense() - &h).norm() <= 1e-9 * h.norm());
+            let ours = DVector::from_iterator(g.len(), eq.gradient.iter().flat_map(|v| v.iter().copied()));
+            prop_assert!((&ours - &g).norm() <= 1e-9 * (1.0 + g.norm()));
+            let n = h.nrows();
+            let reference = (h + DMatrix::identity(n, n) * lambda).cholesky().unwrap().solve(&(-g));
+            let step = eq.solve_damped(lambda).unwrap();
+            let step = DVector::from_iterator(n, step.iter().flat_map(|v| v.iter().copied()));
+            prop_assert!((&step - &reference).norm() <= 1e-7 * (1.0 + reference.norm()));
+        }
+    }
+
+    #[test]
+    fn obstacle_cost_by_interval_sums_to_the_obstacle_rows() {
+        let config = PlannerConfig::default();
+        let field = field();
+        let x = states(&[0.3; 48]);
+        let mut w = weights(&config);
+        // With the other costs switched off (huge σ), what remains is the obstacle cost.
+        w.fix_sigma = 1e12;
+        w.velocity_sigma = 1e12;
+        w.qc = 1e30;
+        let problem = Problem::new(&field, &config.body_spheres, w, 0.5, x.len(), x[0], x[7]);
+        let by_interval = problem.obstacle_cost_by_interval(&x);
+        assert_eq!(by_interval.len(), 7);
+        assert!(by_interval.iter().any(|&c| c > 1.0));
+        let total: f64 = by_interval.iter().sum();
+        assert!((total - problem.cost(&x)).abs() < 1e-6 * total, "{total} vs {}", problem.cost(&x));
+    }
+}

@@ -1,0 +1,94 @@
+//! Levenberg–Marquardt over the support states, as GTSAM runs it for GPMP2:
+//! damping `JᵀJ + λI`, λ divided by the factor after an accepted step and
+//! multiplied after a rejected one, stopping on a small relative or absolute
+//! decrease, on λ passing its upper bound (no step decreases the cost), or
+//! after the iteration budget.
+
+use nalgebra::Vector6;
+
+use crate::banded::NormalEquations;
+use crate::field::DistanceQuery;
+use crate::problem::Problem;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct LmSettings {
+    pub(crate) initial_lambda: f64,
+    pub(crate) lambda_factor: f64,
+    pub(crate) lambda_upper_bound: f64,
+    pub(crate) lambda_lower_bound: f64,
+    pub(crate) relative_threshold: f64,
+    pub(crate) absolute_threshold: f64,
+    pub(crate) max_iterations: u32,
+}
+
+/// Why the optimiser stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Stop {
+    /// The last step decreased the cost by less than the thresholds.
+    Converged,
+    /// No damping up to the bound found a decrease: a local minimum.
+    Stalled,
+    MaxIterations,
+    /// The cost at the initial guess is not finite.
+    NonFinite,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct LmOutcome {
+    pub(crate) x: Vec<Vector6<f64>>,
+    pub(crate) iterations: u32,
+    pub(crate) initial_cost: f64,
+    pub(crate) cost: f64,
+    pub(crate) stop: Stop,
+}
+
+pub(crate) fn levenberg_marquardt<F: DistanceQuery + ?Sized>(
+    problem: &Problem<'_, F>,
+    mut x: Vec<Vector6<f64>>,
+    settings: &LmSettings,
+) -> LmOutcome {
+    let mut cost = problem.cost(&x);
+    let initial_cost = cost;
+    let outcome = |x, iterations, cost, stop| LmOutcome { x, iterations, initial_cost, cost, stop };
+    if !cost.is_finite() {
+        return outcome(x, 0, cost, Stop::NonFinite);
+    }
+    let mut eq = NormalEquations::zeros(problem.states());
+    let mut trial = x.clone();
+    let mut lambda = settings.initial_lambda;
+    let mut iterations = 0;
+    while iterations < settings.max_iterations {
+        if cost <= settings.absolute_threshold {
+            return outcome(x, iterations, cost, Stop::Converged);
+        }
+        problem.linearize(&x, &mut eq);
+        iterations += 1;
+        let accepted = loop {
+            if let Ok(step) = eq.solve_damped(lambda) {
+                for ((t, x), dx) in trial.iter_mut().zip(&x).zip(&step) {
+                    *t = x + dx;
+                }
+                let trial_cost = problem.cost(&trial);
+                if trial_cost < cost {
+                    lambda = (lambda / settings.lambda_factor).max(settings.lambda_lower_bound);
+                    break Some(trial_cost);
+                }
+            }
+            lambda *= settings.lambda_factor;
+            if lambda > settings.lambda_upper_bound {
+                break None;
+            }
+        };
+        let Some(new_cost) = accepted else {
+            return outcome(x, iterations, cost, Stop::Stalled);
+        };
+        std::mem::swap(&mut x, &mut trial);
+        let decrease = cost - new_cost;
+        let relative = decrease / cost;
+        cost = new_cost;
+        if decrease <= settings.absolute_threshold || relative <= settings.relative_threshold {
+            return outcome(x, iterations, cost, Stop::Converged);
+        }
+    }
+    outcome(x, iterations, cost, Stop::MaxIterations)
+}
