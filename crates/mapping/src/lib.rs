@@ -1,1 +1,44 @@
-//! `sightline-mapping`: the voxel map (occupancy, last-observed stamps, coverage), the shared FOV frustum, the distance field and the swept volume.
+//! `sightline-mapping`: what the robot knows about its surroundings, on a voxel
+//! grid over the scene's workspace.
+//!
+//! It owns:
+//! - [`GridGeometry`]: the grid's dimensions, indexing (x fastest) and voxel centres;
+//! - [`Frustum`]: THE field-of-view definition (pinhole pyramid with a spherical
+//!   range cut-off), with exact per-row voxel intervals for fast consumers such as
+//!   the gaze controller's scoring;
+//! - [`VoxelMap`]: log-odds occupancy integrated from depth frames, the per-voxel
+//!   "last observed" stamp set by the observation frustum, and coverage;
+//! - [`DistanceField`]: the planner's signed distance to occupied space, a 2D
+//!   ground field over the occupied voxels in the robot's height band;
+//! - [`SweptVolume`]: the earliest time index at which a planned trajectory's
+//!   body occupies each voxel (the paper's Eq. 1).
+//!
+//! It does not cast rays into the scene (the sensor does), score gaze
+//! candidates (the gaze crate does) or plan (the planner does). Every fast
+//! path has a plain reference implementation beside it, tested to agree exactly.
+
+// mod distance;
+mod frustum;
+mod grid;
+mod map;
+mod swept;
+
+pub use frustum::{Frustum, RowSpan};
+pub use grid::{GridGeometry, VoxelBox};
+pub use map::{IntegrationReport, Occupancy, OccupancyParams, VoxelMap};
+pub use swept::SweptVolume;
+
+/// Errors of the mapping operations.
+#[derive(Debug, thiserror::Error)]
+pub enum MappingError {
+    #[error(
+        "invalid occupancy parameters {0:?}: probabilities must be in (0, 1) with p_miss < 0.5 < p_hit and p_min < p_occupied < p_max"
+    )]
+    InvalidOccupancyParams(OccupancyParams),
+    #[error("depth image {image:?} with {pixels} pixels does not match the camera's {camera:?}")]
+    ImageSize { camera: (u32, u32), image: (u32, u32), pixels: usize },
+    #[error("invalid camera {0:?}: focal lengths must be positive and all values finite")]
+    InvalidCamera(sightline_core::PinholeCamera),
+    #[error("trajectory of {0} states exceeds the swept volume's 65535 time indices")]
+    TrajectoryTooLong(usize),
+}

@@ -1,0 +1,346 @@
+//! The camera's field-of-view frustum: the one definition of "inside the view"
+//! shared by the map's observation stamps, depth integration and the gaze
+//! controller's scoring.
+
+use nalgebra::{Isometry3, Point3, Vector3};
+
+use crate::grid::{GridGeometry, VoxelBox, WIDEN, index_range};
+
+/// A pinhole field of view: the pyramid bounded by four planes through the
+/// optical centre (half-angles `hfov/2` about the camera's y axis and `vfov/2`
+/// about its x axis, in the optical frame z forward, x right, y down), cut off
+/// at a Euclidean distance `range` from the optical centre (a spherical cap,
+/// not a far plane).
+///
+/// A point `p` is inside when, with `d = p − apex` in the world,
+/// `n·d ≤ 0` for the outward normal `n` of each side plane and `|d|² ≤ range²`.
+/// [`Frustum::contains`] is the reference; every fast path ([`Frustum::row_interval`],
+/// [`Frustum::rows`]) is exact with respect to it on voxel centres.
+///
+/// In a flat map (`nz = 1`) a camera at the height of the layer's voxel centres
+/// with its optical axis horizontal sees the planar wedge of half-angle `hfov/2`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Frustum {
+    world_from_camera: Isometry3<f64>,
+    hfov: f64,
+    vfov: f64,
+    range: f64,
+    apex: Point3<f64>,
+    /// Outward unit normals of the right, left, lower and upper side planes, in the world.
+    normals: [Vector3<f64>; 4],
+    range_sq: f64,
+}
+
+/// One grid row's voxels inside a frustum: `first ≤ i < end` at `(j, k)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RowSpan {
+    pub j: u32,
+    pub k: u32,
+    pub first: u32,
+    pub end: u32,
+}
+
+/// Normals with an x component smaller than this are treated as parallel to
+/// grid rows (their plane then bounds a row entirely or not at all).
+const PARALLEL: f64 = 1e-6;
+
+impl Frustum {
+    /// A frustum with full opening angles `hfov` × `vfov` (radians, each in
+    /// (0, π)) and range cut-off `range` (metres, Euclidean distance from the
+    /// optical centre).
+    ///
+    /// # Panics
+    /// If an angle is outside (0, π) or the range is negative or not finite.
+    pub fn new(world_from_camera: Isometry3<f64>, hfov: f64, vfov: f64, range: f64) -> Self {
+        let valid_angle = |a: f64| a > 0.0 && a < std::f64::consts::PI;
+        assert!(valid_angle(hfov) && valid_angle(vfov), "frustum angles must be in (0, π): {hfov}, {vfov}");
+        assert!(range >= 0.0 && range.is_finite(), "frustum range must be finite and ≥ 0: {range}");
+        let th = (hfov / 2.0).tan();
+        let tv = (vfov / 2.0).tan();
+        // In the optical frame: x ≤ z·th, −x ≤ z·th, y ≤ z·tv, −y ≤ z·tv.
+        let in_camera = [
+            Vector3::new(1.0, 0.0, -th),
+            Vector3::new(-1.0, 0.0, -th),
+            Vector3::new(0.0, 1.0, -tv),
+            Vector3::new(0.0, -1.0, -tv),
+        ];
+        let normals = in_camera.map(|n| world_from_camera.rotation * n.normalize());
+        Self {
+            world_from_camera,
+            hfov,
+            vfov,
+            range,
+            apex: Point3::from(world_from_camera.translation.vector),
+            normals,
+            range_sq: range * range,
+        }
+    }
+
+    pub fn world_from_camera(&self) -> &Isometry3<f64> {
+        &self.world_from_camera
+    }
+
+    /// The optical centre in the world.
+    pub fn apex(&self) -> Point3<f64> {
+        self.apex
+    }
+
+    /// The optical axis (camera z) in the world, unit length.
+    pub fn axis(&self) -> Vector3<f64> {
+        self.world_from_camera.rotation * Vector3::z()
+    }
+
+    pub fn hfov(&self) -> f64 {
+        self.hfov
+    }
+
+    pub fn vfov(&self) -> f64 {
+        self.vfov
+    }
+
+    pub fn range(&self) -> f64 {
+        self.range
+    }
+
+    /// Whether a world point lies inside (or on the boundary of) the frustum.
+    #[inline]
+    pub fn contains(&self, p: &Point3<f64>) -> bool {
+        // Written out term by term (no fused or reordered sums): along a grid row
+        // only dx varies, and each expression below is then monotonic in dx in
+        // floating point, which makes the inside set of a row one contiguous run.
+        let dx = p.x - self.apex.x;
+        let dy = p.y - self.apex.y;
+        let dz = p.z - self.apex.z;
+        for n in &self.normals {
+            if n.x * dx + n.y * dy + n.z * dz > 0.0 {
+                return false;
+            }
+        }
+        dx * dx + dy * dy + dz * dz <= self.range_sq
+    }
+
+    /// The voxels of row `(j, k)` whose centres are inside: `Some((first, end))`
+    /// with `first ≤ i < end`, exactly the `i` for which
+    /// `contains(&grid.centre(i, j, k))` holds (the frustum is convex, so they
+    /// form one run), or `None` if there are none.
+    pub fn row_interval(&self, grid: &GridGeometry, j: u32, k: u32) -> Option<(u32, u32)> {
+        let dy = grid.centre_y(j) - self.apex.y;
+        let dz = grid.centre_z(k) - self.apex.z;
+
+        // A conservative interval of dx = x − apex.x, widened for rounding; the
+        // exact point test trims it afterwards.
+        let slack = 1e-9 * (self.range_sq + 1.0);
+        let q = self.range_sq - dy * dy - dz * dz;
+        if q < -slack {
+            return None;
+        }
+        let half_width = (q.max(0.0) + slack).sqrt();
+        let (mut lo, mut hi) = (-half_width, half_width);
+        for n in &self.normals {
+            let b = n.y * dy + n.z * dz;
+            if n.x.abs() > PARALLEL {
+                let bound = -b / n.x;
+                if n.x > 0.0 { hi = hi.min(bound) } else { lo = lo.max(bound) }
+            } else if b > 2.0 * PARALLEL * (self.range + 1.0) {
+                // Parallel plane: |n.x·dx| ≤ PARALLEL·range for any inside point,
+                // so a row this far outside has no voxel inside.
+                return None;
+            }
+        }
+        let to_t = |dx: f64| (self.apex.x + dx - grid.origin.x) / grid.voxel_size - 0.5;
+        let widen = |t: f64| WIDEN + 1e-9 * t.abs();
+        let (t_lo, t_hi) = (to_t(lo), to_t(hi));
+        let candidate = index_range(t_lo - widen(t_lo), t_hi + widen(t_hi), grid.nx);
+        let (mut first, mut end) = (candidate.start, candidate.end);
+        let inside = |i: u32| self.contains(&grid.centre(i, j, k));
+        while first < end && !inside(first) {
+            first += 1;
+        }
+        while end > first && !inside(end - 1) {
+            end -= 1;
+        }
+        (first < end).then_some((first, end))
+    }
+
+    /// A box of voxels that contains every voxel whose centre is inside
+    /// (conservative: rows of the box may be empty). Empty if the frustum misses the grid.
+    pub fn bounding_box(&self, grid: &GridGeometry) -> VoxelBox {
+        let r = self.range;
+        let th = (self.hfov / 2.0).tan();
+        let tv = (self.vfov / 2.0).tan();
+        // The region lies in the pyramid truncated at depth `range`: the hull of
+        // the apex and the four far corners; it also lies in the ball of radius `range`.
+        let mut lo = self.apex.coords;
+        let mut hi = self.apex.coords;
+        for (sx, sy) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
+            let corner = self.world_from_camera * Point3::new(sx * r * th, sy * r * tv, r);
+            lo = lo.inf(&corner.coords);
+            hi = hi.sup(&corner.coords);
+        }
+        let ball = Vector3::repeat(r);
+        lo = lo.sup(&(self.apex.coords - ball));
+        hi = hi.inf(&(self.apex.coords + ball));
+        let ranges = [0, 1, 2].map(|a| grid.centre_range(a, lo[a], hi[a]));
+        VoxelBox { min: ranges.clone().map(|r| r.start), end: ranges.map(|r| r.end) }
+    }
+
+    /// Every non-empty row span, `k` outermost then `j`, each exactly the voxels
+    /// of its row whose centres are inside.
+    pub fn rows<'a>(&'a self, grid: &'a GridGeometry) -> impl Iterator<Item = RowSpan> + 'a {
+        let bounds = self.bounding_box(grid);
+        (bounds.min[2]..bounds.end[2]).flat_map(move |k| {
+            (bounds.min[1]..bounds.end[1]).filter_map(move |j| {
+                self.row_interval(grid, j, k).map(|(first, end)| RowSpan { j, k, first, end })
+            })
+        })
+    }
+
+    /// A symmetric frustum that contains the whole image of `camera` (its
+    /// principal point may be off-centre), cut off at `range`.
+    pub(crate) fn covering_image(
+        world_from_camera: Isometry3<f64>,
+        camera: &sightline_core::PinholeCamera,
+        range: f64,
+    ) -> Self {
+        let half_h = (camera.cx.max(camera.width as f64 - camera.cx) / camera.fx).atan();
+        let half_v = (camera.cy.max(camera.height as f64 - camera.cy) / camera.fy).atan();
+        // Widen slightly so pixels on the image border are not lost to rounding.
+        let grow = 1e-9;
+        Self::new(world_from_camera, 2.0 * half_h + grow, 2.0 * half_v + grow, range)
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion};
+    use proptest::prelude::*;
+    use sightline_core::scene::Workspace;
+
+    /// A camera at `eye` whose optical axis has heading `yaw` and elevation
+    /// `pitch` (positive up), rolled by `roll` about the axis.
+    pub(crate) fn camera_pose(eye: Point3<f64>, yaw: f64, pitch: f64, roll: f64) -> Isometry3<f64> {
+        // Optical (z forward, x right, y down) to a level body frame (x forward, y left, z up).
+        let body_from_optical = Rotation3::from_matrix_unchecked(Matrix3::new(
+            0.0, 0.0, 1.0, //
+            -1.0, 0.0, 0.0, //
+            0.0, -1.0, 0.0,
+        ));
+        let rotation = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -pitch)
+            * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), roll)
+            * UnitQuaternion::from_rotation_matrix(&body_from_optical);
+        Isometry3::from_parts(Translation3::from(eye.coords), rotation)
+    }
+
+    fn brute_row(f: &Frustum, grid: &GridGeometry, j: u32, k: u32) -> Vec<u32> {
+        (0..grid.nx).filter(|&i| f.contains(&grid.centre(i, j, k))).collect()
+    }
+
+    #[test]
+    fn contains_matches_the_pinhole_pyramid_and_the_range_ball() {
+        let f = Frustum::new(camera_pose(Point3::origin(), 0.0, 0.0, 0.0), 1.0, 0.5, 3.0);
+        assert!((f.axis() - Vector3::x()).norm() < 1e-12);
+        assert!(f.contains(&Point3::new(1.0, 0.0, 0.0)));
+        assert!(f.contains(&Point3::origin()), "the apex is on the boundary");
+        assert!(!f.contains(&Point3::new(-1.0, 0.0, 0.0)), "behind");
+        assert!(!f.contains(&Point3::new(3.01, 0.0, 0.0)), "beyond range");
+        let tan_h = 0.5f64.tan();
+        assert!(f.contains(&Point3::new(2.0, 2.0 * tan_h * 0.999, 0.0)));
+        assert!(!f.contains(&Point3::new(2.0, -2.0 * tan_h * 1.001, 0.0)));
+        let tan_v = 0.25f64.tan();
+        assert!(f.contains(&Point3::new(2.0, 0.0, -2.0 * tan_v * 0.999)));
+        assert!(!f.contains(&Point3::new(2.0, 0.0, 2.0 * tan_v * 1.001)));
+        // The far boundary is a sphere: a corner ray is cut at the same distance as the axis.
+        let corner = Vector3::new(1.0, tan_h * 0.99, tan_v * 0.99).normalize();
+        assert!(f.contains(&Point3::from(corner * 2.99)));
+        assert!(!f.contains(&Point3::from(corner * 3.01)));
+    }
+
+    #[test]
+    fn a_flat_map_sees_the_planar_wedge() {
+        let ws = Workspace { nx: 80, ny: 60, nz: 1, voxel_size: 1.0, origin: Some([0.0, 0.0, 0.0]) };
+        let grid = GridGeometry::new(&ws);
+        let eye = Point3::new(30.3, 20.7, grid.centre_z(0));
+        let (yaw, hfov, range) = (0.4, std::f64::consts::FRAC_PI_2, 25.0);
+        let f = Frustum::new(camera_pose(eye, yaw, 0.0, 0.0), hfov, 0.3, range);
+        let mut inside = 0;
+        for j in 0..grid.ny {
+            for i in 0..grid.nx {
+                let d = grid.centre(i, j, 0) - eye;
+                let off_axis = sightline_core::wrap_angle(d.y.atan2(d.x) - yaw).abs();
+                let dist = d.norm();
+                // Skip centres within rounding of the boundary.
+                if (off_axis - hfov / 2.0).abs() < 1e-9 || (dist - range).abs() < 1e-9 {
+                    continue;
+                }
+                let wedge = off_axis <= hfov / 2.0 && dist <= range;
+                assert_eq!(f.contains(&grid.centre(i, j, 0)), wedge, "cell ({i}, {j})");
+                inside += wedge as usize;
+            }
+        }
+        // A quarter disc of radius 25: about 491 cells.
+        assert!((440..540).contains(&inside), "{inside}");
+    }
+
+    fn grid_strategy() -> impl Strategy<Value = GridGeometry> {
+        (1u32..14, 1u32..14, 1u32..10, 0.05f64..0.3, -1.0f64..0.0, -1.0f64..0.0, -0.5f64..0.5).prop_map(
+            |(nx, ny, nz, voxel_size, ox, oy, oz)| {
+                GridGeometry::new(&Workspace { nx, ny, nz, voxel_size, origin: Some([ox, oy, oz]) })
+            },
+        )
+    }
+
+    /// Poses that include the degenerate cases: axis-aligned headings, zero
+    /// tilt and an apex exactly on voxel-centre coordinates.
+    pub(crate) fn frustum_strategy(grid: GridGeometry) -> impl Strategy<Value = Frustum> {
+        let quarter = std::f64::consts::FRAC_PI_2;
+        let angle = prop_oneof![-3.2f64..3.2, (-2i32..=2).prop_map(move |n| n as f64 * quarter)];
+        let tilt = prop_oneof![-1.5f64..1.5, Just(0.0)];
+        let roll = prop_oneof![Just(0.0), -1.0f64..1.0];
+        // A right angle puts the side planes through diagonal rows of centres.
+        let fov = prop_oneof![0.05f64..3.0, Just(quarter), Just(2.0 * (0.5f64).atan())];
+        let coord = |n: u32, axis: usize| {
+            prop_oneof![
+                (-0.5f64..1.5).prop_map(move |t| grid.origin[axis] + t * n as f64 * grid.voxel_size),
+                (0..n).prop_map(move |i| [grid.centre_x(i), grid.centre_y(i), grid.centre_z(i)][axis]),
+            ]
+        };
+        (coord(grid.nx, 0), coord(grid.ny, 1), coord(grid.nz, 2), angle, tilt, roll, fov.clone(), fov)
+            .prop_flat_map(move |(x, y, z, yaw, pitch, roll, hfov, vfov)| {
+                let n_max = grid.nx.max(grid.ny).max(grid.nz);
+                let max_range = 1.5 * n_max as f64 * grid.voxel_size;
+                // Whole numbers of voxels put centres on the range boundary.
+                let range =
+                    prop_oneof![0.0..max_range, (0..n_max).prop_map(move |n| n as f64 * grid.voxel_size)];
+                range.prop_map(move |range| {
+                    Frustum::new(camera_pose(Point3::new(x, y, z), yaw, pitch, roll), hfov, vfov, range)
+                })
+            })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        #[test]
+        fn row_intervals_are_exactly_the_inside_centres(
+            (grid, f) in grid_strategy().prop_flat_map(|g| (Just(g), frustum_strategy(g)))
+        ) {
+            let bounds = f.bounding_box(&grid);
+            for k in 0..grid.nz {
+                for j in 0..grid.ny {
+                    let brute = brute_row(&f, &grid, j, k);
+                    let expected = (!brute.is_empty()).then(|| (brute[0], brute[brute.len() - 1] + 1));
+                    prop_assert_eq!(f.row_interval(&grid, j, k), expected, "row ({}, {})", j, k);
+                    if let Some((first, end)) = expected {
+                        prop_assert_eq!(brute.len() as u32, end - first, "inside set of a row is contiguous");
+                        prop_assert!(bounds.contains([first, j, k]) && bounds.contains([end - 1, j, k]));
+                    }
+                }
+            }
+            let from_rows: usize = f.rows(&grid).map(|r| (r.end - r.first) as usize).sum();
+            let brute: usize = (0..grid.len()).filter(|&n| f.contains(&grid.centre_of_index(n))).count();
+            prop_assert_eq!(from_rows, brute);
+        }
+    }
+}

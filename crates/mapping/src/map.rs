@@ -1,0 +1,743 @@
+//! The voxel map: log-odds occupancy from depth frames, the per-voxel
+//! "last observed" stamp, and coverage.
+
+use nalgebra::{Matrix3, Point3};
+use rayon::prelude::*;
+use sightline_core::DepthFrame;
+use sightline_core::scene::Workspace;
+
+use crate::MappingError;
+use crate::frustum::Frustum;
+use crate::grid::{GridGeometry, VoxelBox};
+
+/// Probabilities of the log-odds occupancy model (OctoMap's defaults).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OccupancyParams {
+    /// Probability that a voxel holding a depth return is occupied.
+    pub p_hit: f64,
+    /// Probability that a voxel a ray passed through is occupied.
+    pub p_miss: f64,
+    /// Clamping bounds of the accumulated probability, so that a voxel can change
+    /// state again after a bounded number of contrary observations (dynamic obstacles).
+    pub p_min: f64,
+    pub p_max: f64,
+    /// Voxels above this probability read [`Occupancy::Occupied`], observed ones
+    /// at or below it [`Occupancy::Free`].
+    pub p_occupied: f64,
+    /// Whether a pixel without a return (NaN) clears its ray from the camera's
+    /// `min_range` to `max_range`. The sensor also drops returns nearer than
+    /// `min_range`, which then clear what lies behind a too-close object; turn
+    /// this off to learn free space only from rays that hit something.
+    pub clear_no_return: bool,
+}
+
+impl Default for OccupancyParams {
+    fn default() -> Self {
+        Self { p_hit: 0.7, p_miss: 0.4, p_min: 0.12, p_max: 0.97, p_occupied: 0.5, clear_no_return: true }
+    }
+}
+
+fn logit(p: f64) -> f32 {
+    (p / (1.0 - p)).ln() as f32
+}
+
+/// The occupancy parameters in log-odds, as stored.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LogOdds {
+    hit: f32,
+    miss: f32,
+    min: f32,
+    max: f32,
+    occupied: f32,
+}
+
+impl LogOdds {
+    #[inline]
+    fn apply(&self, value: f32, delta: f32) -> f32 {
+        let prior = if value.is_nan() { 0.0 } else { value };
+        (prior + delta).clamp(self.min, self.max)
+    }
+}
+
+/// What a voxel's occupancy reads as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Occupancy {
+    /// Never updated from a depth frame.
+    Unknown,
+    Free,
+    Occupied,
+}
+
+/// What one [`VoxelMap::integrate`] call changed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IntegrationReport {
+    /// Distinct voxels that received a hit (occupied) update.
+    pub hit_voxels: usize,
+    /// Voxels that received a miss (free) update.
+    pub free_voxels: usize,
+    /// A box containing every voxel whose occupancy may have changed (for
+    /// [`crate::DistanceField::update`]).
+    pub region: VoxelBox,
+}
+
+/// The map over the workspace.
+///
+/// Per voxel it stores a log-odds occupancy (`f32`, NaN = never updated) and
+/// the sensor-update count at which the voxel was last inside the observation
+/// frustum (`u32`, 0 = never). The update count advances once per
+/// [`VoxelMap::stamp_frustum`] call, so `age = update_count − stamp` counts
+/// sensor updates, and a never-observed voxel has age `update_count`. A voxel is
+/// *ever observed* exactly when its stamp is non-zero; coverage counts those.
+///
+/// Memory: 8 bytes per voxel plus a hit bitset (1 bit per voxel) and per-frame
+/// scratch: about 35 MiB for the default 256 × 256 × 64 map.
+#[derive(Debug, Clone)]
+pub struct VoxelMap {
+    grid: GridGeometry,
+    params: OccupancyParams,
+    log: LogOdds,
+    log_odds: Vec<f32>,
+    stamps: Vec<u32>,
+    update_count: u32,
+    observed: u64,
+    /// One bit per voxel: the voxel holds a return of the frame being integrated.
+    /// All clear between calls.
+    hit_marks: Vec<u64>,
+    /// Per-pixel voxel index of the frame being integrated (scratch).
+    pixel_voxels: Vec<u32>,
+    /// Distinct hit voxels of the frame being integrated (scratch).
+    hit_list: Vec<u32>,
+}
+
+const NO_VOXEL: u32 = u32::MAX;
+
+impl VoxelMap {
+    /// An empty map (all unknown, never observed) with the default occupancy model.
+    pub fn new(workspace: &Workspace) -> Self {
+        // The defaults are valid (tested), so this cannot fail.
+        Self::with_params(workspace, OccupancyParams::default())
+            .expect("default occupancy parameters are valid")
+    }
+
+    pub fn with_params(workspace: &Workspace, params: OccupancyParams) -> Result<Self, MappingError> {
+        let probability = |p: f64| p > 0.0 && p < 1.0;
+        let valid = [params.p_hit, params.p_miss, params.p_min, params.p_max, params.p_occupied]
+            .into_iter()
+            .all(probability)
+            && params.p_hit > 0.5
+            && params.p_miss < 0.5
+            && params.p_min < params.p_occupied
+            && params.p_occupied < params.p_max;
+        if !valid {
+            return Err(MappingError::InvalidOccupancyParams(params));
+        }
+        let grid = GridGeometry::new(workspace);
+        let len = grid.len();
+        Ok(Self {
+            grid,
+            params,
+            log: LogOdds {
+                hit: logit(params.p_hit),
+                miss: logit(params.p_miss),
+                min: logit(params.p_min),
+                max: logit(params.p_max),
+                occupied: logit(params.p_occupied),
+            },
+            log_odds: vec![f32::NAN; len],
+            stamps: vec![0; len],
+            update_count: 0,
+            observed: 0,
+            hit_marks: vec![0; len.div_ceil(64)],
+            pixel_voxels: Vec::new(),
+            hit_list: Vec::new(),
+        })
+    }
+
+    pub fn grid(&self) -> &GridGeometry {
+        &self.grid
+    }
+
+    pub fn params(&self) -> &OccupancyParams {
+        &self.params
+    }
+
+    /// Heap bytes held by the map.
+    pub fn memory_bytes(&self) -> usize {
+        self.log_odds.capacity() * 4
+            + self.stamps.capacity() * 4
+            + self.hit_marks.capacity() * 8
+            + self.pixel_voxels.capacity() * 4
+            + self.hit_list.capacity() * 4
+    }
+
+    // ----- observation stamps and coverage -----
+
+    /// Number of sensor updates so far ([`Self::stamp_frustum`] calls).
+    pub fn update_count(&self) -> u32 {
+        self.update_count
+    }
+
+    /// Per-voxel update count at which each voxel was last observed (0 = never).
+    pub fn stamps(&self) -> &[u32] {
+        &self.stamps
+    }
+
+    /// Sensor updates since the voxel was last observed; `update_count()` if never.
+    pub fn age(&self, index: usize) -> u32 {
+        self.update_count - self.stamps[index]
+    }
+
+    pub fn ever_observed(&self, index: usize) -> bool {
+        self.stamps[index] != 0
+    }
+
+    /// Number of voxels ever observed.
+    pub fn observed_count(&self) -> u64 {
+        self.observed
+    }
+
+    /// Ever-observed voxels over all voxels of the map, in percent.
+    pub fn coverage_percent(&self) -> f64 {
+        100.0 * self.observed as f64 / self.grid.len() as f64
+    }
+
+    /// One sensor update: advances the update count and stamps every voxel
+    /// whose centre is inside `frustum` (occlusion ignored, as in the paper).
+    pub fn stamp_frustum(&mut self, frustum: &Frustum) {
+        self.update_count += 1;
+        let now = self.update_count;
+        let mut newly = 0u64;
+        for row in frustum.rows(&self.grid) {
+            let start = self.grid.row_start(row.j, row.k);
+            for stamp in &mut self.stamps[start + row.first as usize..start + row.end as usize] {
+                newly += (*stamp == 0) as u64;
+                *stamp = now;
+            }
+        }
+        self.observed += newly;
+    }
+
+    /// Reference for [`Self::stamp_frustum`]: a point test on every voxel centre of the map.
+    pub fn stamp_frustum_reference(&mut self, frustum: &Frustum) {
+        self.update_count += 1;
+        for index in 0..self.grid.len() {
+            if frustum.contains(&self.grid.centre_of_index(index)) {
+                self.observed += (self.stamps[index] == 0) as u64;
+                self.stamps[index] = self.update_count;
+            }
+        }
+    }
+
+    // ----- occupancy -----
+
+    /// Per-voxel log-odds occupancy; NaN = unknown.
+    pub fn log_odds(&self) -> &[f32] {
+        &self.log_odds
+    }
+
+    /// Log-odds above which a voxel reads occupied.
+    pub fn occupied_log_odds(&self) -> f32 {
+        self.log.occupied
+    }
+
+    pub fn occupancy(&self, index: usize) -> Occupancy {
+        let l = self.log_odds[index];
+        if l.is_nan() {
+            Occupancy::Unknown
+        } else if l > self.log.occupied {
+            Occupancy::Occupied
+        } else {
+            Occupancy::Free
+        }
+    }
+
+    /// Occupancy of the voxel containing a world point; `None` outside the map.
+    pub fn occupancy_at(&self, p: &Point3<f64>) -> Option<Occupancy> {
+        self.grid.index_of(p).map(|index| self.occupancy(index))
+    }
+
+    /// Integrates one depth frame: every voxel holding a return gets one hit
+    /// update; every other voxel whose centre is inside the camera's frustum
+    /// (cut off at the camera's `max_range`) and in front of the depth measured
+    /// at the pixel its centre projects to gets one miss update (a voxel seen
+    /// through becomes free again); voxels behind the measured depth are left
+    /// alone. A pixel without a return clears its ray (see
+    /// [`OccupancyParams::clear_no_return`]). Does not advance the update count.
+    ///
+    /// Deterministic and independent of the number of threads: each voxel's
+    /// update depends only on its own value and the frame.
+    pub fn integrate(&mut self, frame: &DepthFrame) -> Result<IntegrationReport, MappingError> {
+        let projector = Projector::new(frame, &self.params)?;
+        let frustum = projector.frustum();
+        let grid = self.grid;
+        let (width, height) = (frame.image.width as usize, frame.image.height as usize);
+
+        // 1. The voxel of each pixel's return, in parallel by image row.
+        self.pixel_voxels.resize(width * height, NO_VOXEL);
+        self.pixel_voxels.par_chunks_mut(width.max(1)).enumerate().for_each(|(v, row)| {
+            for (u, slot) in row.iter_mut().enumerate() {
+                *slot = projector.hit_voxel(&grid, u as u32, v as u32);
+            }
+        });
+
+        // 2. Distinct hit voxels, in pixel order, marked in the bitset.
+        self.hit_list.clear();
+        let mut hit_box = VoxelBox { min: [0; 3], end: [0; 3] };
+        let mut previous = NO_VOXEL;
+        for &index in &self.pixel_voxels {
+            if index == NO_VOXEL || index == previous {
+                continue;
+            }
+            previous = index;
+            let (word, bit) = (index as usize / 64, 1u64 << (index % 64));
+            if self.hit_marks[word] & bit == 0 {
+                self.hit_marks[word] |= bit;
+                self.hit_list.push(index);
+                let c = grid.coords(index as usize);
+                hit_box = hit_box.union(&VoxelBox { min: c, end: c.map(|x| x + 1) });
+            }
+        }
+
+        // 3. Miss updates over the frustum's voxels, in parallel by layer.
+        let bounds = frustum.bounding_box(&grid);
+        let marks = &self.hit_marks;
+        let log = self.log;
+        let layer_len = grid.layer_len();
+        let nx = grid.nx as usize;
+        let free_voxels: usize = self
+            .log_odds
+            .par_chunks_mut(layer_len)
+            .enumerate()
+            .filter(|(k, _)| (bounds.min[2] as usize..bounds.end[2] as usize).contains(k))
+            .map(|(k, layer)| {
+                let k = k as u32;
+                let layer_start = k as usize * layer_len;
+                let mut freed = 0;
+                for j in bounds.min[1]..bounds.end[1] {
+                    let Some((first, end)) = frustum.row_interval(&grid, j, k) else { continue };
+                    let row = j as usize * nx;
+                    for i in first..end {
+                        let in_layer = row + i as usize;
+                        let index = layer_start + in_layer;
+                        if marks[index / 64] & (1 << (index % 64)) != 0 {
+                            continue;
+                        }
+                        if projector.sees_free(&grid.centre(i, j, k)) {
+                            layer[in_layer] = log.apply(layer[in_layer], log.miss);
+                            freed += 1;
+                        }
+                    }
+                }
+                freed
+            })
+            .sum();
+
+        // 4. Hit updates; clear the marks for the next frame.
+        for &index in &self.hit_list {
+            let index = index as usize;
+            self.log_odds[index] = log.apply(self.log_odds[index], log.hit);
+            self.hit_marks[index / 64] = 0;
+        }
+
+        Ok(IntegrationReport { hit_voxels: self.hit_list.len(), free_voxels, region: bounds.union(&hit_box) })
+    }
+
+    /// Reference for [`Self::integrate`]: the same per-voxel rule applied by a
+    /// plain loop over every voxel of the map, with a sorted set of hit voxels.
+    pub fn integrate_reference(&mut self, frame: &DepthFrame) -> Result<IntegrationReport, MappingError> {
+        let projector = Projector::new(frame, &self.params)?;
+        let frustum = projector.frustum();
+        let mut hits = std::collections::BTreeSet::new();
+        for v in 0..frame.image.height {
+            for u in 0..frame.image.width {
+                let index = projector.hit_voxel(&self.grid, u, v);
+                if index != NO_VOXEL {
+                    hits.insert(index as usize);
+                }
+            }
+        }
+        let mut free_voxels = 0;
+        let mut region = VoxelBox { min: [0; 3], end: [0; 3] };
+        let mut touch = |c: [u32; 3]| {
+            region = region.union(&VoxelBox { min: c, end: c.map(|x| x + 1) });
+        };
+        for index in 0..self.grid.len() {
+            let centre = self.grid.centre_of_index(index);
+            if !hits.contains(&index) && frustum.contains(&centre) && projector.sees_free(&centre) {
+                self.log_odds[index] = self.log.apply(self.log_odds[index], self.log.miss);
+                free_voxels += 1;
+                touch(self.grid.coords(index));
+            }
+        }
+        for &index in &hits {
+            self.log_odds[index] = self.log.apply(self.log_odds[index], self.log.hit);
+            touch(self.grid.coords(index));
+        }
+        Ok(IntegrationReport { hit_voxels: hits.len(), free_voxels, region })
+    }
+}
+
+/// The per-voxel and per-pixel geometry of one depth frame.
+#[derive(Debug)]
+struct Projector<'a> {
+    frame: &'a DepthFrame,
+    frustum: Frustum,
+    camera_from_world: Matrix3<f64>,
+    world_from_camera: Matrix3<f64>,
+    apex: Point3<f64>,
+    clear_no_return: bool,
+}
+
+impl<'a> Projector<'a> {
+    fn new(frame: &'a DepthFrame, params: &OccupancyParams) -> Result<Self, MappingError> {
+        let camera = &frame.camera;
+        let image = &frame.image;
+        if image.width != camera.width
+            || image.height != camera.height
+            || image.depth.len() != image.width as usize * image.height as usize
+        {
+            return Err(MappingError::ImageSize {
+                camera: (camera.width, camera.height),
+                image: (image.width, image.height),
+                pixels: image.depth.len(),
+            });
+        }
+        let valid_camera = camera.fx > 0.0
+            && camera.fy > 0.0
+            && camera.max_range.is_finite()
+            && camera.max_range >= 0.0
+            && [camera.cx, camera.cy, camera.min_range].iter().all(|v| v.is_finite());
+        if !valid_camera {
+            return Err(MappingError::InvalidCamera(*camera));
+        }
+        let world_from_camera = *frame.world_from_camera.rotation.to_rotation_matrix().matrix();
+        Ok(Self {
+            frame,
+            frustum: Frustum::covering_image(frame.world_from_camera, camera, camera.max_range),
+            camera_from_world: world_from_camera.transpose(),
+            world_from_camera,
+            apex: Point3::from(frame.world_from_camera.translation.vector),
+            clear_no_return: params.clear_no_return,
+        })
+    }
+
+    fn frustum(&self) -> Frustum {
+        self.frustum
+    }
+
+    /// The map voxel holding pixel (u, v)'s return, or `NO_VOXEL`.
+    #[inline]
+    fn hit_voxel(&self, grid: &GridGeometry, u: u32, v: u32) -> u32 {
+        let depth = self.frame.image.depth[v as usize * self.frame.image.width as usize + u as usize];
+        if !(depth.is_finite() && depth > 0.0) {
+            return NO_VOXEL;
+        }
+        let hit_in_camera = self.frame.camera.ray_in_camera(u, v) * depth as f64;
+        let hit_in_world = self.apex + self.world_from_camera * hit_in_camera;
+        grid.index_of(&hit_in_world).map_or(NO_VOXEL, |index| index as u32)
+    }
+
+    /// Whether the ray through the pixel a point projects to passes in front of
+    /// it: the point is closer (along the optical axis) than that pixel's return,
+    /// or the pixel has no return and the point is beyond the minimum range.
+    #[inline]
+    fn sees_free(&self, p: &Point3<f64>) -> bool {
+        let r = &self.camera_from_world;
+        let (dx, dy, dz) = (p.x - self.apex.x, p.y - self.apex.y, p.z - self.apex.z);
+        let qz = r[(2, 0)] * dx + r[(2, 1)] * dy + r[(2, 2)] * dz;
+        if qz.is_nan() || qz <= 0.0 {
+            return false;
+        }
+        let qx = r[(0, 0)] * dx + r[(0, 1)] * dy + r[(0, 2)] * dz;
+        let qy = r[(1, 0)] * dx + r[(1, 1)] * dy + r[(1, 2)] * dz;
+        let camera = &self.frame.camera;
+        let u = camera.fx * qx / qz + camera.cx;
+        let v = camera.fy * qy / qz + camera.cy;
+        if !(u >= 0.0 && v >= 0.0 && u < camera.width as f64 && v < camera.height as f64) {
+            return false;
+        }
+        let depth = self.frame.image.depth[v as usize * camera.width as usize + u as usize];
+        if depth.is_finite() && depth > 0.0 {
+            qz < depth as f64
+        } else {
+            self.clear_no_return && qz >= camera.min_range
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::frustum::tests::{camera_pose, frustum_strategy};
+    use nalgebra::{Isometry3, Vector3};
+    use proptest::prelude::*;
+    use sightline_core::{DepthImage, PinholeCamera};
+
+    /// An axis-aligned box obstacle.
+    #[derive(Debug, Clone, Copy)]
+    pub(crate) struct Aabb {
+        pub(crate) min: Point3<f64>,
+        pub(crate) max: Point3<f64>,
+    }
+
+    /// Ray parameter of the first intersection of `origin + t·dir` with a box, t > 0.
+    fn hit_box(b: &Aabb, origin: &Point3<f64>, dir: &Vector3<f64>) -> Option<f64> {
+        let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+        for a in 0..3 {
+            let inv = 1.0 / dir[a];
+            let (mut near, mut far) = ((b.min[a] - origin[a]) * inv, (b.max[a] - origin[a]) * inv);
+            if near > far {
+                std::mem::swap(&mut near, &mut far);
+            }
+            t0 = t0.max(near);
+            t1 = t1.min(far);
+        }
+        (t0 <= t1 && t0 > 0.0).then_some(t0)
+    }
+
+    /// A depth frame of the given boxes, rendered analytically: since the
+    /// camera ray has optical z = 1, the ray parameter at the hit is its depth.
+    pub(crate) fn render(
+        world_from_camera: Isometry3<f64>,
+        camera: PinholeCamera,
+        boxes: &[Aabb],
+    ) -> DepthFrame {
+        let origin = Point3::from(world_from_camera.translation.vector);
+        let mut depth = Vec::with_capacity((camera.width * camera.height) as usize);
+        for v in 0..camera.height {
+            for u in 0..camera.width {
+                let ray = camera.ray_in_camera(u, v);
+                let dir = world_from_camera.rotation * ray;
+                let t = boxes.iter().filter_map(|b| hit_box(b, &origin, &dir)).fold(f64::INFINITY, f64::min);
+                let within = t * ray.norm() <= camera.max_range && t * ray.norm() >= camera.min_range;
+                depth.push(if within { t as f32 } else { f32::NAN });
+            }
+        }
+        DepthFrame {
+            tick: 0,
+            world_from_camera,
+            camera,
+            image: DepthImage { width: camera.width, height: camera.height, depth },
+        }
+    }
+
+    fn room_workspace() -> Workspace {
+        Workspace { nx: 80, ny: 80, nz: 40, voxel_size: 0.05, origin: Some([-1.0, -2.0, 0.0]) }
+    }
+
+    fn wall(x: f64) -> Aabb {
+        Aabb { min: Point3::new(x, -10.0, -1.0), max: Point3::new(x + 0.1, 10.0, 5.0) }
+    }
+
+    fn xtion(width: u32, height: u32) -> PinholeCamera {
+        PinholeCamera::from_fov(width, height, 58f64.to_radians(), 45f64.to_radians(), 0.3, 7.0)
+    }
+
+    #[test]
+    fn default_parameters_are_valid_and_bad_ones_are_rejected() {
+        assert!(VoxelMap::with_params(&room_workspace(), OccupancyParams::default()).is_ok());
+        let bad = OccupancyParams { p_hit: 0.4, ..Default::default() };
+        assert!(matches!(
+            VoxelMap::with_params(&room_workspace(), bad),
+            Err(MappingError::InvalidOccupancyParams(_))
+        ));
+    }
+
+    #[test]
+    fn a_wall_is_occupied_within_one_voxel_free_in_front_and_unknown_behind() {
+        let mut map = VoxelMap::new(&room_workspace());
+        let wall_x = 2.02;
+        let pose = camera_pose(Point3::new(0.0, 0.0, 1.0), 0.0, 0.0, 0.0);
+        let frame = render(pose, xtion(64, 48), &[wall(wall_x)]);
+        let report = map.integrate(&frame).unwrap();
+        assert!(report.hit_voxels > 100 && report.free_voxels > 1000, "{report:?}");
+        let frustum = Frustum::new(pose, 58f64.to_radians(), 45f64.to_radians(), 7.0);
+        let grid = *map.grid();
+        let (mut occupied, mut free) = (0, 0);
+        for index in 0..grid.len() {
+            let c = grid.centre_of_index(index);
+            match map.occupancy(index) {
+                Occupancy::Occupied => {
+                    occupied += 1;
+                    assert!((c.x - wall_x).abs() <= grid.voxel_size, "occupied voxel at {c:?}");
+                }
+                Occupancy::Free => free += 1,
+                Occupancy::Unknown => {}
+            }
+            // Away from the image border (where a voxel centre may project just outside).
+            let well_inside = |p: Point3<f64>| {
+                let q = pose.inverse() * p;
+                q.x.abs() < 0.95 * q.z * 29f64.to_radians().tan()
+                    && q.y.abs() < 0.95 * q.z * 22.5f64.to_radians().tan()
+            };
+            if c.x < wall_x - grid.voxel_size && frustum.contains(&c) && well_inside(c) {
+                assert_eq!(map.occupancy(index), Occupancy::Free, "in front of the wall at {c:?}");
+            }
+            if c.x > wall_x + grid.voxel_size {
+                assert_eq!(map.occupancy(index), Occupancy::Unknown, "behind the wall at {c:?}");
+            }
+        }
+        assert_eq!(occupied, report.hit_voxels);
+        assert!(free >= report.free_voxels - report.hit_voxels && free > 1000);
+        assert!(report.region.contains(grid.voxel_of(&Point3::new(wall_x, 0.0, 1.0)).unwrap()));
+    }
+
+    #[test]
+    fn an_obstacle_that_moves_away_reads_free_after_the_clamped_number_of_misses() {
+        let mut map = VoxelMap::new(&room_workspace());
+        let pose = camera_pose(Point3::new(0.0, 0.0, 1.0), 0.0, -0.2, 0.0);
+        let camera = xtion(80, 60);
+        let obstacle = Aabb { min: Point3::new(1.5, -0.2, 0.0), max: Point3::new(1.7, 0.2, 1.2) };
+        let with_box = render(pose, camera, &[wall(3.0), obstacle]);
+        for _ in 0..6 {
+            map.integrate(&with_box).unwrap();
+        }
+        let box_voxels: Vec<usize> = (0..map.grid().len())
+            .filter(|&n| map.occupancy(n) == Occupancy::Occupied)
+            .filter(|&n| {
+                let c = map.grid().centre_of_index(n);
+                c.x < 2.0
+            })
+            .collect();
+        assert!(box_voxels.len() > 50, "the box's front face is mapped: {}", box_voxels.len());
+
+        // From the clamped maximum, each frame seeing through the box subtracts one miss.
+        let log = map.log;
+        let frames = ((log.max - log.occupied) / -log.miss).floor() as usize + 1;
+        let without = render(pose, camera, &[wall(3.0)]);
+        for n in 1..=frames {
+            map.integrate(&without).unwrap();
+            let still = box_voxels.iter().filter(|&&v| map.occupancy(v) == Occupancy::Occupied).count();
+            if n < frames {
+                assert!(still > 0, "after {n} of {frames} frames the box should still read occupied");
+            } else {
+                assert_eq!(still, 0, "after {frames} frames every old box voxel reads free");
+            }
+        }
+        assert!(box_voxels.iter().all(|&v| map.occupancy(v) == Occupancy::Free));
+    }
+
+    #[test]
+    fn a_flat_map_integrates_a_one_row_camera_through_the_same_code() {
+        let ws = Workspace { nx: 100, ny: 100, nz: 1, voxel_size: 0.05, origin: Some([-1.0, -2.5, 0.0]) };
+        let mut map = VoxelMap::new(&ws);
+        let grid = *map.grid();
+        let eye = Point3::new(0.0, 0.0, grid.centre_z(0));
+        let pose = camera_pose(eye, 0.0, 0.0, 0.0);
+        let camera = PinholeCamera::from_fov(120, 1, std::f64::consts::FRAC_PI_2, 0.05, 0.0, 10.0);
+        map.integrate(&render(pose, camera, &[wall(2.02)])).unwrap();
+        let at = |x: f64, y: f64| map.occupancy_at(&Point3::new(x, y, eye.z)).unwrap();
+        assert_eq!(at(2.025, 0.025), Occupancy::Occupied);
+        assert_eq!(at(2.025, 1.525), Occupancy::Occupied, "wedge edge at 45°: y up to 2.02");
+        assert_eq!(at(1.0, 0.5), Occupancy::Free);
+        assert_eq!(at(1.975, -1.525), Occupancy::Free);
+        assert_eq!(at(1.0, 1.5), Occupancy::Unknown, "outside the 90° wedge");
+        assert_eq!(at(2.3, 0.0), Occupancy::Unknown, "behind the wall");
+    }
+
+    #[test]
+    fn coverage_and_ages_follow_the_stamps() {
+        let ws = Workspace { nx: 40, ny: 40, nz: 20, voxel_size: 0.1, origin: Some([-2.0, -2.0, 0.0]) };
+        let mut map = VoxelMap::new(&ws);
+        assert_eq!(map.coverage_percent(), 0.0);
+        let eye = Point3::new(0.0, 0.0, 1.0);
+        let f = Frustum::new(camera_pose(eye, 0.0, 0.0, 0.0), 1.0, 0.8, 1.5);
+        map.stamp_frustum(&f);
+        map.stamp_frustum(&Frustum::new(camera_pose(eye, 3.0, 0.0, 0.0), 1.0, 0.8, 1.5));
+        map.stamp_frustum(&f);
+        let seen_front = map.grid().index_of(&Point3::new(1.0, 0.0, 1.0)).unwrap();
+        let seen_back = map.grid().index_of(&Point3::new(-1.0, 0.1, 1.0)).unwrap();
+        let never = map.grid().index_of(&Point3::new(0.0, 1.5, 0.2)).unwrap();
+        assert_eq!(map.update_count(), 3);
+        assert_eq!((map.age(seen_front), map.age(seen_back), map.age(never)), (0, 1, 3));
+        assert!(map.ever_observed(seen_back) && !map.ever_observed(never));
+        let observed = map.stamps().iter().filter(|&&s| s != 0).count();
+        assert_eq!(map.observed_count(), observed as u64);
+        assert!((map.coverage_percent() - 100.0 * observed as f64 / 32000.0).abs() < 1e-12);
+        assert!(observed > 500);
+    }
+
+    #[test]
+    fn the_default_map_with_a_full_frame_fits_in_64_mib() {
+        let mut map = VoxelMap::new(&Workspace::default());
+        let pose = camera_pose(Point3::new(-2.0, 0.0, 0.97), 0.0, -0.4, 0.0);
+        map.integrate(&render(pose, xtion(640, 480), &[wall(2.0)])).unwrap();
+        let swept = crate::SweptVolume::new(&Workspace::default());
+        let total = map.memory_bytes() + swept.times().len() * 2;
+        assert!(total <= 64 << 20, "{} MiB", total >> 20);
+    }
+
+    fn small_grid() -> impl Strategy<Value = Workspace> {
+        (2u32..12, 2u32..12, 1u32..8, 0.08f64..0.3).prop_map(|(nx, ny, nz, voxel_size)| Workspace {
+            nx,
+            ny,
+            nz,
+            voxel_size,
+            origin: Some([-0.5, -0.6, -0.2]),
+        })
+    }
+
+    fn bits(map: &VoxelMap) -> Vec<u32> {
+        map.log_odds().iter().map(|l| l.to_bits()).collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        #[test]
+        fn fast_stamping_equals_the_per_voxel_reference(
+            (ws, frustums) in small_grid().prop_flat_map(|ws| {
+                let g = GridGeometry::new(&ws);
+                (Just(ws), prop::collection::vec(frustum_strategy(g), 1..4))
+            })
+        ) {
+            let mut fast = VoxelMap::new(&ws);
+            let mut reference = VoxelMap::new(&ws);
+            for f in &frustums {
+                fast.stamp_frustum(f);
+                reference.stamp_frustum_reference(f);
+                prop_assert_eq!(fast.stamps(), reference.stamps());
+                prop_assert_eq!(fast.observed_count(), reference.observed_count());
+                prop_assert_eq!(fast.update_count(), reference.update_count());
+            }
+        }
+
+        #[test]
+        fn fast_integration_equals_the_per_voxel_reference_for_any_thread_count(
+            ws in small_grid(),
+            frames in prop::collection::vec(
+                (
+                    (-0.6f64..1.6, -0.6f64..1.6, -0.2f64..1.2, -3.2f64..3.2, -1.4f64..1.4, -0.5f64..0.5),
+                    (2u32..10, 1u32..8, 0.2f64..2.6, 0.05f64..2.0, 0.0f64..0.5, 0.5f64..3.0),
+                    prop::collection::vec(prop_oneof![3 => 0.05f32..3.0, 1 => Just(f32::NAN)], 80),
+                    any::<bool>(),
+                ),
+                1..4,
+            ),
+        ) {
+            let build = |clear_no_return: bool| {
+                let params = OccupancyParams { clear_no_return, ..Default::default() };
+                VoxelMap::with_params(&ws, params).unwrap()
+            };
+            let clear = frames[0].3;
+            let (mut reference, mut one, mut two) = (build(clear), build(clear), build(clear));
+            let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
+            let (pool1, pool2) = (pool(1), pool(2));
+            for ((x, y, z, yaw, pitch, roll), (w, h, hfov, vfov, min_range, max_range), depths, _) in &frames {
+                let mut camera = PinholeCamera::from_fov(*w, *h, *hfov, *vfov, *min_range, *max_range);
+                camera.cx *= 0.9; // an off-centre principal point
+                let pose = camera_pose(Point3::new(*x, *y, *z), *yaw, *pitch, *roll);
+                let depth = depths[..(w * h) as usize].to_vec();
+                let frame = DepthFrame { tick: 0, world_from_camera: pose, camera, image: DepthImage { width: *w, height: *h, depth } };
+                let expected = reference.integrate_reference(&frame).unwrap();
+                let got1 = pool1.install(|| one.integrate(&frame)).unwrap();
+                let got2 = pool2.install(|| two.integrate(&frame)).unwrap();
+                prop_assert_eq!(bits(&one), bits(&reference));
+                prop_assert_eq!(bits(&two), bits(&reference));
+                prop_assert_eq!((got1.hit_voxels, got1.free_voxels), (expected.hit_voxels, expected.free_voxels));
+                prop_assert_eq!(got1, got2);
+                prop_assert!(expected.region.is_empty() || got1.region.union(&expected.region) == got1.region);
+            }
+        }
+    }
+}
