@@ -17,12 +17,13 @@
 //! candidates (the gaze crate does) or plan (the planner does). Every fast
 //! path has a plain reference implementation beside it, tested to agree exactly.
 
-// mod distance;
+mod distance;
 mod frustum;
 mod grid;
 mod map;
 mod swept;
 
+pub use distance::{DistanceField, HeightBand};
 pub use frustum::{Frustum, RowSpan};
 pub use grid::{GridGeometry, VoxelBox};
 pub use map::{IntegrationReport, Occupancy, OccupancyParams, VoxelMap};

@@ -256,6 +256,19 @@ impl VoxelMap {
         self.grid.index_of(p).map(|index| self.occupancy(index))
     }
 
+    /// Sets voxels directly for tests: `occupied` to the clamped maximum, then `free` to the minimum.
+    #[cfg(test)]
+    pub(crate) fn set_log_odds_for_tests(&mut self, occupied: &[[u32; 3]], free: &[[u32; 3]]) {
+        for &[i, j, k] in occupied {
+            let index = self.grid.index(i, j, k);
+            self.log_odds[index] = self.log.max;
+        }
+        for &[i, j, k] in free {
+            let index = self.grid.index(i, j, k);
+            self.log_odds[index] = self.log.min;
+        }
+    }
+
     /// Integrates one depth frame: every voxel holding a return gets one hit
     /// update; every other voxel whose centre is inside the camera's frustum
     /// (cut off at the camera's `max_range`) and in front of the depth measured

@@ -1,0 +1,418 @@
+//! The planner's distance field: a 2D ground field over the occupied voxels in
+//! the robot's height band (the paper's Fig. 9 shows such a field).
+
+use nalgebra::{Point3, Vector3};
+
+use crate::grid::{GridGeometry, VoxelBox};
+use crate::map::VoxelMap;
+
+/// The heights (world z, metres) whose occupied voxels count as obstacles: a
+/// voxel belongs to the band when its centre's z lies in `[min_z, max_z]`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeightBand {
+    pub min_z: f64,
+    pub max_z: f64,
+}
+
+impl HeightBand {
+    /// The HSR's body from just above the floor layer (5 cm voxels: the floor's
+    /// returns land in the layer with centre 2.5 cm, left out) to above its
+    /// head at full torso lift.
+    pub const HSR: HeightBand = HeightBand { min_z: 0.05, max_z: 1.5 };
+    /// Every layer (flat 2D maps).
+    pub const ALL: HeightBand = HeightBand { min_z: f64::NEG_INFINITY, max_z: f64::INFINITY };
+}
+
+impl Default for HeightBand {
+    fn default() -> Self {
+        Self::HSR
+    }
+}
+
+/// A signed Euclidean distance field on the map's xy cells, in metres.
+///
+/// A cell (column `i, j`) is an obstacle when any voxel of its column within
+/// the height band reads [`crate::Occupancy::Occupied`]; unknown counts as free.
+/// Each free cell holds the distance between its centre and the nearest
+/// obstacle cell's centre, each obstacle cell minus the distance to the nearest
+/// free cell's centre (GPMP2's convention), capped at ±`max_distance` (the
+/// map's xy diagonal, reached only when there is no obstacle, or no free
+/// cell, at all).
+///
+/// Queries interpolate bilinearly between cell centres (clamped to the outer
+/// centres inside the map's border half-cell) and ignore z. A query outside
+/// the map's xy extent reads as an obstacle at distance 0 with zero gradient,
+/// as in the reference implementation.
+///
+/// [`DistanceField::update`] re-reads only the columns of a changed region
+/// and recomputes the (exact, linear-time) 2D transform only if an obstacle
+/// cell changed; its result is identical to a full [`DistanceField::rebuild`].
+#[derive(Debug, Clone)]
+pub struct DistanceField {
+    grid: GridGeometry,
+    band: HeightBand,
+    layers: std::ops::Range<u32>,
+    obstacle: Vec<bool>,
+    values: Vec<f64>,
+    max_distance: f64,
+    /// Scratch: the per-column 1D distances and the 2D squared distances.
+    column: Vec<i64>,
+    squared: Vec<i64>,
+}
+
+impl DistanceField {
+    /// A field over the grid's xy cells with no obstacle yet.
+    pub fn new(grid: &GridGeometry, band: HeightBand) -> Self {
+        let first = (0..grid.nz).find(|&k| grid.centre_z(k) >= band.min_z).unwrap_or(grid.nz);
+        let end = (0..grid.nz).rev().find(|&k| grid.centre_z(k) <= band.max_z).map_or(0, |k| k + 1);
+        let cells = grid.layer_len();
+        let max_distance = (grid.nx as f64).hypot(grid.ny as f64) * grid.voxel_size;
+        let mut field = Self {
+            grid: *grid,
+            band,
+            layers: first..end.max(first),
+            obstacle: vec![false; cells],
+            values: vec![max_distance; cells],
+            max_distance,
+            column: vec![0; cells],
+            squared: vec![0; cells],
+        };
+        field.transform();
+        field
+    }
+
+    pub fn band(&self) -> HeightBand {
+        self.band
+    }
+
+    /// The map layers `k` whose occupied voxels count.
+    pub fn layers(&self) -> std::ops::Range<u32> {
+        self.layers.clone()
+    }
+
+    pub fn max_distance(&self) -> f64 {
+        self.max_distance
+    }
+
+    /// Per-cell signed distances (metres), `i + nx·j`.
+    pub fn values(&self) -> &[f64] {
+        &self.values
+    }
+
+    /// Per-cell obstacle flags, `i + nx·j`.
+    pub fn obstacles(&self) -> &[bool] {
+        &self.obstacle
+    }
+
+    pub fn cell_distance(&self, i: u32, j: u32) -> f64 {
+        self.values[self.cell(i, j)]
+    }
+
+    fn cell(&self, i: u32, j: u32) -> usize {
+        i as usize + self.grid.nx as usize * j as usize
+    }
+
+    fn check_grid(&self, map: &VoxelMap) {
+        assert_eq!(map.grid(), &self.grid, "the distance field was made for another grid");
+    }
+
+    /// Re-reads every column of the map and recomputes the field.
+    ///
+    /// # Panics
+    /// If the map's grid is not the one the field was made for.
+    pub fn rebuild(&mut self, map: &VoxelMap) {
+        self.update(map, &map.grid().full_box());
+    }
+
+    /// Re-reads the columns of `region` (e.g. [`crate::IntegrationReport::region`])
+    /// and recomputes the field if an obstacle cell changed. Returns whether one did.
+    ///
+    /// # Panics
+    /// If the map's grid is not the one the field was made for.
+    pub fn update(&mut self, map: &VoxelMap, region: &VoxelBox) -> bool {
+        self.check_grid(map);
+        let grid = self.grid;
+        let (i0, i1) = (region.min[0].min(grid.nx) as usize, region.end[0].min(grid.nx) as usize);
+        let (j0, j1) = (region.min[1].min(grid.ny), region.end[1].min(grid.ny));
+        if i0 >= i1 || j0 >= j1 {
+            return false;
+        }
+        let threshold = map.occupied_log_odds();
+        let log_odds = map.log_odds();
+        let mut row = vec![false; i1 - i0];
+        let mut changed = false;
+        for j in j0..j1 {
+            row.fill(false);
+            for k in self.layers.clone() {
+                let start = grid.row_start(j, k);
+                // NaN (unknown) compares false: unknown is free.
+                for (cell, &l) in row.iter_mut().zip(&log_odds[start + i0..start + i1]) {
+                    *cell |= l > threshold;
+                }
+            }
+            let cells = &mut self.obstacle[j as usize * grid.nx as usize..][i0..i1];
+            if cells != row.as_slice() {
+                cells.copy_from_slice(&row);
+                changed = true;
+            }
+        }
+        if changed {
+            self.transform();
+        }
+        changed
+    }
+
+    /// Reference for [`Self::rebuild`]: obstacle cells from
+    /// [`VoxelMap::occupancy`], distances by a brute-force minimum over all
+    /// cells (quadratic: small maps only).
+    pub fn rebuild_reference(&mut self, map: &VoxelMap) {
+        self.check_grid(map);
+        let grid = self.grid;
+        for j in 0..grid.ny {
+            for i in 0..grid.nx {
+                let occupied = self
+                    .layers
+                    .clone()
+                    .any(|k| map.occupancy(grid.index(i, j, k)) == crate::Occupancy::Occupied);
+                let cell = self.cell(i, j);
+                self.obstacle[cell] = occupied;
+            }
+        }
+        for j in 0..grid.ny {
+            for i in 0..grid.nx {
+                let mine = self.obstacle[self.cell(i, j)];
+                let nearest = (0..grid.ny)
+                    .flat_map(|b| (0..grid.nx).map(move |a| (a, b)))
+                    .filter(|&(a, b)| self.obstacle[self.cell(a, b)] != mine)
+                    .map(|(a, b)| {
+                        let (di, dj) = (a as i64 - i as i64, b as i64 - j as i64);
+                        di * di + dj * dj
+                    })
+                    .min();
+                let value = self.signed(mine, nearest);
+                let cell = self.cell(i, j);
+                self.values[cell] = value;
+            }
+        }
+    }
+
+    /// The stored value of a cell from its squared distance (cells²) to the
+    /// nearest cell of the other kind, if there is one.
+    fn signed(&self, obstacle: bool, squared: Option<i64>) -> f64 {
+        let magnitude = squared
+            .map_or(self.max_distance, |d| ((d as f64).sqrt() * self.grid.voxel_size).min(self.max_distance));
+        if obstacle { -magnitude } else { magnitude }
+    }
+
+    /// Recomputes every value from the obstacle flags: two exact integer
+    /// Euclidean distance transforms (to the nearest obstacle, and to the
+    /// nearest free cell).
+    fn transform(&mut self) {
+        let (nx, ny) = (self.grid.nx as usize, self.grid.ny as usize);
+        let infinity = (nx + ny) as i64;
+        for obstacles_are_targets in [true, false] {
+            // Phase 1: distance along y to the nearest target in the same column.
+            for i in 0..nx {
+                let mut last = infinity;
+                for j in 0..ny {
+                    let c = i + nx * j;
+                    last =
+                        if self.obstacle[c] == obstacles_are_targets { 0 } else { (last + 1).min(infinity) };
+                    self.column[c] = last;
+                }
+                let mut last = infinity;
+                for j in (0..ny).rev() {
+                    let c = i + nx * j;
+                    last =
+                        if self.obstacle[c] == obstacles_are_targets { 0 } else { (last + 1).min(infinity) };
+                    self.column[c] = self.column[c].min(last);
+                }
+            }
+            // Phase 2: lower envelope of parabolas along each row (Meijster et al. 2000).
+            let mut s = vec![0usize; nx];
+            let mut t = vec![0i64; nx];
+            for j in 0..ny {
+                let g = &self.column[nx * j..nx * (j + 1)];
+                let f = |x: i64, i: usize| (x - i as i64).pow(2) + g[i] * g[i];
+                let sep = |i: usize, u: usize| {
+                    let (i64i, i64u) = (i as i64, u as i64);
+                    (i64u * i64u - i64i * i64i + g[u] * g[u] - g[i] * g[i]).div_euclid(2 * (i64u - i64i))
+                };
+                let mut q: isize = 0;
+                s[0] = 0;
+                t[0] = 0;
+                for u in 1..nx {
+                    while q >= 0 && f(t[q as usize], s[q as usize]) > f(t[q as usize], u) {
+                        q -= 1;
+                    }
+                    if q < 0 {
+                        q = 0;
+                        s[0] = u;
+                    } else {
+                        let w = 1 + sep(s[q as usize], u);
+                        if w < nx as i64 {
+                            q += 1;
+                            s[q as usize] = u;
+                            t[q as usize] = w;
+                        }
+                    }
+                }
+                for u in (0..nx).rev() {
+                    let c = u + nx * j;
+                    let value = f(u as i64, s[q as usize]);
+                    if self.obstacle[c] != obstacles_are_targets {
+                        self.squared[c] = value;
+                    }
+                    if u as i64 == t[q as usize] {
+                        q -= 1;
+                    }
+                }
+            }
+        }
+        for c in 0..nx * ny {
+            // Only sums of squares of true distances are below infinity².
+            let squared = (self.squared[c] < infinity * infinity).then_some(self.squared[c]);
+            self.values[c] = self.signed(self.obstacle[c], squared);
+        }
+    }
+
+    /// The interpolated signed distance at `p` (metres; z ignored).
+    pub fn distance(&self, p: &Point3<f64>) -> f64 {
+        self.distance_and_gradient(p).0
+    }
+
+    /// The interpolated signed distance at `p` and its gradient (per metre; z
+    /// component 0). Outside the map: `(0, 0)`.
+    pub fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        let g = &self.grid;
+        let s = g.voxel_size;
+        let (lo, hi) = (g.min_corner(), g.max_corner());
+        // NaN coordinates fail these comparisons and read as outside.
+        let inside = p.x >= lo.x && p.x <= hi.x && p.y >= lo.y && p.y <= hi.y;
+        if !inside {
+            return (0.0, Vector3::zeros());
+        }
+        // Continuous cell coordinates: cell centres at whole numbers.
+        let axis = |t: f64, n: u32| -> (u32, f64, bool) {
+            if n == 1 {
+                return (0, 0.0, false);
+            }
+            let top = (n - 1) as f64;
+            let c = t.clamp(0.0, top);
+            let base = (c.floor() as u32).min(n - 2);
+            (base, c - base as f64, t > 0.0 && t < top)
+        };
+        let (i0, fx, vary_x) = axis((p.x - lo.x) / s - 0.5, g.nx);
+        let (j0, fy, vary_y) = axis((p.y - lo.y) / s - 0.5, g.ny);
+        let i1 = (i0 + 1).min(g.nx - 1);
+        let j1 = (j0 + 1).min(g.ny - 1);
+        let (v00, v10) = (self.cell_distance(i0, j0), self.cell_distance(i1, j0));
+        let (v01, v11) = (self.cell_distance(i0, j1), self.cell_distance(i1, j1));
+        let value = (v00 * (1.0 - fx) + v10 * fx) * (1.0 - fy) + (v01 * (1.0 - fx) + v11 * fx) * fy;
+        let gx = if vary_x { ((v10 - v00) * (1.0 - fy) + (v11 - v01) * fy) / s } else { 0.0 };
+        let gy = if vary_y { ((v01 - v00) * (1.0 - fx) + (v11 - v10) * fx) / s } else { 0.0 };
+        (value, Vector3::new(gx, gy, 0.0))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frustum::tests::camera_pose;
+    use crate::map::tests::{Aabb, render};
+    use proptest::prelude::*;
+    use sightline_core::PinholeCamera;
+    use sightline_core::scene::Workspace;
+
+    /// A map whose voxels are set directly: `occupied` cells get hits, `free` misses.
+    fn map_with(ws: &Workspace, occupied: &[[u32; 3]], seen_free: &[[u32; 3]]) -> VoxelMap {
+        let mut map = VoxelMap::new(ws);
+        map.set_log_odds_for_tests(occupied, seen_free);
+        map
+    }
+
+    #[test]
+    fn distances_around_a_single_obstacle_cell() {
+        let ws = Workspace { nx: 10, ny: 8, nz: 4, voxel_size: 0.1, origin: Some([0.0, 0.0, 0.0]) };
+        let grid = GridGeometry::new(&ws);
+        let map = map_with(&ws, &[[3, 4, 2]], &[[6, 4, 2]]);
+        let mut field = DistanceField::new(&grid, HeightBand::ALL);
+        field.rebuild(&map);
+        assert!((field.cell_distance(3, 4) + 0.1).abs() < 1e-12, "inside: minus one cell");
+        assert!((field.cell_distance(6, 4) - 0.3).abs() < 1e-12);
+        assert!((field.cell_distance(6, 0) - 0.5).abs() < 1e-12, "a 3-4-5 triangle");
+        // Bilinear between centres (3.5 and 4.5 cells → x = 0.55 is halfway between cells 5 and 6).
+        let p = Point3::new(0.6, 0.45, 7.0);
+        let (d, g) = field.distance_and_gradient(&p);
+        assert!((d - 0.25).abs() < 1e-12, "{d}");
+        assert!((g.x - 1.0).abs() < 1e-9 && g.z == 0.0, "{g:?}");
+        assert_eq!(field.distance_and_gradient(&Point3::new(-0.01, 0.4, 0.0)), (0.0, Vector3::zeros()));
+        assert_eq!(field.distance(&Point3::new(0.5, f64::NAN, 0.0)), 0.0);
+        // A band that leaves out layer 2 sees no obstacle at all.
+        let mut above = DistanceField::new(&grid, HeightBand { min_z: 0.3, max_z: 1.0 });
+        above.rebuild(&map);
+        assert_eq!(above.layers(), 3..4);
+        assert!(above.values().iter().all(|&v| v == above.max_distance()));
+    }
+
+    #[test]
+    fn the_field_of_an_integrated_box_matches_its_footprint() {
+        let ws = Workspace { nx: 80, ny: 80, nz: 30, voxel_size: 0.05, origin: Some([-1.0, -2.0, 0.0]) };
+        let mut map = VoxelMap::new(&ws);
+        let obstacle = Aabb { min: Point3::new(1.5, -0.2, 0.0), max: Point3::new(1.7, 0.2, 0.6) };
+        let floor = Aabb { min: Point3::new(-5.0, -5.0, -1.0), max: Point3::new(5.0, 5.0, 0.0) };
+        let camera = PinholeCamera::from_fov(160, 120, 58f64.to_radians(), 45f64.to_radians(), 0.3, 7.0);
+        let pose = camera_pose(Point3::new(0.0, 0.0, 1.0), 0.0, -0.4, 0.0);
+        let frame = render(pose, camera, &[obstacle, floor]);
+        map.integrate(&frame).unwrap();
+        let mut field = DistanceField::new(map.grid(), HeightBand::HSR);
+        field.rebuild(&map);
+        // The floor's returns stay out of the band; the box's front face at x = 1.5 is the obstacle.
+        let d = field.distance(&Point3::new(1.0, 0.0, 0.5));
+        assert!((d - 0.5).abs() <= 0.05, "{d}");
+        assert!(field.distance(&Point3::new(1.52, 0.0, 0.5)) < 0.0);
+        assert!(field.distance(&Point3::new(0.0, 1.0, 0.5)) > 1.0);
+    }
+
+    fn small_maps() -> impl Strategy<Value = (Workspace, Vec<[u32; 3]>, Vec<[u32; 3]>)> {
+        (1u32..14, 1u32..14, 1u32..4).prop_flat_map(|(nx, ny, nz)| {
+            let ws = Workspace { nx, ny, nz, voxel_size: 0.1, origin: Some([-0.3, -0.2, 0.0]) };
+            let voxel = (0..nx, 0..ny, 0..nz).prop_map(|(i, j, k)| [i, j, k]);
+            (Just(ws), prop::collection::vec(voxel.clone(), 0..40), prop::collection::vec(voxel, 0..40))
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        #[test]
+        fn transform_and_update_equal_the_brute_force_reference(
+            (ws, occupied, free) in small_maps(),
+            (more, cleared) in (prop::collection::vec((0u32..14, 0u32..14, 0u32..4), 0..8), prop::collection::vec((0u32..14, 0u32..14, 0u32..4), 0..8)),
+            band in prop_oneof![Just(HeightBand::ALL), Just(HeightBand { min_z: 0.1, max_z: 0.2 })],
+        ) {
+            let grid = GridGeometry::new(&ws);
+            let mut map = map_with(&ws, &occupied, &free);
+            let mut fast = DistanceField::new(&grid, band);
+            let mut reference = DistanceField::new(&grid, band);
+            fast.rebuild(&map);
+            reference.rebuild_reference(&map);
+            prop_assert_eq!(fast.obstacles(), reference.obstacles());
+            prop_assert_eq!(fast.values(), reference.values());
+
+            // Change a few voxels, update only their box, compare with a full rebuild.
+            let clip = |v: &[(u32, u32, u32)]| -> Vec<[u32; 3]> {
+                v.iter().map(|&(i, j, k)| [i % ws.nx, j % ws.ny, k % ws.nz]).collect()
+            };
+            let (more, cleared) = (clip(&more), clip(&cleared));
+            map.set_log_odds_for_tests(&more, &cleared);
+            let region = more.iter().chain(&cleared).fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, c| {
+                b.union(&VoxelBox { min: *c, end: c.map(|x| x + 1) })
+            });
+            fast.update(&map, &region);
+            reference.rebuild_reference(&map);
+            prop_assert_eq!(fast.obstacles(), reference.obstacles());
+            prop_assert_eq!(fast.values(), reference.values());
+        }
+    }
+}
