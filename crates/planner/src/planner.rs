@@ -23,6 +23,11 @@ pub struct PlannerOptions {
     /// The velocity hinge starts this far inside the limits, so that the soft
     /// cost keeps the optimum within them.
     pub velocity_limit_margin: f64,
+    /// Apply the velocity limits to the GP mean at the interpolated collision
+    /// checks as well as at the support states (the reference: supports only).
+    /// Without it the optimiser can satisfy the limits at the supports while
+    /// the trajectory between them jumps past an obstacle.
+    pub interpolated_velocity_limits: bool,
     /// Levenberg–Marquardt: λ is multiplied or divided by this (GTSAM: 10)…
     pub lambda_factor: f64,
     /// …and the optimiser gives up improving once λ exceeds this (GTSAM: 1e5).
@@ -49,6 +54,7 @@ impl Default for PlannerOptions {
             fix_sigma: 1e-4,
             velocity_limit_sigma: 1e-2,
             velocity_limit_margin: 0.01,
+            interpolated_velocity_limits: true,
             lambda_factor: 10.0,
             lambda_upper_bound: 1e5,
             lambda_lower_bound: 0.0,
@@ -265,6 +271,7 @@ impl Planner {
                 c.max_velocity.y - margin,
                 c.max_velocity.theta - margin,
             ],
+            interpolated_velocity_limits: self.options.interpolated_velocity_limits,
             interpolation: c.interpolation as usize,
         }
     }
@@ -331,7 +338,13 @@ impl Planner {
             _ => straight_line(&start, &goal, intervals, dt),
         };
         let problem = self.problem(field, dt, intervals + 1, start, goal);
-        let outcome = levenberg_marquardt(&problem, initial, &self.settings());
+        let collision_free = |x: &[Vector6<f64>]| {
+            let states = x.iter().map(BaseState::from_vector).collect();
+            !self.collides(
+                self.clearance(field, &Trajectory::new(request.time, dt, states), request.time).clearance,
+            )
+        };
+        let outcome = levenberg_marquardt(&problem, initial, &self.settings(), collision_free);
         if matches!(outcome.stop, Stop::MaxIterations | Stop::NonFinite) || !outcome.cost.is_finite() {
             return Err(PlanError::NotConverged { iterations: outcome.iterations, cost: outcome.cost });
         }

@@ -6,7 +6,9 @@
 //! - the constant-velocity GP prior between consecutive states;
 //! - an obstacle hinge `max(0, ε + r − d)/σ_obs` per body sphere, at every
 //!   support state and at the GP-interpolated states between them;
-//! - a velocity-limit hinge per axis of the base frame at every support state.
+//! - a velocity-limit hinge per axis of the base frame at every support state
+//!   and (unlike the reference, by default) at the interpolated states, which
+//!   keeps the optimiser from trading GP smoothness for jumps past obstacles.
 //!
 //! Every factor touches one state or two consecutive ones; one enumeration of
 //! the rows feeds the cost, the normal equations and (in tests) a dense
@@ -56,6 +58,8 @@ pub(crate) struct Weights {
     pub(crate) velocity_sigma: f64,
     /// Velocity limits in the base frame: forward, left, turn.
     pub(crate) velocity_limits: [f64; 3],
+    /// Also limit the GP mean's velocity at the interpolated checks.
+    pub(crate) interpolated_velocity_limits: bool,
     pub(crate) interpolation: usize,
 }
 
@@ -142,12 +146,17 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
         for i in 0..last {
             self.gp_rows(&x[i], &x[i + 1], i, sink);
             for at in &self.interpolations {
-                let pose = interpolated_pose(&x[i], &x[i + 1], at);
+                let state = interpolated_state(&x[i], &x[i + 1], at);
+                let pose = state.fixed_rows::<3>(0).into_owned();
                 for sphere in self.spheres {
                     let (r, g) = self.sphere_row(&pose, sphere);
-                    let first = pose_to_state(&g, at.lambda[(0, 0)], at.lambda[(0, 1)]);
-                    let second = pose_to_state(&g, at.psi[(0, 0)], at.psi[(0, 1)]);
-                    sink.row(r, i, &first, Some(&second));
+                    let g = Vector6::new(g.x, g.y, g.z, 0.0, 0.0, 0.0);
+                    sink.row(r, i, &chain(&g, &at.lambda), Some(&chain(&g, &at.psi)));
+                }
+                if w.interpolated_velocity_limits {
+                    for (r, j) in self.velocity_hinges(&state) {
+                        sink.row(r, i, &chain(&j, &at.lambda), Some(&chain(&j, &at.psi)));
+                    }
                 }
             }
         }
@@ -155,9 +164,11 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
             let pose = Vector3::new(state[0], state[1], state[2]);
             for sphere in self.spheres {
                 let (r, g) = self.sphere_row(&pose, sphere);
-                sink.row(r, i, &pose_to_state(&g, 1.0, 0.0), None);
+                sink.row(r, i, &Vector6::new(g.x, g.y, g.z, 0.0, 0.0, 0.0), None);
             }
-            self.velocity_rows(state, i, sink);
+            for (r, j) in self.velocity_hinges(state) {
+                sink.row(r, i, &j, None);
+            }
         }
     }
 
@@ -203,50 +214,60 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
         (violation * inv, -inv * Vector3::new(grad.x, grad.y, d_theta))
     }
 
-    /// Hinges on the base-frame velocity `(c ẋ + s ẏ, −s ẋ + c ẏ, θ̇)`.
-    fn velocity_rows(&self, state: &Vector6<f64>, i: usize, sink: &mut impl RowSink) {
+    /// Hinges on the base-frame velocity `(c ẋ + s ẏ, −s ẋ + c ẏ, θ̇)` of
+    /// `state`: whitened residuals and their Jacobians with respect to it.
+    fn velocity_hinges(&self, state: &Vector6<f64>) -> [(f64, Vector6<f64>); 3] {
         let w = &self.weights;
         let inv = 1.0 / w.velocity_sigma;
         let (s, c) = state[2].sin_cos();
         let (vx, vy) = (state[3], state[4]);
         let forward = c * vx + s * vy;
         let left = -s * vx + c * vy;
-        // Jacobians of each base-frame component with respect to (θ, ẋ, ẏ, θ̇).
         let rows = [
             (forward, Vector6::new(0.0, 0.0, left, c, s, 0.0)),
             (left, Vector6::new(0.0, 0.0, -forward, -s, c, 0.0)),
             (state[5], Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 1.0)),
         ];
-        for ((v, jacobian), limit) in rows.into_iter().zip(w.velocity_limits) {
-            let (r, sign) = if v > limit {
-                (v - limit, 1.0)
-            } else if v < -limit {
-                (-limit - v, -1.0)
+        let limits = w.velocity_limits;
+        std::array::from_fn(|k| {
+            let (v, jacobian) = rows[k];
+            let (excess, sign) = if v > limits[k] {
+                (v - limits[k], 1.0)
+            } else if v < -limits[k] {
+                (-limits[k] - v, -1.0)
             } else {
                 (0.0, 0.0)
             };
-            sink.row(r * inv, i, &(jacobian * (sign * inv)), None);
-        }
+            (excess * inv, jacobian * (sign * inv))
+        })
     }
 }
 
-/// The pose part of the GP mean `Λ x_a + Ψ x_b` (coefficients of the position row).
+/// The pose part of the GP mean `Λ x_a + Ψ x_b`.
 pub(crate) fn interpolated_pose(a: &Vector6<f64>, b: &Vector6<f64>, at: &Interpolation) -> Vector3<f64> {
     let (l0, l1) = (at.lambda[(0, 0)], at.lambda[(0, 1)]);
     let (p0, p1) = (at.psi[(0, 0)], at.psi[(0, 1)]);
     Vector3::from_fn(|k, _| l0 * a[k] + l1 * a[k + 3] + p0 * b[k] + p1 * b[k + 3])
 }
 
-/// Chains a pose gradient `g` through `pose = pos_coeff · p + vel_coeff · v`.
-fn pose_to_state(g: &Vector3<f64>, pos_coeff: f64, vel_coeff: f64) -> Vector6<f64> {
-    Vector6::new(
-        g.x * pos_coeff,
-        g.y * pos_coeff,
-        g.z * pos_coeff,
-        g.x * vel_coeff,
-        g.y * vel_coeff,
-        g.z * vel_coeff,
-    )
+/// The GP mean `Λ x_a + Ψ x_b`, pose and velocity.
+pub(crate) fn interpolated_state(a: &Vector6<f64>, b: &Vector6<f64>, at: &Interpolation) -> Vector6<f64> {
+    Vector6::from_fn(|row, _| {
+        let (k, m) = (row % 3, row / 3);
+        at.lambda[(m, 0)] * a[k]
+            + at.lambda[(m, 1)] * a[k + 3]
+            + at.psi[(m, 0)] * b[k]
+            + at.psi[(m, 1)] * b[k + 3]
+    })
+}
+
+/// Chains a Jacobian `j` with respect to an interpolated state through the
+/// per-axis 2 × 2 coefficient matrix `m` (Λ or Ψ) onto a support state.
+fn chain(j: &Vector6<f64>, m: &Matrix2<f64>) -> Vector6<f64> {
+    Vector6::from_fn(|col, _| {
+        let (k, c) = (col % 3, col / 3);
+        j[k] * m[(0, c)] + j[k + 3] * m[(1, c)]
+    })
 }
 
 #[cfg(test)]
@@ -291,6 +312,7 @@ mod tests {
             sigma_obstacle: config.sigma_obstacle,
             velocity_sigma: 1e-2,
             velocity_limits: [0.15, 0.15, 0.5],
+            interpolated_velocity_limits: true,
             interpolation: config.interpolation as usize,
         }
     }

@@ -42,10 +42,14 @@ pub(crate) struct LmOutcome {
     pub(crate) stop: Stop,
 }
 
+/// `acceptable` vets a solution that meets the stopping thresholds; while it
+/// refuses, the optimiser keeps going (up to the iteration budget). The
+/// planner uses it to not stop on a slow step through an obstacle.
 pub(crate) fn levenberg_marquardt<F: DistanceQuery + ?Sized>(
     problem: &Problem<'_, F>,
     mut x: Vec<Vector6<f64>>,
     settings: &LmSettings,
+    acceptable: impl Fn(&[Vector6<f64>]) -> bool,
 ) -> LmOutcome {
     let mut cost = problem.cost(&x);
     let initial_cost = cost;
@@ -58,7 +62,7 @@ pub(crate) fn levenberg_marquardt<F: DistanceQuery + ?Sized>(
     let mut lambda = settings.initial_lambda;
     let mut iterations = 0;
     while iterations < settings.max_iterations {
-        if cost <= settings.absolute_threshold {
+        if cost <= settings.absolute_threshold && acceptable(&x) {
             return outcome(x, iterations, cost, Stop::Converged);
         }
         problem.linearize(&x, &mut eq);
@@ -86,7 +90,9 @@ pub(crate) fn levenberg_marquardt<F: DistanceQuery + ?Sized>(
         let decrease = cost - new_cost;
         let relative = decrease / cost;
         cost = new_cost;
-        if decrease <= settings.absolute_threshold || relative <= settings.relative_threshold {
+        if (decrease <= settings.absolute_threshold || relative <= settings.relative_threshold)
+            && acceptable(&x)
+        {
             return outcome(x, iterations, cost, Stop::Converged);
         }
     }
