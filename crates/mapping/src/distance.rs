@@ -121,7 +121,8 @@ impl DistanceField {
     /// # Panics
     /// If the map's grid is not the one the field was made for.
     pub fn rebuild(&mut self, map: &VoxelMap) {
-        self.update(map, &map.grid().full_box());
+        self.read_columns(map, &map.grid().full_box());
+        self.transform();
     }
 
     /// Re-reads the columns of `region` (e.g. [`crate::IntegrationReport::region`])
@@ -130,6 +131,15 @@ impl DistanceField {
     /// # Panics
     /// If the map's grid is not the one the field was made for.
     pub fn update(&mut self, map: &VoxelMap, region: &VoxelBox) -> bool {
+        let changed = self.read_columns(map, region);
+        if changed {
+            self.transform();
+        }
+        changed
+    }
+
+    /// Re-reads the obstacle flags of the columns of `region`; whether one changed.
+    fn read_columns(&mut self, map: &VoxelMap, region: &VoxelBox) -> bool {
         self.check_grid(map);
         let grid = self.grid;
         let (i0, i1) = (region.min[0].min(grid.nx) as usize, region.end[0].min(grid.nx) as usize);
@@ -155,9 +165,6 @@ impl DistanceField {
                 cells.copy_from_slice(&row);
                 changed = true;
             }
-        }
-        if changed {
-            self.transform();
         }
         changed
     }
@@ -211,21 +218,24 @@ impl DistanceField {
         let (nx, ny) = (self.grid.nx as usize, self.grid.ny as usize);
         let infinity = (nx + ny) as i64;
         for obstacles_are_targets in [true, false] {
-            // Phase 1: distance along y to the nearest target in the same column.
-            for i in 0..nx {
-                let mut last = infinity;
-                for j in 0..ny {
-                    let c = i + nx * j;
-                    last =
-                        if self.obstacle[c] == obstacles_are_targets { 0 } else { (last + 1).min(infinity) };
-                    self.column[c] = last;
+            // Phase 1: distance along y to the nearest target in the same column,
+            // swept a whole row of columns at a time (sequential memory).
+            let is_target = |c: usize| self.obstacle[c] == obstacles_are_targets;
+            for (i, slot) in self.column[..nx].iter_mut().enumerate() {
+                *slot = if is_target(i) { 0 } else { infinity };
+            }
+            for j in 1..ny {
+                let (done, rest) = self.column.split_at_mut(nx * j);
+                let previous = &done[nx * (j - 1)..];
+                for (i, (slot, &above)) in rest[..nx].iter_mut().zip(previous).enumerate() {
+                    *slot = if is_target(nx * j + i) { 0 } else { (above + 1).min(infinity) };
                 }
-                let mut last = infinity;
-                for j in (0..ny).rev() {
-                    let c = i + nx * j;
-                    last =
-                        if self.obstacle[c] == obstacles_are_targets { 0 } else { (last + 1).min(infinity) };
-                    self.column[c] = self.column[c].min(last);
+            }
+            for j in (0..ny.saturating_sub(1)).rev() {
+                let (head, tail) = self.column.split_at_mut(nx * (j + 1));
+                let below = &tail[..nx];
+                for (slot, &b) in head[nx * j..].iter_mut().zip(below) {
+                    *slot = (*slot).min(b + 1);
                 }
             }
             // Phase 2: lower envelope of parabolas along each row (Meijster et al. 2000).

@@ -166,10 +166,11 @@ impl GridGeometry {
     #[inline]
     pub fn voxel_of(&self, p: &Point3<f64>) -> Option<[u32; 3]> {
         let inv = 1.0 / self.voxel_size;
-        let fx = ((p.x - self.origin.x) * inv).floor();
-        let fy = ((p.y - self.origin.y) * inv).floor();
-        let fz = ((p.z - self.origin.z) * inv).floor();
-        // NaN fails every comparison, so it is rejected here too.
+        let fx = (p.x - self.origin.x) * inv;
+        let fy = (p.y - self.origin.y) * inv;
+        let fz = (p.z - self.origin.z) * inv;
+        // NaN fails every comparison, so it is rejected here too; on the
+        // accepted, non-negative values truncation is the floor.
         let inside = fx >= 0.0
             && fy >= 0.0
             && fz >= 0.0

@@ -1,7 +1,7 @@
 //! The voxel map: log-odds occupancy from depth frames, the per-voxel
 //! "last observed" stamp, and coverage.
 
-use nalgebra::{Matrix3, Point3};
+use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 use sightline_core::DepthFrame;
 use sightline_core::scene::Workspace;
@@ -391,12 +391,21 @@ impl VoxelMap {
 }
 
 /// The per-voxel and per-pixel geometry of one depth frame.
+///
+/// Both the fast and the reference integration evaluate exactly these
+/// expressions; they are grouped so that the terms constant along a grid row
+/// (or an image row) can be hoisted out of the inner loops.
 #[derive(Debug)]
 struct Projector<'a> {
     frame: &'a DepthFrame,
     frustum: Frustum,
+    /// Rows of the camera-from-world rotation.
     camera_from_world: Matrix3<f64>,
-    world_from_camera: Matrix3<f64>,
+    /// The world direction of the ray through pixel (0, 0)'s centre (optical
+    /// z = 1), and its change per pixel step in u and in v.
+    ray_00: Vector3<f64>,
+    ray_du: Vector3<f64>,
+    ray_dv: Vector3<f64>,
     apex: Point3<f64>,
     clear_no_return: bool,
 }
@@ -428,7 +437,9 @@ impl<'a> Projector<'a> {
             frame,
             frustum: Frustum::covering_image(frame.world_from_camera, camera, camera.max_range),
             camera_from_world: world_from_camera.transpose(),
-            world_from_camera,
+            ray_00: world_from_camera * camera.ray_in_camera(0, 0),
+            ray_du: world_from_camera * Vector3::new(1.0 / camera.fx, 0.0, 0.0),
+            ray_dv: world_from_camera * Vector3::new(0.0, 1.0 / camera.fy, 0.0),
             apex: Point3::from(frame.world_from_camera.translation.vector),
             clear_no_return: params.clear_no_return,
         })
@@ -445,8 +456,13 @@ impl<'a> Projector<'a> {
         if !(depth.is_finite() && depth > 0.0) {
             return NO_VOXEL;
         }
-        let hit_in_camera = self.frame.camera.ray_in_camera(u, v) * depth as f64;
-        let hit_in_world = self.apex + self.world_from_camera * hit_in_camera;
+        let (uf, vf) = (u as f64, v as f64);
+        let ray = Vector3::new(
+            (self.ray_00.x + vf * self.ray_dv.x) + uf * self.ray_du.x,
+            (self.ray_00.y + vf * self.ray_dv.y) + uf * self.ray_du.y,
+            (self.ray_00.z + vf * self.ray_dv.z) + uf * self.ray_du.z,
+        );
+        let hit_in_world = self.apex + ray * depth as f64;
         grid.index_of(&hit_in_world).map_or(NO_VOXEL, |index| index as u32)
     }
 
@@ -457,15 +473,16 @@ impl<'a> Projector<'a> {
     fn sees_free(&self, p: &Point3<f64>) -> bool {
         let r = &self.camera_from_world;
         let (dx, dy, dz) = (p.x - self.apex.x, p.y - self.apex.y, p.z - self.apex.z);
-        let qz = r[(2, 0)] * dx + r[(2, 1)] * dy + r[(2, 2)] * dz;
+        let qz = r[(2, 0)] * dx + (r[(2, 1)] * dy + r[(2, 2)] * dz);
         if qz.is_nan() || qz <= 0.0 {
             return false;
         }
-        let qx = r[(0, 0)] * dx + r[(0, 1)] * dy + r[(0, 2)] * dz;
-        let qy = r[(1, 0)] * dx + r[(1, 1)] * dy + r[(1, 2)] * dz;
+        let qx = r[(0, 0)] * dx + (r[(0, 1)] * dy + r[(0, 2)] * dz);
+        let qy = r[(1, 0)] * dx + (r[(1, 1)] * dy + r[(1, 2)] * dz);
         let camera = &self.frame.camera;
-        let u = camera.fx * qx / qz + camera.cx;
-        let v = camera.fy * qy / qz + camera.cy;
+        let inv = 1.0 / qz;
+        let u = camera.fx * (qx * inv) + camera.cx;
+        let v = camera.fy * (qy * inv) + camera.cy;
         if !(u >= 0.0 && v >= 0.0 && u < camera.width as f64 && v < camera.height as f64) {
             return false;
         }

@@ -1,0 +1,136 @@
+//! Hot paths of the map on the default 256 × 256 × 64 workspace at 5 cm, with
+//! the HSR's camera at the "free" scene's start pose in the reference code's
+//! walled room (walls, floor and three boxes rendered analytically).
+
+use std::time::Duration;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use nalgebra::{Isometry3, Point3, Vector3};
+use sightline_core::scene::Workspace;
+use sightline_core::{BasePose, DepthFrame, DepthImage, JointState, PinholeCamera, RobotModel};
+use sightline_mapping::{DistanceField, Frustum, HeightBand, SweptVolume, VoxelMap};
+
+/// Axis-aligned boxes: (min, max).
+type Aabb = ([f64; 3], [f64; 3]);
+
+fn room() -> Vec<Aabb> {
+    // Interior x −3.46…4.78, y −3.94…4.29, walls 0.055 m thick and 1.99 m high (FACTS.md).
+    let (x0, x1, y0, y1, t, h) = (-3.46, 4.78, -3.94, 4.29, 0.055, 1.99);
+    vec![
+        ([-10.0, -10.0, -1.0], [10.0, 10.0, 0.0]), // floor
+        ([x0 - t, y0 - t, 0.0], [x0, y1 + t, h]),
+        ([x1, y0 - t, 0.0], [x1 + t, y1 + t, h]),
+        ([x0, y0 - t, 0.0], [x1, y0, h]),
+        ([x0, y1, 0.0], [x1, y1 + t, h]),
+        ([-0.2, -0.3, 0.0], [0.2, 0.3, 0.63]), // one obstacle
+        ([1.0, 0.8, 0.0], [1.6, 1.4, 1.6]),
+        ([2.3, -1.2, 0.0], [2.7, -0.8, 0.3]),
+    ]
+}
+
+fn ray_box(b: &Aabb, origin: &Point3<f64>, dir: &Vector3<f64>) -> Option<f64> {
+    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+    for a in 0..3 {
+        let inv = 1.0 / dir[a];
+        let (near, far) = ((b.0[a] - origin[a]) * inv, (b.1[a] - origin[a]) * inv);
+        t0 = t0.max(near.min(far));
+        t1 = t1.min(near.max(far));
+    }
+    (t0 <= t1 && t0 > 0.0).then_some(t0)
+}
+
+fn render(world_from_camera: Isometry3<f64>, camera: PinholeCamera, boxes: &[Aabb]) -> DepthFrame {
+    let origin = Point3::from(world_from_camera.translation.vector);
+    let mut depth = Vec::with_capacity((camera.width * camera.height) as usize);
+    for v in 0..camera.height {
+        for u in 0..camera.width {
+            // The camera ray has optical z = 1, so the ray parameter is the depth.
+            let ray = camera.ray_in_camera(u, v);
+            let dir = world_from_camera.rotation * ray;
+            let t = boxes.iter().filter_map(|b| ray_box(b, &origin, &dir)).fold(f64::INFINITY, f64::min);
+            let range = t * ray.norm();
+            let valid = range >= camera.min_range && range <= camera.max_range;
+            depth.push(if valid { t as f32 } else { f32::NAN });
+        }
+    }
+    DepthFrame {
+        tick: 0,
+        world_from_camera,
+        camera,
+        image: DepthImage { width: camera.width, height: camera.height, depth },
+    }
+}
+
+fn xtion() -> PinholeCamera {
+    // 640 × 480, 58° × 45° (paper), 0.8–7.0 m (reference code's map insertion).
+    PinholeCamera::from_fov(640, 480, 58f64.to_radians(), 45f64.to_radians(), 0.8, 7.0)
+}
+
+fn start_view(model: &RobotModel) -> Isometry3<f64> {
+    model.world_from_camera(
+        &BasePose::new(-2.0, 0.0, 0.0),
+        &JointState { torso_lift: 0.0, head_pan: 0.2, head_tilt: -0.35 },
+    )
+}
+
+fn benches(c: &mut Criterion) {
+    let ws = Workspace::default();
+    let model = RobotModel::builtin_hsr();
+    let view = start_view(&model);
+    let frame = render(view, xtion(), &room());
+    let valid = frame.image.valid_count();
+    assert!(valid > 250_000, "the frame should see the room: {valid} returns");
+
+    c.bench_function("integrate 640x480 (default map)", |b| {
+        let mut map = VoxelMap::new(&ws);
+        b.iter(|| map.integrate(&frame).unwrap())
+    });
+
+    c.bench_function("stamp_frustum 58x45 deg, 3.5 m", |b| {
+        let mut map = VoxelMap::new(&ws);
+        let frustum = Frustum::new(view, 58f64.to_radians(), 45f64.to_radians(), 3.5);
+        b.iter(|| map.stamp_frustum(&frustum))
+    });
+
+    // Two maps that differ by one box, so every update changes obstacle cells.
+    let mut with_box = VoxelMap::new(&ws);
+    let report = with_box.integrate(&frame).unwrap();
+    let mut without = VoxelMap::new(&ws);
+    let mut emptier = room();
+    emptier.truncate(5);
+    without.integrate(&render(view, xtion(), &emptier)).unwrap();
+    c.bench_function("distance field rebuild (2D band, default map)", |b| {
+        let mut field = DistanceField::new(with_box.grid(), HeightBand::HSR);
+        b.iter(|| field.rebuild(&with_box))
+    });
+    c.bench_function("distance field update after a frame (changed cells)", |b| {
+        let mut field = DistanceField::new(with_box.grid(), HeightBand::HSR);
+        field.rebuild(&with_box);
+        let mut flip = false;
+        b.iter(|| {
+            flip = !flip;
+            let changed = field.update(if flip { &without } else { &with_box }, &report.region);
+            assert!(changed);
+        })
+    });
+
+    // 40 plan states 0.5 s apart at 0.15 m/s, curving, head panning.
+    let states: Vec<(BasePose, JointState)> = (0..40)
+        .map(|n| {
+            let s = n as f64 * 0.075;
+            let pose = BasePose::new(-2.0 + s, 0.4 * (s / 1.5).sin(), 0.25 * (s / 1.5).cos());
+            (pose, JointState { torso_lift: 0.0, head_pan: 0.5 * (n as f64 * 0.3).sin(), head_tilt: -0.4 })
+        })
+        .collect();
+    c.bench_function("swept volume 40 states (default map)", |b| {
+        let mut swept = SweptVolume::new(&ws);
+        b.iter(|| swept.compute(&model, &states, 3, Some(&states[0])).unwrap())
+    });
+}
+
+criterion_group! {
+    name = mapping;
+    config = Criterion::default().sample_size(20).measurement_time(Duration::from_secs(3)).warm_up_time(Duration::from_secs(1));
+    targets = benches
+}
+criterion_main!(mapping);
