@@ -1,1 +1,93 @@
-fn main() {}
+//! One replan with 40 support states and 4 interpolated checks between them,
+//! in the reference's room with a few boxes, on the exact field and on a
+//! 5 cm grid sampling of it read back bilinearly (the voxel map's cost).
+//! Prints the Levenberg–Marquardt iterations of each case, so that the time
+//! per iteration can be read off the median.
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use sightline_core::BasePose;
+use sightline_core::scene::PlannerConfig;
+use sightline_planner::{
+    BaseState, BoxField, BoxFootprint, DistanceQuery, PlanRequest, Planner, SampledField,
+};
+
+/// 39 intervals: 40 support states, the horizon of a 2.3 m move at 0.12 m/s.
+const INTERVALS: usize = 39;
+
+fn room_boxes() -> Vec<BoxFootprint> {
+    let mut boxes = common::room_walls();
+    boxes.push(BoxFootprint { centre: [0.9, -1.0], half_extents: [0.3, 0.2], yaw: 0.5 });
+    boxes.push(BoxFootprint { centre: [-0.8, 1.2], half_extents: [0.25, 0.4], yaw: -0.3 });
+    boxes.push(BoxFootprint::axis_aligned([2.2, 1.5], [0.4, 0.3]));
+    boxes
+}
+
+/// The room with a box on the straight line, seen only later in the warm case.
+fn room() -> BoxField {
+    let mut boxes = room_boxes();
+    boxes.push(BoxFootprint::axis_aligned([0.0, 0.1], [0.2, 0.2]));
+    BoxField::new(boxes)
+}
+
+fn request() -> PlanRequest<'static> {
+    PlanRequest {
+        intervals: Some(INTERVALS),
+        ..PlanRequest::new(
+            0.0,
+            BaseState::at_rest(BasePose::new(-1.2, 0.0, 0.0)),
+            BasePose::new(1.1, 0.0, 0.0),
+        )
+    }
+}
+
+fn report(name: &str, planner: &Planner, field: &(impl DistanceQuery + ?Sized), request: &PlanRequest<'_>) {
+    let plan = planner.plan(field, request).expect("the bench scene plans");
+    eprintln!(
+        "{name}: {} support states, {} iterations, cost {:.1} -> {:.2}, clearance {:.3} m",
+        plan.trajectory.len(),
+        plan.iterations,
+        plan.initial_cost,
+        plan.cost,
+        plan.clearance
+    );
+}
+
+fn bench(c: &mut Criterion) {
+    let planner = Planner::new(PlannerConfig::default()).expect("default configuration is valid");
+    let exact = room();
+    let sampled = SampledField::sample(&exact, [-6.4, -6.4], 0.05, 257, 257, 3.0);
+    let cold = request();
+
+    // A warm replan: the plan made before the box at the origin was seen,
+    // replanned 2 s in, when it appears on the field.
+    let before = BoxField::new(room_boxes());
+    let old = planner.plan(&before, &cold).expect("the free plan plans");
+    let state = old.trajectory.state_at(2.0);
+    let warm = PlanRequest {
+        time: 2.0,
+        start: state,
+        warm_start: Some(&old.trajectory),
+        intervals: Some(INTERVALS),
+        ..cold
+    };
+
+    report("cold, exact field", &planner, &exact, &cold);
+    report("cold, sampled field", &planner, &sampled, &cold);
+    report("warm, sampled field", &planner, &sampled, &warm);
+
+    let mut group = c.benchmark_group("replan_40_states");
+    group.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3)).sample_size(30);
+    group.bench_function("cold_exact", |b| b.iter(|| planner.plan(black_box(&exact), black_box(&cold))));
+    group.bench_function("cold_sampled", |b| b.iter(|| planner.plan(black_box(&sampled), black_box(&cold))));
+    group.bench_function("warm_sampled", |b| b.iter(|| planner.plan(black_box(&sampled), black_box(&warm))));
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

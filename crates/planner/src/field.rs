@@ -44,14 +44,18 @@ impl BoxFootprint {
 
     /// Exact signed distance from `(x, y)` to the rectangle and its gradient.
     pub fn signed_distance(&self, x: f64, y: f64) -> (f64, [f64; 2]) {
-        let (s, c) = self.yaw.sin_cos();
+        self.signed_distance_rotated(x, y, self.yaw.sin_cos())
+    }
+
+    /// As [`Self::signed_distance`] with the yaw's sine and cosine given.
+    fn signed_distance_rotated(&self, x: f64, y: f64, (s, c): (f64, f64)) -> (f64, [f64; 2]) {
         let (dx, dy) = (x - self.centre[0], y - self.centre[1]);
         let (lx, ly) = (c * dx + s * dy, -s * dx + c * dy);
         let qx = lx.abs() - self.half_extents[0];
         let qy = ly.abs() - self.half_extents[1];
         let (d, gx, gy) = if qx > 0.0 || qy > 0.0 {
             let (ox, oy) = (qx.max(0.0), qy.max(0.0));
-            let d = ox.hypot(oy);
+            let d = (ox * ox + oy * oy).sqrt();
             (d, ox / d * lx.signum(), oy / d * ly.signum())
         } else if qx > qy {
             (qx, lx.signum(), 0.0)
@@ -67,20 +71,27 @@ impl BoxFootprint {
 /// boxes overlap). Ignores z. Infinite, with zero gradient, when empty.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct BoxField {
-    pub boxes: Vec<BoxFootprint>,
+    boxes: Vec<BoxFootprint>,
+    /// Each box's (sin, cos) of yaw, computed once.
+    rotations: Vec<(f64, f64)>,
 }
 
 impl BoxField {
     pub fn new(boxes: Vec<BoxFootprint>) -> Self {
-        Self { boxes }
+        let rotations = boxes.iter().map(|b| b.yaw.sin_cos()).collect();
+        Self { boxes, rotations }
+    }
+
+    pub fn boxes(&self) -> &[BoxFootprint] {
+        &self.boxes
     }
 }
 
 impl DistanceQuery for BoxField {
     fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
         let mut best = (f64::INFINITY, Vector3::zeros());
-        for b in &self.boxes {
-            let (d, g) = b.signed_distance(p.x, p.y);
+        for (b, &rotation) in self.boxes.iter().zip(&self.rotations) {
+            let (d, g) = b.signed_distance_rotated(p.x, p.y, rotation);
             if d < best.0 {
                 best = (d, Vector3::new(g[0], g[1], 0.0));
             }
@@ -125,29 +136,39 @@ impl SampledField {
         }
         Self { origin, resolution, nx, ny, values }
     }
+}
 
-    fn value(&self, i: usize, j: usize) -> f64 {
-        self.values[j * self.nx + i]
+impl SampledField {
+    /// The cell holding `p` (its lower node) and the position within it, in [0, 1]².
+    fn locate(&self, p: &Point3<f64>) -> (usize, usize, f64, f64) {
+        let u = ((p.x - self.origin[0]) / self.resolution).clamp(0.0, (self.nx - 1) as f64);
+        let v = ((p.y - self.origin[1]) / self.resolution).clamp(0.0, (self.ny - 1) as f64);
+        // Truncation is the floor here (u, v ≥ 0); one short of the last node so (i + 1, j + 1) exists.
+        let i = (u as usize).min(self.nx - 2);
+        let j = (v as usize).min(self.ny - 2);
+        (i, j, u - i as f64, v - j as f64)
+    }
+
+    fn corners(&self, i: usize, j: usize) -> [f64; 4] {
+        let k = j * self.nx + i;
+        [self.values[k], self.values[k + 1], self.values[k + self.nx], self.values[k + self.nx + 1]]
     }
 }
 
 impl DistanceQuery for SampledField {
     fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
-        let h = self.resolution;
-        let max_u = (self.nx - 1) as f64;
-        let max_v = (self.ny - 1) as f64;
-        let u = ((p.x - self.origin[0]) / h).clamp(0.0, max_u);
-        let v = ((p.y - self.origin[1]) / h).clamp(0.0, max_v);
-        // The cell's lower corner, kept one short of the last node so (i + 1, j + 1) exists.
-        let i = (u.floor() as usize).min(self.nx - 2);
-        let j = (v.floor() as usize).min(self.ny - 2);
-        let (fu, fv) = (u - i as f64, v - j as f64);
-        let (d00, d10) = (self.value(i, j), self.value(i + 1, j));
-        let (d01, d11) = (self.value(i, j + 1), self.value(i + 1, j + 1));
+        let (i, j, fu, fv) = self.locate(p);
+        let [d00, d10, d01, d11] = self.corners(i, j);
         let d = d00 * (1.0 - fu) * (1.0 - fv) + d10 * fu * (1.0 - fv) + d01 * (1.0 - fu) * fv + d11 * fu * fv;
-        let gx = ((d10 - d00) * (1.0 - fv) + (d11 - d01) * fv) / h;
-        let gy = ((d01 - d00) * (1.0 - fu) + (d11 - d10) * fu) / h;
+        let gx = ((d10 - d00) * (1.0 - fv) + (d11 - d01) * fv) / self.resolution;
+        let gy = ((d01 - d00) * (1.0 - fu) + (d11 - d10) * fu) / self.resolution;
         (d, Vector3::new(gx, gy, 0.0))
+    }
+
+    fn distance(&self, p: &Point3<f64>) -> f64 {
+        let (i, j, fu, fv) = self.locate(p);
+        let [d00, d10, d01, d11] = self.corners(i, j);
+        d00 * (1.0 - fu) * (1.0 - fv) + d10 * fu * (1.0 - fv) + d01 * (1.0 - fu) * fv + d11 * fu * fv
     }
 }
 

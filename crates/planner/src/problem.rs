@@ -24,6 +24,10 @@ use crate::gp::{self, Interpolation};
 /// Receives residual rows: residual `r`, Jacobian `first` on state `i` and,
 /// for two-state factors, `second` on state `i + 1`.
 pub(crate) trait RowSink {
+    /// Whether the sink reads Jacobians; the cost alone does not, and then
+    /// the field is asked for distances only and no Jacobian is formed.
+    const JACOBIANS: bool = true;
+
     fn row(&mut self, r: f64, i: usize, first: &Vector6<f64>, second: Option<&Vector6<f64>>);
 }
 
@@ -43,6 +47,8 @@ impl RowSink for NormalEquations {
 struct CostSink(f64);
 
 impl RowSink for CostSink {
+    const JACOBIANS: bool = false;
+
     fn row(&mut self, r: f64, _: usize, _: &Vector6<f64>, _: Option<&Vector6<f64>>) {
         self.0 += 0.5 * r * r;
     }
@@ -129,11 +135,13 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
     }
 
     fn pose_obstacle_cost(&self, pose: &Vector3<f64>) -> f64 {
-        self.spheres.iter().map(|s| 0.5 * self.sphere_row(pose, s).0.powi(2)).sum()
+        let mut cost = 0.0;
+        self.sphere_rows(pose, false, |r, _| cost += 0.5 * r * r);
+        cost
     }
 
     /// Every residual row of the problem, in a fixed order.
-    pub(crate) fn visit(&self, x: &[Vector6<f64>], sink: &mut impl RowSink) {
+    pub(crate) fn visit<S: RowSink>(&self, x: &[Vector6<f64>], sink: &mut S) {
         debug_assert_eq!(x.len(), self.states);
         let last = self.states - 1;
         let w = &self.weights;
@@ -148,24 +156,29 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
             for at in &self.interpolations {
                 let state = interpolated_state(&x[i], &x[i + 1], at);
                 let pose = state.fixed_rows::<3>(0).into_owned();
-                for sphere in self.spheres {
-                    let (r, g) = self.sphere_row(&pose, sphere);
-                    let g = Vector6::new(g.x, g.y, g.z, 0.0, 0.0, 0.0);
-                    sink.row(r, i, &chain(&g, &at.lambda), Some(&chain(&g, &at.psi)));
-                }
+                let mut interpolated_row = |r: f64, j: &Vector6<f64>| {
+                    // An inactive hinge has a zero Jacobian: skip chaining it.
+                    if S::JACOBIANS && r != 0.0 {
+                        sink.row(r, i, &chain(j, &at.lambda), Some(&chain(j, &at.psi)));
+                    } else {
+                        sink.row(r, i, &Vector6::zeros(), Some(&Vector6::zeros()));
+                    }
+                };
+                self.sphere_rows(&pose, S::JACOBIANS, |r, g| {
+                    interpolated_row(r, &Vector6::new(g.x, g.y, g.z, 0.0, 0.0, 0.0))
+                });
                 if w.interpolated_velocity_limits {
                     for (r, j) in self.velocity_hinges(&state) {
-                        sink.row(r, i, &chain(&j, &at.lambda), Some(&chain(&j, &at.psi)));
+                        interpolated_row(r, &j);
                     }
                 }
             }
         }
         for (i, state) in x.iter().enumerate() {
             let pose = Vector3::new(state[0], state[1], state[2]);
-            for sphere in self.spheres {
-                let (r, g) = self.sphere_row(&pose, sphere);
-                sink.row(r, i, &Vector6::new(g.x, g.y, g.z, 0.0, 0.0, 0.0), None);
-            }
+            self.sphere_rows(&pose, S::JACOBIANS, |r, g| {
+                sink.row(r, i, &Vector6::new(g.x, g.y, g.z, 0.0, 0.0, 0.0), None)
+            });
             for (r, j) in self.velocity_hinges(state) {
                 sink.row(r, i, &j, None);
             }
@@ -196,22 +209,29 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
         }
     }
 
-    /// The hinge residual of one body sphere at `pose` and its gradient with
-    /// respect to the pose.
-    fn sphere_row(&self, pose: &Vector3<f64>, sphere: &BodySphere) -> (f64, Vector3<f64>) {
+    /// The hinge residual of each body sphere at `pose` and, if `jacobians`,
+    /// its gradient with respect to the pose (zero otherwise).
+    fn sphere_rows(&self, pose: &Vector3<f64>, jacobians: bool, mut emit: impl FnMut(f64, Vector3<f64>)) {
         let w = &self.weights;
-        let (s, c) = pose[2].sin_cos();
-        let [cx, cy, cz] = sphere.centre;
-        let centre_in_world = Point3::new(pose[0] + c * cx - s * cy, pose[1] + s * cx + c * cy, cz);
-        let (d, grad) = self.field.distance_and_gradient(&centre_in_world);
-        let violation = w.epsilon + sphere.radius - d;
-        // A NaN distance passes through, so that the solver reports a non-finite cost.
-        if violation <= 0.0 {
-            return (0.0, Vector3::zeros());
-        }
         let inv = 1.0 / w.sigma_obstacle;
-        let d_theta = grad.x * (-s * cx - c * cy) + grad.y * (c * cx - s * cy);
-        (violation * inv, -inv * Vector3::new(grad.x, grad.y, d_theta))
+        let (s, c) = pose[2].sin_cos();
+        for sphere in self.spheres {
+            let [cx, cy, cz] = sphere.centre;
+            let centre_in_world = Point3::new(pose[0] + c * cx - s * cy, pose[1] + s * cx + c * cy, cz);
+            let (d, grad) = if jacobians {
+                self.field.distance_and_gradient(&centre_in_world)
+            } else {
+                (self.field.distance(&centre_in_world), Vector3::zeros())
+            };
+            let violation = w.epsilon + sphere.radius - d;
+            // A NaN distance passes through, so that the solver reports a non-finite cost.
+            if violation <= 0.0 {
+                emit(0.0, Vector3::zeros());
+                continue;
+            }
+            let d_theta = grad.x * (-s * cx - c * cy) + grad.y * (c * cx - s * cy);
+            emit(violation * inv, -inv * Vector3::new(grad.x, grad.y, d_theta));
+        }
     }
 
     /// Hinges on the base-frame velocity `(c ẋ + s ẏ, −s ẋ + c ẏ, θ̇)` of
@@ -264,10 +284,15 @@ pub(crate) fn interpolated_state(a: &Vector6<f64>, b: &Vector6<f64>, at: &Interp
 /// Chains a Jacobian `j` with respect to an interpolated state through the
 /// per-axis 2 × 2 coefficient matrix `m` (Λ or Ψ) onto a support state.
 fn chain(j: &Vector6<f64>, m: &Matrix2<f64>) -> Vector6<f64> {
-    Vector6::from_fn(|col, _| {
-        let (k, c) = (col % 3, col / 3);
-        j[k] * m[(0, c)] + j[k + 3] * m[(1, c)]
-    })
+    let (m00, m01, m10, m11) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
+    Vector6::new(
+        j[0] * m00 + j[3] * m10,
+        j[1] * m00 + j[4] * m10,
+        j[2] * m00 + j[5] * m10,
+        j[0] * m01 + j[3] * m11,
+        j[1] * m01 + j[4] * m11,
+        j[2] * m01 + j[5] * m11,
+    )
 }
 
 #[cfg(test)]

@@ -83,7 +83,7 @@ fn known_obstacles_are_avoided_when_checked_densely_against_the_exact_boxes() {
     let request = clutter_request();
     let plan = planner.plan(&field, &request).expect("a way around exists");
     let traj = &plan.trajectory;
-    assert_eq!(first_collision(traj, &field.boxes, planner.config()), None);
+    assert_eq!(first_collision(traj, field.boxes(), planner.config()), None);
     assert!(planner.goal_reached(&traj.goal_state().pose, &request.goal));
     assert!(plan.cost < plan.initial_cost && plan.clearance > 0.0);
     // Around, not through: passing the box at x = 0 the base is well to one
@@ -107,7 +107,7 @@ fn plans_on_a_grid_sampled_field_are_collision_free_on_the_exact_geometry() {
     // The map's resolution: 5 cm over the reference's 12.8 m workspace.
     let sampled = SampledField::sample(&exact, [-6.4, -6.4], 0.05, 257, 257, 3.0);
     let plan = planner.plan(&sampled, &clutter_request()).expect("a way around exists");
-    assert_eq!(first_collision(&plan.trajectory, &exact.boxes, planner.config()), None);
+    assert_eq!(first_collision(&plan.trajectory, exact.boxes(), planner.config()), None);
 }
 
 #[test]
@@ -189,7 +189,7 @@ fn the_exact_field_and_the_independent_overlap_test_agree() {
         for j in 0..200 {
             let (x, y) = (-3.0 + i as f64 * 0.03, -2.0 + j as f64 * 0.02);
             let d = field.distance(&nalgebra::Point3::new(x, y, 0.0));
-            let overlaps = field.boxes.iter().any(|b| common::disc_overlaps_box(x, y, 0.22, b));
+            let overlaps = field.boxes().iter().any(|b| common::disc_overlaps_box(x, y, 0.22, b));
             if (d - 0.22).abs() > 1e-9 {
                 assert_eq!(overlaps, d < 0.22, "({x}, {y}): d = {d}");
             }

@@ -7,7 +7,7 @@ use nalgebra::{Point3, Vector3};
 use sightline_core::BasePose;
 use sightline_core::scene::PlannerConfig;
 use sightline_planner::{
-    BaseState, BoxField, BoxFootprint, DistanceQuery, PlanError, Planner, RecedingHorizon, ReplanReason,
+    BaseState, BoxField, BoxFootprint, PlanError, Planner, PlannerOptions, RecedingHorizon, ReplanReason,
     TrackingGains, Trajectory, Update, track,
 };
 
@@ -51,7 +51,7 @@ fn an_obstacle_appearing_on_the_plan_triggers_a_replan_that_avoids_it() {
     let mut boxes = room_walls();
     boxes.push(BoxFootprint::axis_aligned([ahead.x, ahead.y + 0.05], [0.2, 0.2]));
     let changed = BoxField::new(boxes);
-    assert!(first_collision(&old, &changed.boxes, rh.planner().config()).is_some());
+    assert!(first_collision(&old, changed.boxes(), rh.planner().config()).is_some());
     let state = on_plan(&old, t + 0.1);
     let update = rh.update(t + 0.1, &state, &changed);
     assert!(
@@ -63,41 +63,29 @@ fn an_obstacle_appearing_on_the_plan_triggers_a_replan_that_avoids_it() {
     let first = new.states()[0];
     assert!(first.pose.distance_to(&state.pose) < 1e-3);
     assert!((first.velocity_in_world - state.velocity_in_world).norm() < 1e-3);
-    assert_eq!(first_collision(&new, &changed.boxes, rh.planner().config()), None);
+    assert_eq!(first_collision(&new, changed.boxes(), rh.planner().config()), None);
     // And the new plan stands on the field it was made for.
     assert_eq!(rh.update(t + 0.2, &on_plan(&new, t + 0.2), &changed), Update::Kept);
 }
 
-/// Reports a flat, far field to the optimiser's cost but a collision beyond
-/// x = 0 to the collision check: the check must not rely on the cost alone.
-#[derive(Debug)]
-struct BlockedBeyondOrigin;
-
-impl DistanceQuery for BlockedBeyondOrigin {
-    fn distance_and_gradient(&self, _: &Point3<f64>) -> (f64, Vector3<f64>) {
-        (10.0, Vector3::zeros())
-    }
-
-    fn distance(&self, p: &Point3<f64>) -> f64 {
-        if p.x > 0.0 { -1.0 } else { 10.0 }
-    }
-}
-
 #[test]
 fn a_collision_on_the_updated_field_replans_even_when_the_cost_did_not_rise() {
-    let mut rh = receding();
+    // With the cost check switched off, the collision check alone must catch the box.
+    let options = PlannerOptions { cost_rise_tolerance: f64::INFINITY, ..PlannerOptions::default() };
+    let mut rh =
+        RecedingHorizon::new(Planner::with_options(PlannerConfig::default(), options).unwrap(), GOAL);
     rh.update(0.0, &BaseState::at_rest(START), &BoxField::new(room_walls()));
     let plan = rh.trajectory().unwrap().clone();
-    let update = rh.update(1.0, &on_plan(&plan, 1.0), &BlockedBeyondOrigin);
-    // The replan fails too: the goal lies in the blocked half.
+    let ahead = plan.pose_at(15.0);
+    let mut boxes = room_walls();
+    boxes.push(BoxFootprint::axis_aligned([ahead.x, ahead.y], [0.1, 0.1]));
+    let field = BoxField::new(boxes);
+    let update = rh.update(1.0, &on_plan(&plan, 1.0), &field);
     assert!(
-        matches!(
-            update,
-            Update::Failed { reason: ReplanReason::Collision(c), error: PlanError::GoalInCollision { .. } }
-                if c.clearance < 0.0 && c.time > 1.0
-        ),
+        matches!(update, Update::Replanned { reason: ReplanReason::Collision(c), .. } if c.clearance < 0.0 && c.time > 1.0),
         "{update:?}"
     );
+    assert_eq!(first_collision(rh.trajectory().unwrap(), field.boxes(), rh.planner().config()), None);
 }
 
 #[test]
@@ -178,7 +166,12 @@ fn closed_loop_tracking_reaches_the_goal_without_collision() {
         for sphere in &config.body_spheres {
             let centre = pose.world_from_base() * Point3::from(sphere.centre);
             assert!(
-                !field.boxes.iter().any(|b| common::disc_overlaps_box(centre.x, centre.y, sphere.radius, b)),
+                !field.boxes().iter().any(|b| common::disc_overlaps_box(
+                    centre.x,
+                    centre.y,
+                    sphere.radius,
+                    b
+                )),
                 "collision at t = {t}"
             );
         }
