@@ -27,6 +27,17 @@ impl<T: DistanceQuery + ?Sized> DistanceQuery for &T {
     }
 }
 
+/// The voxel map's ground distance field (outside the map it reads 0: blocked).
+impl DistanceQuery for sightline_mapping::DistanceField {
+    fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        sightline_mapping::DistanceField::distance_and_gradient(self, p)
+    }
+
+    fn distance(&self, p: &Point3<f64>) -> f64 {
+        sightline_mapping::DistanceField::distance(self, p)
+    }
+}
+
 /// The footprint of a box standing on the floor: a rectangle in the xy plane,
 /// rotated by `yaw` about its centre. The box extends from the floor upwards
 /// without limit, as the ground distance field sees it.

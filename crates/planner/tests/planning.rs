@@ -196,3 +196,21 @@ fn the_exact_field_and_the_independent_overlap_test_agree() {
         }
     }
 }
+
+#[test]
+fn plans_on_the_voxel_maps_distance_field() {
+    use sightline_core::scene::Workspace;
+    use sightline_mapping::{DistanceField, GridGeometry, HeightBand, VoxelMap};
+    let workspace = Workspace::default();
+    let map = VoxelMap::new(&workspace);
+    let mut field = DistanceField::new(&GridGeometry::new(&workspace), HeightBand::default());
+    field.rebuild(&map);
+    let planner = planner();
+    // Nothing observed yet: all free, the plan is straight.
+    let plan = planner.plan(&field, &clutter_request()).expect("an empty map is free");
+    assert!(plan.trajectory.states().iter().all(|s| s.pose.y.abs() < 1e-6));
+    assert_eq!(plan.obstacle_cost_by_interval().iter().sum::<f64>(), 0.0);
+    // Beyond the map's edge (6.4 m) the field reads blocked.
+    let request = PlanRequest { goal: BasePose::new(7.0, 0.0, 0.0), ..clutter_request() };
+    assert!(matches!(planner.plan(&field, &request), Err(PlanError::GoalInCollision { .. })));
+}
