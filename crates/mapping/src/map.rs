@@ -103,8 +103,10 @@ pub struct VoxelMap {
     /// One bit per voxel: the voxel holds a return of the frame being integrated.
     /// All clear between calls.
     hit_marks: Vec<u64>,
-    /// Per-pixel voxel index of the frame being integrated (scratch).
+    /// Per image row of the frame being integrated: its distinct-in-a-run hit
+    /// voxels, packed at the row's start, and how many there are (scratch).
     pixel_voxels: Vec<u32>,
+    row_counts: Vec<usize>,
     /// Distinct hit voxels of the frame being integrated (scratch).
     hit_list: Vec<u32>,
 }
@@ -149,6 +151,7 @@ impl VoxelMap {
             observed: 0,
             hit_marks: vec![0; len.div_ceil(64)],
             pixel_voxels: Vec::new(),
+            row_counts: Vec::new(),
             hit_list: Vec::new(),
         })
     }
@@ -167,6 +170,7 @@ impl VoxelMap {
             + self.stamps.capacity() * 4
             + self.hit_marks.capacity() * 8
             + self.pixel_voxels.capacity() * 4
+            + self.row_counts.capacity() * 8
             + self.hit_list.capacity() * 4
     }
 
@@ -285,29 +289,41 @@ impl VoxelMap {
         let grid = self.grid;
         let (width, height) = (frame.image.width as usize, frame.image.height as usize);
 
-        // 1. The voxel of each pixel's return, in parallel by image row.
+        // 1. The voxel of each pixel's return, in parallel by image row; each row
+        //    keeps only the first of a run of equal voxels (neighbouring pixels
+        //    mostly share one), packed at the start of its slice.
         self.pixel_voxels.resize(width * height, NO_VOXEL);
-        self.pixel_voxels.par_chunks_mut(width.max(1)).enumerate().for_each(|(v, row)| {
-            for (u, slot) in row.iter_mut().enumerate() {
-                *slot = projector.hit_voxel(&grid, u as u32, v as u32);
-            }
-        });
+        self.row_counts.resize(height, 0);
+        self.pixel_voxels
+            .par_chunks_mut(width.max(1))
+            .zip(self.row_counts.par_iter_mut())
+            .enumerate()
+            .for_each(|(v, (row, count))| {
+                let mut n = 0;
+                let mut previous = NO_VOXEL;
+                for u in 0..row.len() {
+                    let index = projector.hit_voxel(&grid, u as u32, v as u32);
+                    if index != NO_VOXEL && index != previous {
+                        row[n] = index;
+                        n += 1;
+                    }
+                    previous = index;
+                }
+                *count = n;
+            });
 
         // 2. Distinct hit voxels, in pixel order, marked in the bitset.
         self.hit_list.clear();
         let mut hit_box = VoxelBox { min: [0; 3], end: [0; 3] };
-        let mut previous = NO_VOXEL;
-        for &index in &self.pixel_voxels {
-            if index == NO_VOXEL || index == previous {
-                continue;
-            }
-            previous = index;
-            let (word, bit) = (index as usize / 64, 1u64 << (index % 64));
-            if self.hit_marks[word] & bit == 0 {
-                self.hit_marks[word] |= bit;
-                self.hit_list.push(index);
-                let c = grid.coords(index as usize);
-                hit_box = hit_box.union(&VoxelBox { min: c, end: c.map(|x| x + 1) });
+        for (row, &count) in self.pixel_voxels.chunks(width.max(1)).zip(&self.row_counts) {
+            for &index in &row[..count] {
+                let (word, bit) = (index as usize / 64, 1u64 << (index % 64));
+                if self.hit_marks[word] & bit == 0 {
+                    self.hit_marks[word] |= bit;
+                    self.hit_list.push(index);
+                    let c = grid.coords(index as usize);
+                    hit_box = hit_box.union(&VoxelBox { min: c, end: c.map(|x| x + 1) });
+                }
             }
         }
 
