@@ -165,7 +165,13 @@ impl GridGeometry {
     /// The voxel containing a world point (half-open cells), `None` outside the grid.
     #[inline]
     pub fn voxel_of(&self, p: &Point3<f64>) -> Option<[u32; 3]> {
-        let inv = 1.0 / self.voxel_size;
+        self.voxel_of_scaled(p, 1.0 / self.voxel_size)
+    }
+
+    /// [`Self::voxel_of`] with `inv = 1 / voxel_size` computed once by the caller
+    /// (the same value, so the same result).
+    #[inline]
+    pub(crate) fn voxel_of_scaled(&self, p: &Point3<f64>, inv: f64) -> Option<[u32; 3]> {
         let fx = (p.x - self.origin.x) * inv;
         let fy = (p.y - self.origin.y) * inv;
         let fz = (p.z - self.origin.z) * inv;

@@ -284,7 +284,7 @@ impl VoxelMap {
     /// Deterministic and independent of the number of threads: each voxel's
     /// update depends only on its own value and the frame.
     pub fn integrate(&mut self, frame: &DepthFrame) -> Result<IntegrationReport, MappingError> {
-        let projector = Projector::new(frame, &self.params)?;
+        let projector = Projector::new(frame, &self.grid, &self.params)?;
         let frustum = projector.frustum();
         let grid = self.grid;
         let (width, height) = (frame.image.width as usize, frame.image.height as usize);
@@ -374,7 +374,7 @@ impl VoxelMap {
     /// Reference for [`Self::integrate`]: the same per-voxel rule applied by a
     /// plain loop over every voxel of the map, with a sorted set of hit voxels.
     pub fn integrate_reference(&mut self, frame: &DepthFrame) -> Result<IntegrationReport, MappingError> {
-        let projector = Projector::new(frame, &self.params)?;
+        let projector = Projector::new(frame, &self.grid, &self.params)?;
         let frustum = projector.frustum();
         let mut hits = std::collections::BTreeSet::new();
         for v in 0..frame.image.height {
@@ -423,11 +423,16 @@ struct Projector<'a> {
     ray_du: Vector3<f64>,
     ray_dv: Vector3<f64>,
     apex: Point3<f64>,
+    inv_voxel_size: f64,
     clear_no_return: bool,
 }
 
 impl<'a> Projector<'a> {
-    fn new(frame: &'a DepthFrame, params: &OccupancyParams) -> Result<Self, MappingError> {
+    fn new(
+        frame: &'a DepthFrame,
+        grid: &GridGeometry,
+        params: &OccupancyParams,
+    ) -> Result<Self, MappingError> {
         let camera = &frame.camera;
         let image = &frame.image;
         if image.width != camera.width
@@ -457,6 +462,7 @@ impl<'a> Projector<'a> {
             ray_du: world_from_camera * Vector3::new(1.0 / camera.fx, 0.0, 0.0),
             ray_dv: world_from_camera * Vector3::new(0.0, 1.0 / camera.fy, 0.0),
             apex: Point3::from(frame.world_from_camera.translation.vector),
+            inv_voxel_size: 1.0 / grid.voxel_size,
             clear_no_return: params.clear_no_return,
         })
     }
@@ -479,7 +485,8 @@ impl<'a> Projector<'a> {
             (self.ray_00.z + vf * self.ray_dv.z) + uf * self.ray_du.z,
         );
         let hit_in_world = self.apex + ray * depth as f64;
-        grid.index_of(&hit_in_world).map_or(NO_VOXEL, |index| index as u32)
+        grid.voxel_of_scaled(&hit_in_world, self.inv_voxel_size)
+            .map_or(NO_VOXEL, |[i, j, k]| grid.index(i, j, k) as u32)
     }
 
     /// Whether the ray through the pixel a point projects to passes in front of
