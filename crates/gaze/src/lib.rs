@@ -1,1 +1,167 @@
-//! `sightline-gaze`: gaze controllers behind one trait (Constant, Panning, Look Ahead, Optimised).
+//! `sightline-gaze`: where the head camera should look next.
+//!
+//! It owns the gaze controllers behind one trait, [`GazeController`]:
+//! - [`Constant`]: the head stays fixed relative to the base;
+//! - [`Panning`]: pans back and forth at a constant rate, tilted so the optical
+//!   axis meets the floor at 30°;
+//! - [`LookAhead`]: aims at the planned base position a fixed time ahead;
+//! - [`Optimised`]: the paper's greedy search (Finean et al., RA-L 2022, Sec. III):
+//!   a per-voxel reward (Eq. 2) from the swept volume of the plan and the map's
+//!   "last observed" stamps, summed over each candidate head pose's field-of-view
+//!   frustum, the best candidate wins.
+//!
+//! Scoring is exact and fast: the reward map is built once per decision as
+//! per-row prefix sums ([`RewardMap`]), and each candidate's frustum (the
+//! mapping crate's [`Frustum`], the same one that stamps the map) adds up two
+//! lookups per grid row it touches ([`score_frustum`]). A brute-force scorer
+//! ([`score_frustum_reference`], [`Optimised::decide_reference`]) tests every
+//! voxel of the map and is tested to give identical scores and the identical winner.
+//!
+//! It works from plain data only — the map's stamps, the robot model, the
+//! planned base poses and the measured joints ([`GazeContext`]) — so it runs the
+//! same on a real robot. It does not integrate depth, plan, move the head or
+//! simulate anything.
+
+mod baselines;
+mod optimised;
+mod reward;
+mod view;
+
+use sightline_core::scene::{GazeConfig, GazeMethod};
+use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
+use sightline_mapping::{GridGeometry, VoxelMap};
+
+pub use baselines::{Constant, LookAhead, Panning};
+pub use optimised::{Candidates, Optimised, OptimisedConfig};
+pub use reward::{RewardMap, RewardParams, score_frustum, score_frustum_reference};
+pub use sightline_mapping::Frustum;
+pub use view::{CameraPlacement, aim_at, tilt_for_elevation};
+
+/// The paper's Panning baseline: the optical axis meets the floor at this angle.
+pub const PANNING_FLOOR_ANGLE: f64 = std::f64::consts::FRAC_PI_6;
+
+/// What the map knows about when each voxel was last observed: plain data, so
+/// any map (or a test) can provide it.
+#[derive(Debug, Clone, Copy)]
+pub struct Observations<'a> {
+    pub grid: GridGeometry,
+    /// Per voxel (the grid's linear order), the sensor-update count at which it
+    /// was last inside the observation frustum; 0 = never observed.
+    pub stamps: &'a [u32],
+    /// Sensor updates so far; a voxel's age is `update_count − stamp`.
+    pub update_count: u32,
+}
+
+impl<'a> Observations<'a> {
+    /// # Panics
+    /// If `stamps` does not hold one value per voxel of `grid`.
+    pub fn new(grid: GridGeometry, stamps: &'a [u32], update_count: u32) -> Self {
+        assert_eq!(stamps.len(), grid.len(), "one stamp per voxel");
+        Self { grid, stamps, update_count }
+    }
+}
+
+impl<'a> From<&'a VoxelMap> for Observations<'a> {
+    fn from(map: &'a VoxelMap) -> Self {
+        Self::new(*map.grid(), map.stamps(), map.update_count())
+    }
+}
+
+/// Everything a controller may use for one decision.
+#[derive(Debug, Clone, Copy)]
+pub struct GazeContext<'a> {
+    pub observations: Observations<'a>,
+    pub robot: &'a RobotModel,
+    /// The planned base poses (support states), `step_dt` seconds apart; `plan[0]`
+    /// is the plan's start.
+    pub plan: &'a [BasePose],
+    /// The plan index of the present (the state the robot is at or just past).
+    pub current_index: usize,
+    /// Seconds between plan states (the paper: 0.5 s).
+    pub step_dt: f64,
+    /// The measured base pose.
+    pub base: BasePose,
+    /// The measured torso lift and head pan/tilt.
+    pub joints: JointState,
+    /// Seconds since the start of the episode.
+    pub time: f64,
+}
+
+/// A head goal: pan and tilt joint positions (rad).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeadTarget {
+    pub pan: f64,
+    pub tilt: f64,
+}
+
+/// One candidate head pose the optimised controller scored.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoredCandidate {
+    pub pan: f64,
+    pub tilt: f64,
+    /// The total reward inside its frustum; −∞ when outside the candidate ranges.
+    pub score: f64,
+}
+
+/// What a controller decided.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GazeDecision {
+    pub target: HeadTarget,
+    /// Every candidate in the controller's order (empty for the baselines).
+    pub candidates: Vec<ScoredCandidate>,
+    /// Index of the winner in `candidates`; `None` when no candidate was in
+    /// range (the target then holds the measured head).
+    pub chosen: Option<usize>,
+    /// The plan index whose state the candidates were scored at.
+    pub view_index: Option<usize>,
+}
+
+impl GazeDecision {
+    /// A decision that only names a target.
+    pub fn target(target: HeadTarget) -> Self {
+        Self { target, candidates: Vec::new(), chosen: None, view_index: None }
+    }
+
+    /// Keep the head where it is.
+    pub fn hold(joints: &JointState) -> Self {
+        Self::target(HeadTarget { pan: joints.head_pan, tilt: joints.head_tilt })
+    }
+}
+
+/// A gaze controller: called once per gaze period with the current context.
+pub trait GazeController: Send + std::fmt::Debug {
+    fn decide(&mut self, ctx: &GazeContext) -> GazeDecision;
+
+    fn method(&self) -> GazeMethod;
+}
+
+/// An invalid controller configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GazeError(pub String);
+
+impl std::fmt::Display for GazeError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "invalid gaze configuration: {}", self.0)
+    }
+}
+
+impl std::error::Error for GazeError {}
+
+/// The controller a scene asks for, with the scene's parameters, for the robot
+/// model with its kinematic camera; `initial` is the head pose the episode
+/// starts with (what [`Constant`] keeps).
+pub fn controller_from_config(
+    config: &GazeConfig,
+    camera: &PinholeCamera,
+    robot: &RobotModel,
+    initial: &JointState,
+) -> Result<Box<dyn GazeController>, GazeError> {
+    Ok(match config.method {
+        GazeMethod::Constant => {
+            Box::new(Constant::new(HeadTarget { pan: initial.head_pan, tilt: initial.head_tilt }))
+        }
+        GazeMethod::Panning => Box::new(Panning::from_config(config, robot, initial)?),
+        GazeMethod::LookAhead => Box::new(LookAhead::new(config.look_ahead_s, CameraPlacement::Robot)?),
+        GazeMethod::Optimised => Box::new(Optimised::new(OptimisedConfig::from_scene(config, camera))?),
+    })
+}

@@ -1,0 +1,136 @@
+//! The paper's three heuristic baselines (Sec. IV).
+
+use nalgebra::Point3;
+use sightline_core::scene::{GazeConfig, GazeMethod};
+use sightline_core::{JointState, RobotModel};
+
+use crate::view::{CameraPlacement, aim_at, tilt_for_elevation};
+use crate::{GazeContext, GazeController, GazeDecision, GazeError, HeadTarget, PANNING_FLOOR_ANGLE};
+
+/// The head stays fixed relative to the base.
+#[derive(Debug, Clone)]
+pub struct Constant {
+    head: HeadTarget,
+}
+
+impl Constant {
+    pub fn new(head: HeadTarget) -> Self {
+        Self { head }
+    }
+}
+
+impl GazeController for Constant {
+    fn decide(&mut self, _ctx: &GazeContext) -> GazeDecision {
+        GazeDecision::target(self.head)
+    }
+
+    fn method(&self) -> GazeMethod {
+        GazeMethod::Constant
+    }
+}
+
+/// Pans back and forth at a constant rate between two pan limits, at a fixed tilt.
+///
+/// Each decision advances the pan target by `rate · period_s` (the reference
+/// code: 1.1 rad/s in 0.5 s steps, one decision per step); a step that would
+/// pass a limit stops on it and the next one goes back. The first decision
+/// starts from the measured pan (clamped into the range), moving towards the
+/// upper limit.
+#[derive(Debug, Clone)]
+pub struct Panning {
+    rate: f64,
+    period_s: f64,
+    range: [f64; 2],
+    tilt: f64,
+    /// The last target pan and the direction (+1 / −1) of the next step.
+    state: Option<(f64, f64)>,
+}
+
+impl Panning {
+    pub fn new(rate: f64, period_s: f64, range: [f64; 2], tilt: f64) -> Result<Self, GazeError> {
+        if !(rate.is_finite() && rate > 0.0 && period_s.is_finite() && period_s > 0.0) {
+            return Err(GazeError(format!("panning rate {rate} and period {period_s} must be positive")));
+        }
+        if !(range[0].is_finite() && range[1].is_finite() && range[0] < range[1] && tilt.is_finite()) {
+            return Err(GazeError(format!("panning range {range:?} / tilt {tilt} invalid")));
+        }
+        Ok(Self { rate, period_s, range, tilt, state: None })
+    }
+
+    /// The scene's rate, period and range, with the tilt at which the robot's
+    /// optical axis meets the floor at 30° (for the HSR, whose optical axis is
+    /// parallel to the tilt link, −π/6; the reference code used −π/4).
+    pub fn from_config(
+        config: &GazeConfig,
+        robot: &RobotModel,
+        joints: &JointState,
+    ) -> Result<Self, GazeError> {
+        let tilt = tilt_for_elevation(&CameraPlacement::Robot, robot, joints, -PANNING_FLOOR_ANGLE);
+        Self::new(config.panning_rate, config.period_s, config.panning_range, tilt)
+    }
+
+    pub fn tilt(&self) -> f64 {
+        self.tilt
+    }
+}
+
+impl GazeController for Panning {
+    fn decide(&mut self, ctx: &GazeContext) -> GazeDecision {
+        let [lo, hi] = self.range;
+        let (pan, direction) = self.state.unwrap_or((ctx.joints.head_pan.clamp(lo, hi), 1.0));
+        let next = pan + direction * self.rate * self.period_s;
+        let (next, direction) = if next >= hi {
+            (hi, -1.0)
+        } else if next <= lo {
+            (lo, 1.0)
+        } else {
+            (next, direction)
+        };
+        self.state = Some((next, direction));
+        GazeDecision::target(HeadTarget { pan: next, tilt: self.tilt })
+    }
+
+    fn method(&self) -> GazeMethod {
+        GazeMethod::Panning
+    }
+}
+
+/// Looks at the planned base position a fixed time ahead, on the floor: plan
+/// index `min(current + ⌈look_ahead_s / step_dt⌉, N − 1)` (reference code), aimed
+/// at from the measured base pose and torso lift.
+#[derive(Debug, Clone)]
+pub struct LookAhead {
+    look_ahead_s: f64,
+    placement: CameraPlacement,
+}
+
+impl LookAhead {
+    pub fn new(look_ahead_s: f64, placement: CameraPlacement) -> Result<Self, GazeError> {
+        if !(look_ahead_s.is_finite() && look_ahead_s >= 0.0) {
+            return Err(GazeError(format!("look-ahead time {look_ahead_s} must be finite and ≥ 0")));
+        }
+        Ok(Self { look_ahead_s, placement })
+    }
+
+    /// The plan index looked at, `None` for an empty plan.
+    pub fn target_index(&self, ctx: &GazeContext) -> Option<usize> {
+        let last = ctx.plan.len().checked_sub(1)?;
+        let ahead = (self.look_ahead_s / ctx.step_dt).ceil();
+        let ahead = if ahead.is_finite() && ahead >= 0.0 { ahead.min(last as f64) as usize } else { last };
+        Some(ctx.current_index.saturating_add(ahead).min(last))
+    }
+}
+
+impl GazeController for LookAhead {
+    fn decide(&mut self, ctx: &GazeContext) -> GazeDecision {
+        let Some(index) = self.target_index(ctx) else { return GazeDecision::hold(&ctx.joints) };
+        let pose = ctx.plan[index];
+        let aimed =
+            aim_at(&self.placement, ctx.robot, &ctx.base, &ctx.joints, &Point3::new(pose.x, pose.y, 0.0));
+        GazeDecision::target(HeadTarget { pan: aimed.head_pan, tilt: aimed.head_tilt })
+    }
+
+    fn method(&self) -> GazeMethod {
+        GazeMethod::LookAhead
+    }
+}

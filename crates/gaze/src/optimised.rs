@@ -1,0 +1,300 @@
+//! The paper's optimised gaze (Sec. III): greedy search over head poses for the
+//! largest total reward inside the field of view.
+
+use rayon::prelude::*;
+use sightline_core::scene::{GazeConfig, GazeMethod, Workspace};
+use sightline_core::{BasePose, JointState, PinholeCamera};
+use sightline_mapping::{Frustum, GridGeometry, SweptVolume, VoxelBox};
+
+use crate::reward::{RewardMap, RewardParams, score_frustum, score_frustum_reference};
+use crate::view::CameraPlacement;
+use crate::{GazeContext, GazeController, GazeDecision, GazeError, HeadTarget, ScoredCandidate};
+
+/// The head poses considered at each decision, in order: every pan with every
+/// tilt, pan outermost.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Candidates {
+    /// Offsets from the measured head pan and tilt (the reference code's 3D primitives).
+    Relative { pan_deltas: Vec<f64>, tilt_deltas: Vec<f64> },
+    /// Absolute pan and tilt joint positions (the paper's 2D primitives).
+    Absolute { pans: Vec<f64>, tilts: Vec<f64> },
+}
+
+impl Candidates {
+    pub fn len(&self) -> usize {
+        match self {
+            Candidates::Relative { pan_deltas: p, tilt_deltas: t }
+            | Candidates::Absolute { pans: p, tilts: t } => p.len() * t.len(),
+        }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The candidate head poses for a measured head.
+    pub fn head_poses(&self, measured: &JointState) -> Vec<HeadTarget> {
+        let (pans, tilts, offset) = match self {
+            Candidates::Relative { pan_deltas, tilt_deltas } => {
+                (pan_deltas, tilt_deltas, (measured.head_pan, measured.head_tilt))
+            }
+            Candidates::Absolute { pans, tilts } => (pans, tilts, (0.0, 0.0)),
+        };
+        pans.iter()
+            .flat_map(|&pan| {
+                tilts.iter().map(move |&tilt| HeadTarget { pan: offset.0 + pan, tilt: offset.1 + tilt })
+            })
+            .collect()
+    }
+
+    fn values(&self) -> impl Iterator<Item = f64> + '_ {
+        let (a, b) = match self {
+            Candidates::Relative { pan_deltas: a, tilt_deltas: b }
+            | Candidates::Absolute { pans: a, tilts: b } => (a, b),
+        };
+        a.iter().chain(b).copied()
+    }
+}
+
+/// Parameters of [`Optimised`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct OptimisedConfig {
+    pub reward: RewardParams,
+    pub candidates: Candidates,
+    /// Candidates outside these closed pan / tilt intervals score −∞ and are never chosen.
+    pub pan_range: [f64; 2],
+    pub tilt_range: [f64; 2],
+    /// The scoring frustum: full opening angles (rad) and range cut-off (m).
+    pub hfov: f64,
+    pub vfov: f64,
+    pub view_range: f64,
+    /// The sweep and the scored camera poses start at plan index
+    /// `min(current + sweep_offset, N − 1)`.
+    pub sweep_offset: usize,
+    pub placement: CameraPlacement,
+}
+
+impl OptimisedConfig {
+    /// The scene's gaze parameters (the paper's 3D defaults) with the depth
+    /// camera's field of view, on the robot's kinematic camera.
+    pub fn from_scene(config: &GazeConfig, camera: &PinholeCamera) -> Self {
+        Self {
+            reward: RewardParams::from_config(config),
+            candidates: Candidates::Relative {
+                pan_deltas: config.pan_deltas.clone(),
+                tilt_deltas: config.tilt_deltas.clone(),
+            },
+            pan_range: config.candidate_pan_range,
+            tilt_range: config.candidate_tilt_range,
+            hfov: camera.hfov(),
+            vfov: camera.vfov(),
+            view_range: config.view_range_m,
+            sweep_offset: config.sweep_offset as usize,
+            placement: CameraPlacement::Robot,
+        }
+    }
+
+    /// The paper's 2D benchmark (Sec. V-A) on a flat map: 17 absolute pans every
+    /// π/16 over [−π/2, π/2] relative to the base front, tilt 0, opening π/2,
+    /// range 200 cells, c1 = 1e6, c2 = 1e3, c3 = 1, τs = 3, τc = 3, a planar
+    /// camera at the height of the layer's cell centres.
+    pub fn paper_2d(grid: &GridGeometry) -> Self {
+        use std::f64::consts::{FRAC_PI_2, PI};
+        Self {
+            reward: RewardParams::paper_2d(),
+            candidates: Candidates::Absolute {
+                pans: (0..17).map(|n| (n as f64 - 8.0) * (PI / 16.0)).collect(),
+                tilts: vec![0.0],
+            },
+            pan_range: [-FRAC_PI_2, FRAC_PI_2],
+            tilt_range: [0.0, 0.0],
+            hfov: FRAC_PI_2,
+            // Irrelevant in a flat map with a level axis; any opening in (0, π) sees the wedge.
+            vfov: FRAC_PI_2,
+            view_range: 200.0 * grid.voxel_size,
+            sweep_offset: GazeConfig::default().sweep_offset as usize,
+            placement: CameraPlacement::Planar { eye_height: grid.centre_z(0) },
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), GazeError> {
+        self.reward.validate().map_err(GazeError)?;
+        if self.candidates.is_empty() || !self.candidates.values().all(f64::is_finite) {
+            return Err(GazeError(format!("candidates must be non-empty and finite: {:?}", self.candidates)));
+        }
+        let interval = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];
+        if !interval(self.pan_range) || !interval(self.tilt_range) {
+            return Err(GazeError(format!("candidate ranges {:?} / {:?}", self.pan_range, self.tilt_range)));
+        }
+        let angle = |a: f64| a > 0.0 && a < std::f64::consts::PI;
+        if !(angle(self.hfov) && angle(self.vfov) && self.view_range.is_finite() && self.view_range >= 0.0) {
+            return Err(GazeError(format!(
+                "frustum {} × {} rad, range {} m: angles must be in (0, π), range finite and ≥ 0",
+                self.hfov, self.vfov, self.view_range
+            )));
+        }
+        Ok(())
+    }
+
+    /// The frustum a head pose is scored with, from the plan state `view` at the
+    /// measured torso lift.
+    pub fn candidate_frustum(&self, ctx: &GazeContext, view: &BasePose, head: &HeadTarget) -> Frustum {
+        let joints = JointState { head_pan: head.pan, head_tilt: head.tilt, ..ctx.joints };
+        let world_from_camera = self.placement.world_from_camera(ctx.robot, view, &joints);
+        Frustum::new(world_from_camera, self.hfov, self.vfov, self.view_range)
+    }
+
+    pub fn in_range(&self, head: &HeadTarget) -> bool {
+        let within = |r: [f64; 2], x: f64| r[0] <= x && x <= r[1];
+        within(self.pan_range, head.pan) && within(self.tilt_range, head.tilt)
+    }
+}
+
+/// The paper's optimised gaze controller.
+///
+/// Each decision, with `N` plan states and `s = min(current + sweep_offset, N − 1)`:
+/// 1. the swept volume of `plan[s..]` (the mapping crate's [`SweptVolume`]) at
+///    the measured joints, the robot's measured current volume left unswept;
+///    its time index `v = n − s + 1` for the earliest plan index `n` sweeping a
+///    voxel, so `v` counts plan steps from the sweep's start (1 = `plan[s]`);
+/// 2. the reward of every voxel by Eq. (2) ([`RewardParams`]), as per-row prefix
+///    sums ([`RewardMap`]) over the box holding every candidate's frustum;
+/// 3. every candidate head pose ([`Candidates`]) in range gets the camera pose
+///    at `plan[s]` with its pan and tilt and the measured torso lift, and scores
+///    the total reward of the voxels whose centres are inside its [`Frustum`];
+///    out-of-range candidates score −∞;
+/// 4. the highest score wins; ties go to the smaller head motion
+///    `|Δpan| + |Δtilt|` from the measured head, then to the earlier candidate.
+///    With no candidate in range the head holds.
+///
+/// Scores are computed in parallel over candidates; each is a sequential sum,
+/// so the decision does not depend on the number of threads.
+#[derive(Debug)]
+pub struct Optimised {
+    config: OptimisedConfig,
+    swept: Option<SweptVolume>,
+    rewards: RewardMap,
+}
+
+impl Optimised {
+    pub fn new(config: OptimisedConfig) -> Result<Self, GazeError> {
+        config.validate()?;
+        Ok(Self { config, swept: None, rewards: RewardMap::new() })
+    }
+
+    pub fn config(&self) -> &OptimisedConfig {
+        &self.config
+    }
+
+    /// The swept volume of the last decision (time indices from the sweep's start).
+    pub fn swept_volume(&self) -> Option<&SweptVolume> {
+        self.swept.as_ref()
+    }
+
+    /// The plan index the sweep starts at and the candidates are scored at.
+    pub fn view_index(&self, ctx: &GazeContext) -> Option<usize> {
+        let last = ctx.plan.len().checked_sub(1)?;
+        Some(ctx.current_index.saturating_add(self.config.sweep_offset).min(last))
+    }
+
+    /// The frustum a head pose is scored with, from the plan state `view`.
+    pub fn candidate_frustum(&self, ctx: &GazeContext, view: &BasePose, head: &HeadTarget) -> Frustum {
+        self.config.candidate_frustum(ctx, view, head)
+    }
+
+    /// Reference for [`GazeController::decide`]: the per-voxel reference sweep,
+    /// and every candidate scored by testing every voxel of the map.
+    pub fn decide_reference(&mut self, ctx: &GazeContext) -> GazeDecision {
+        self.decide_with(ctx, true)
+    }
+
+    fn decide_with(&mut self, ctx: &GazeContext, reference: bool) -> GazeDecision {
+        let Some(s) = self.view_index(ctx) else { return GazeDecision::hold(&ctx.joints) };
+        let grid = ctx.observations.grid;
+
+        // 1. The swept volume from plan[s], time index 1 at plan[s].
+        let swept = match &mut self.swept {
+            Some(swept) if *swept.grid() == grid => swept,
+            slot => slot.insert(SweptVolume::new(&workspace_of(&grid))),
+        };
+        let states: Vec<(BasePose, JointState)> =
+            ctx.plan[s..].iter().take(u16::MAX as usize).map(|&pose| (pose, ctx.joints)).collect();
+        let current = (ctx.base, ctx.joints);
+        let computed = if reference {
+            swept.compute_reference(ctx.robot, &states, 1, Some(&current))
+        } else {
+            swept.compute(ctx.robot, &states, 1, Some(&current))
+        };
+        // The only error is a trajectory longer than u16::MAX states, cut above.
+        computed.expect("at most u16::MAX swept states");
+
+        // 2–3. Candidates, their frusta and scores.
+        let view = ctx.plan[s];
+        let config = &self.config;
+        let heads = config.candidates.head_poses(&ctx.joints);
+        let frusta: Vec<Option<Frustum>> = heads
+            .iter()
+            .map(|head| config.in_range(head).then(|| config.candidate_frustum(ctx, &view, head)))
+            .collect();
+        let params = config.reward;
+        let scores: Vec<f64> = if reference {
+            frusta
+                .iter()
+                .map(|f| {
+                    f.map_or(f64::NEG_INFINITY, |f| {
+                        score_frustum_reference(&ctx.observations, swept.times(), &params, &f)
+                    })
+                })
+                .collect()
+        } else {
+            let region = frusta
+                .iter()
+                .flatten()
+                .fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, f| b.union(&f.bounding_box(&grid)));
+            self.rewards.build(&ctx.observations, swept.times(), &params, region);
+            let rewards = &self.rewards;
+            frusta
+                .par_iter()
+                .map(|f| f.as_ref().map_or(f64::NEG_INFINITY, |f| score_frustum(rewards, f)))
+                .collect()
+        };
+
+        // 4. The winner.
+        let motion =
+            |h: &HeadTarget| (h.pan - ctx.joints.head_pan).abs() + (h.tilt - ctx.joints.head_tilt).abs();
+        let chosen = (0..heads.len()).filter(|&n| frusta[n].is_some()).max_by(|&a, &b| {
+            scores[a]
+                .total_cmp(&scores[b])
+                .then(motion(&heads[b]).total_cmp(&motion(&heads[a])))
+                .then(b.cmp(&a))
+        });
+        let candidates = heads
+            .iter()
+            .zip(&scores)
+            .map(|(h, &score)| ScoredCandidate { pan: h.pan, tilt: h.tilt, score })
+            .collect();
+        let target =
+            chosen.map_or(HeadTarget { pan: ctx.joints.head_pan, tilt: ctx.joints.head_tilt }, |n| heads[n]);
+        GazeDecision { target, candidates, chosen, view_index: Some(s) }
+    }
+}
+
+impl GazeController for Optimised {
+    fn decide(&mut self, ctx: &GazeContext) -> GazeDecision {
+        self.decide_with(ctx, false)
+    }
+
+    fn method(&self) -> GazeMethod {
+        GazeMethod::Optimised
+    }
+}
+
+fn workspace_of(grid: &GridGeometry) -> Workspace {
+    Workspace {
+        nx: grid.nx,
+        ny: grid.ny,
+        nz: grid.nz,
+        voxel_size: grid.voxel_size,
+        origin: Some([grid.origin.x, grid.origin.y, grid.origin.z]),
+    }
+}

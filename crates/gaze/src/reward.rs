@@ -1,0 +1,264 @@
+//! The paper's per-voxel reward (Eq. 2), and the per-row prefix sums of it that
+//! turn a frustum's total reward into two lookups per grid row.
+
+use rayon::prelude::*;
+use sightline_core::scene::GazeConfig;
+use sightline_mapping::{Frustum, GridGeometry, RowSpan, VoxelBox};
+
+use crate::Observations;
+
+/// The parameters of Eq. (2).
+///
+/// With `t` the voxel's age in sensor updates (`update_count − stamp`, clipped
+/// at `max_age`; a voxel never observed has `t = max_age`) and `v` its swept
+/// time index *counted from the sweep's start* (`v = 1` for the first swept
+/// plan state, `0` = not swept):
+///
+/// ```text
+/// r = c1              if 0 < v ≤ τs and t ≥ τc
+///     c2              if     v > τs and t ≥ τc
+///     max(c3·t, 1)    otherwise
+/// ```
+///
+/// With whole-number `c1`, `c2` and `c3` every reward is a whole number, and
+/// all sums below are exact in `f64` (they stay far below 2⁵³).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RewardParams {
+    pub c1: f64,
+    pub c2: f64,
+    pub c3: f64,
+    /// The last swept time index (from the sweep's start) that is "near".
+    pub tau_s: u32,
+    /// Ages below this (sensor updates) count as recently observed.
+    pub tau_c: u32,
+    /// Ages are clipped here; it is also the age of a never-observed voxel.
+    pub max_age: u32,
+}
+
+impl RewardParams {
+    pub fn from_config(config: &GazeConfig) -> Self {
+        Self {
+            c1: config.c1,
+            c2: config.c2,
+            c3: config.c3,
+            tau_s: config.tau_s,
+            tau_c: config.tau_c,
+            max_age: config.max_age,
+        }
+    }
+
+    /// The paper's 2D values (Sec. V-A): c1 = 1e6, c2 = 1e3, c3 = 1, τs = 3, τc = 3.
+    pub fn paper_2d() -> Self {
+        Self { c1: 1e6, c2: 1e3, c3: 1.0, tau_s: 3, tau_c: 3, max_age: GazeConfig::default().max_age }
+    }
+
+    /// `t_i` of a voxel with this stamp.
+    #[inline]
+    pub fn age(&self, stamp: u32, update_count: u32) -> u32 {
+        // A voxel never observed has not been observed for as long as can be
+        // told; counting it as `update_count` old would make the whole unseen
+        // plan "recently observed" during the first τc updates of an episode.
+        if stamp == 0 { self.max_age } else { update_count.saturating_sub(stamp).min(self.max_age) }
+    }
+
+    /// `r_i` for age `t` and swept time index `v` (from the sweep's start).
+    #[inline]
+    pub fn reward(&self, t: u32, v: u16) -> f64 {
+        let v = u32::from(v);
+        if v > 0 && t >= self.tau_c {
+            if v <= self.tau_s { self.c1 } else { self.c2 }
+        } else {
+            (self.c3 * t as f64).max(1.0)
+        }
+    }
+
+    pub(crate) fn validate(&self) -> Result<(), String> {
+        for (name, c) in [("c1", self.c1), ("c2", self.c2), ("c3", self.c3)] {
+            if !(c.is_finite() && c > 0.0) {
+                return Err(format!("{name} = {c} must be positive and finite"));
+            }
+        }
+        if self.tau_c > self.max_age {
+            return Err(format!("tau_c = {} exceeds max_age = {}", self.tau_c, self.max_age));
+        }
+        Ok(())
+    }
+}
+
+/// Per-row prefix sums of the reward over a box of the grid.
+///
+/// For row `(j, k)` of the box and `n = 0..=width`, `prefix` holds the sum of
+/// the rewards of voxels `min_x ≤ i < min_x + n`, so the voxels `first ≤ i < end`
+/// of the row sum to `prefix[end − min_x] − prefix[first − min_x]`. Built once per
+/// decision over the box that holds every candidate's frustum; the buffer is
+/// reused across decisions.
+#[derive(Debug, Clone)]
+pub struct RewardMap {
+    grid: Option<GridGeometry>,
+    region: VoxelBox,
+    stride: usize,
+    rows_per_layer: usize,
+    prefix: Vec<f64>,
+}
+
+impl Default for RewardMap {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl RewardMap {
+    pub fn new() -> Self {
+        Self {
+            grid: None,
+            region: VoxelBox { min: [0; 3], end: [0; 3] },
+            stride: 1,
+            rows_per_layer: 0,
+            prefix: Vec::new(),
+        }
+    }
+
+    /// The grid and box of the last build.
+    pub fn grid(&self) -> Option<&GridGeometry> {
+        self.grid.as_ref()
+    }
+
+    pub fn region(&self) -> VoxelBox {
+        self.region
+    }
+
+    /// Rebuilds the prefix sums over `region` (clamped to the grid) from the
+    /// observation stamps and the swept time indices `swept` (one per voxel,
+    /// counted from the sweep's start). Parallel over layers; the result does
+    /// not depend on the number of threads.
+    ///
+    /// # Panics
+    /// If `swept` does not hold one value per voxel.
+    pub fn build(
+        &mut self,
+        observations: &Observations,
+        swept: &[u16],
+        params: &RewardParams,
+        region: VoxelBox,
+    ) {
+        let grid = observations.grid;
+        assert_eq!(swept.len(), grid.len(), "one swept time index per voxel");
+        let region = VoxelBox { min: region.min, end: [0, 1, 2].map(|a| region.end[a].min(grid.dims()[a])) };
+        self.grid = Some(grid);
+        self.region = region;
+        if region.is_empty() {
+            self.prefix.clear();
+            return;
+        }
+        let [x0, y0, z0] = region.min.map(|m| m as usize);
+        let [x1, y1, z1] = region.end.map(|e| e as usize);
+        let width = x1 - x0;
+        self.stride = width + 1;
+        self.rows_per_layer = y1 - y0;
+        let layer_len = self.stride * self.rows_per_layer;
+        self.prefix.resize(layer_len * (z1 - z0), 0.0);
+        let (stamps, update_count, params) = (observations.stamps, observations.update_count, *params);
+        let stride = self.stride;
+        self.prefix.par_chunks_mut(layer_len).enumerate().for_each(|(dk, layer)| {
+            for (dj, row) in layer.chunks_exact_mut(stride).enumerate() {
+                let start = grid.row_start((y0 + dj) as u32, (z0 + dk) as u32) + x0;
+                let (row_stamps, row_swept) = (&stamps[start..start + width], &swept[start..start + width]);
+                let mut sum = 0.0;
+                row[0] = 0.0;
+                for ((out, &stamp), &v) in row[1..].iter_mut().zip(row_stamps).zip(row_swept) {
+                    sum += params.reward(params.age(stamp, update_count), v);
+                    *out = sum;
+                }
+            }
+        });
+    }
+
+    /// The total reward of one row span inside the region.
+    ///
+    /// # Panics
+    /// If the span is not inside the region of the last build.
+    #[inline]
+    pub fn span_sum(&self, span: &RowSpan) -> f64 {
+        let r = &self.region;
+        assert!(
+            span.first >= r.min[0] && span.end <= r.end[0] && r.contains([span.first, span.j, span.k]),
+            "row span {span:?} outside the reward map's region {r:?}"
+        );
+        let row =
+            ((span.k - r.min[2]) as usize * self.rows_per_layer + (span.j - r.min[1]) as usize) * self.stride;
+        self.prefix[row + (span.end - r.min[0]) as usize]
+            - self.prefix[row + (span.first - r.min[0]) as usize]
+    }
+}
+
+/// The total reward of the voxels whose centres are inside `frustum`: the sum,
+/// over the frustum's row spans, of two prefix-sum lookups each.
+///
+/// # Panics
+/// If `rewards` was built for another grid or a region that does not contain
+/// the frustum's bounding box.
+pub fn score_frustum(rewards: &RewardMap, frustum: &Frustum) -> f64 {
+    let grid = rewards.grid.as_ref().expect("the reward map is built before scoring");
+    let bounds = frustum.bounding_box(grid);
+    assert!(
+        bounds.is_empty() || bounds.union(&rewards.region) == rewards.region,
+        "frustum box {bounds:?} outside the reward map's region {:?}",
+        rewards.region
+    );
+    frustum.rows(grid).map(|span| rewards.span_sum(&span)).sum()
+}
+
+/// Reference for [`score_frustum`]: every voxel centre of the map tested
+/// against the frustum, rewards added one by one.
+pub fn score_frustum_reference(
+    observations: &Observations,
+    swept: &[u16],
+    params: &RewardParams,
+    frustum: &Frustum,
+) -> f64 {
+    let grid = observations.grid;
+    (0..grid.len())
+        .filter(|&n| frustum.contains(&grid.centre_of_index(n)))
+        .map(|n| params.reward(params.age(observations.stamps[n], observations.update_count), swept[n]))
+        .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> RewardParams {
+        RewardParams { c1: 1e6, c2: 1e3, c3: 2.0, tau_s: 15, tau_c: 150, max_age: 1000 }
+    }
+
+    #[test]
+    fn reward_follows_equation_2() {
+        let p = params();
+        // Swept near / far, not recently observed.
+        assert_eq!(p.reward(150, 1), 1e6);
+        assert_eq!(p.reward(150, 15), 1e6);
+        assert_eq!(p.reward(150, 16), 1e3);
+        // Recently observed swept voxels and unswept ones: exploration, at least 1.
+        assert_eq!(p.reward(149, 1), 298.0);
+        assert_eq!(p.reward(0, 3), 1.0);
+        assert_eq!(p.reward(0, 0), 1.0);
+        assert_eq!(p.reward(400, 0), 800.0);
+    }
+
+    #[test]
+    fn ages_clip_and_never_observed_is_oldest() {
+        let p = params();
+        assert_eq!(p.age(0, 5), 1000, "never observed");
+        assert_eq!(p.age(5, 5), 0);
+        assert_eq!(p.age(1, 5000), 1000);
+        assert_eq!(p.age(7, 5), 0, "a stamp from the future is fresh");
+    }
+
+    #[test]
+    fn validation_rejects_non_positive_constants_and_tau_c_beyond_max_age() {
+        assert!(params().validate().is_ok());
+        assert!(RewardParams { c3: 0.0, ..params() }.validate().is_err());
+        assert!(RewardParams { c1: f64::NAN, ..params() }.validate().is_err());
+        assert!(RewardParams { tau_c: 1001, ..params() }.validate().is_err());
+    }
+}

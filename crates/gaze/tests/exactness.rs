@@ -1,0 +1,201 @@
+//! The fast scorer against the brute-force reference: identical scores and
+//! the identical winner, whatever the number of threads.
+
+mod common;
+
+use common::{camera_pose, context};
+use nalgebra::Point3;
+use proptest::prelude::*;
+use sightline_core::scene::{GazeConfig, Workspace};
+use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
+use sightline_gaze::{
+    GazeController, HeadTarget, Observations, Optimised, OptimisedConfig, RewardMap, RewardParams,
+    score_frustum, score_frustum_reference,
+};
+use sightline_mapping::{Frustum, GridGeometry};
+
+fn grid_strategy() -> impl Strategy<Value = GridGeometry> {
+    (1u32..16, 1u32..16, 1u32..10, 0.05f64..0.3, -1.0f64..0.0, -1.0f64..0.0, -0.5f64..0.5).prop_map(
+        |(nx, ny, nz, voxel_size, ox, oy, oz)| {
+            GridGeometry::new(&Workspace { nx, ny, nz, voxel_size, origin: Some([ox, oy, oz]) })
+        },
+    )
+}
+
+/// Integer reward parameters (so that every sum is exact).
+fn params_strategy() -> impl Strategy<Value = RewardParams> {
+    (1u32..2_000_000, 1u32..2_000, 1u32..5, 0u32..8, 0u32..12, 12u32..40).prop_map(
+        |(c1, c2, c3, tau_s, tau_c, max_age)| RewardParams {
+            c1: c1 as f64,
+            c2: c2 as f64,
+            c3: c3 as f64,
+            tau_s,
+            tau_c,
+            max_age,
+        },
+    )
+}
+
+/// Per-voxel stamps (often 0 = never, or near the update count) and swept times (often 0).
+fn voxel_data(len: usize) -> impl Strategy<Value = (u32, Vec<u32>, Vec<u16>)> {
+    (0u32..60).prop_flat_map(move |update_count| {
+        let stamp = prop_oneof![Just(0u32), 0..=update_count, Just(update_count)];
+        let time = prop_oneof![3 => Just(0u16), 1 => 1u16..12];
+        (Just(update_count), prop::collection::vec(stamp, len), prop::collection::vec(time, len))
+    })
+}
+
+fn frustum_strategy(grid: GridGeometry) -> impl Strategy<Value = Frustum> {
+    let quarter = std::f64::consts::FRAC_PI_2;
+    let angle = prop_oneof![-3.2f64..3.2, (-2i32..=2).prop_map(move |n| n as f64 * quarter)];
+    let tilt = prop_oneof![-1.5f64..1.5, Just(0.0)];
+    let roll = prop_oneof![Just(0.0), -1.0f64..1.0];
+    let fov = prop_oneof![0.05f64..3.0, Just(quarter)];
+    let size = [grid.nx, grid.ny, grid.nz].map(|n| n as f64 * grid.voxel_size);
+    let coord = move |axis: usize| (-0.5f64..1.5).prop_map(move |t| grid.origin[axis] + t * size[axis]);
+    let max_range = 1.5 * size.iter().cloned().fold(0.0, f64::max);
+    (coord(0), coord(1), coord(2), angle, tilt, roll, fov.clone(), fov, 0.0..max_range).prop_map(
+        |(x, y, z, yaw, pitch, roll, hfov, vfov, range)| {
+            Frustum::new(camera_pose(Point3::new(x, y, z), yaw, pitch, roll), hfov, vfov, range)
+        },
+    )
+}
+
+/// A grid, reward parameters, (update count, stamps, swept times) and frusta.
+type ScoringCase = (GridGeometry, RewardParams, (u32, Vec<u32>, Vec<u16>), Vec<Frustum>);
+
+fn scoring_case() -> impl Strategy<Value = ScoringCase> {
+    grid_strategy().prop_flat_map(|grid| {
+        (
+            Just(grid),
+            params_strategy(),
+            voxel_data(grid.len()),
+            prop::collection::vec(frustum_strategy(grid), 1..6),
+        )
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(96))]
+
+    #[test]
+    fn fast_scores_equal_the_brute_force_exactly(
+        (grid, params, (update_count, stamps, swept), frusta) in scoring_case(),
+        full_region in any::<bool>(),
+    ) {
+        let observations = Observations::new(grid, &stamps, update_count);
+        let region = if full_region {
+            grid.full_box()
+        } else {
+            frusta.iter().fold(frusta[0].bounding_box(&grid), |b, f| b.union(&f.bounding_box(&grid)))
+        };
+        let mut rewards = RewardMap::new();
+        rewards.build(&observations, &swept, &params, region);
+        for frustum in &frusta {
+            let fast = score_frustum(&rewards, frustum);
+            let reference = score_frustum_reference(&observations, &swept, &params, frustum);
+            prop_assert_eq!(fast.to_bits(), reference.to_bits(), "{} vs {}", fast, reference);
+        }
+    }
+
+    #[test]
+    fn fractional_rewards_agree_to_1e_9(
+        (grid, params, (update_count, stamps, swept), frusta) in scoring_case(),
+        c3 in 0.01f64..3.0,
+    ) {
+        let params = RewardParams { c3, c1: params.c1 + 0.37, ..params };
+        let observations = Observations::new(grid, &stamps, update_count);
+        let mut rewards = RewardMap::new();
+        rewards.build(&observations, &swept, &params, grid.full_box());
+        for frustum in &frusta {
+            let fast = score_frustum(&rewards, frustum);
+            let reference = score_frustum_reference(&observations, &swept, &params, frustum);
+            prop_assert!((fast - reference).abs() <= 1e-9 * reference.abs(), "{} vs {}", fast, reference);
+        }
+    }
+}
+
+/// 2.4 m × 2.4 m × 1.6 m around the origin.
+fn small_workspace(voxel_size: f64) -> Workspace {
+    let n = |m: f64| (m / voxel_size).round() as u32;
+    Workspace { nx: n(2.4), ny: n(2.4), nz: n(1.6), voxel_size, origin: Some([-1.2, -1.2, 0.0]) }
+}
+
+fn plan_strategy() -> impl Strategy<Value = Vec<BasePose>> {
+    let pose = (-1.0f64..1.0, -1.0f64..1.0, -3.2f64..3.2).prop_map(|(x, y, t)| BasePose::new(x, y, t));
+    prop::collection::vec(pose, 1..7)
+}
+
+fn pool(threads: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    #[test]
+    fn whole_decisions_equal_the_reference_on_one_and_two_threads(
+        voxel_size in 0.1f64..0.2,
+        plan in plan_strategy(),
+        current in 0usize..8,
+        pan in -3.6f64..1.8,
+        tilt in -1.4f64..0.4,
+        torso in 0.0f64..0.345,
+        params in params_strategy(),
+        seed in any::<u64>(),
+        update_count in 0u32..80,
+        planar in any::<bool>(),
+    ) {
+        let ws = small_workspace(voxel_size);
+        let grid = GridGeometry::new(&ws);
+        // Stamps from a cheap deterministic generator: one in three never observed.
+        let mut state = seed | 1;
+        let stamps: Vec<u32> = (0..grid.len())
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                if state % 3 == 0 { 0 } else { (state >> 8) as u32 % (update_count + 1) }
+            })
+            .collect();
+        let robot = RobotModel::builtin_hsr();
+        let camera = PinholeCamera::from_fov(160, 120, 58f64.to_radians(), 45f64.to_radians(), 0.8, 7.0);
+        let mut config = OptimisedConfig::from_scene(&GazeConfig { view_range_m: 1.5, ..GazeConfig::default() }, &camera);
+        config.reward = params;
+        if planar {
+            config.placement = sightline_gaze::CameraPlacement::Planar { eye_height: 0.9 };
+        }
+        let current = current.min(plan.len() - 1);
+        let joints = JointState { torso_lift: torso, head_pan: pan, head_tilt: tilt };
+        let ctx = context(Observations::new(grid, &stamps, update_count), &robot, &plan, current, joints);
+
+        let mut reference = Optimised::new(config.clone()).unwrap();
+        let expected = reference.decide_reference(&ctx);
+        for threads in [1, 2] {
+            let mut fast = Optimised::new(config.clone()).unwrap();
+            let got = pool(threads).install(|| fast.decide(&ctx));
+            prop_assert_eq!(got.candidates.len(), 144);
+            for (g, e) in got.candidates.iter().zip(&expected.candidates) {
+                prop_assert_eq!((g.pan, g.tilt), (e.pan, e.tilt));
+                prop_assert_eq!(g.score.to_bits(), e.score.to_bits(), "{} vs {}", g.score, e.score);
+            }
+            prop_assert_eq!(got.chosen, expected.chosen);
+            // The measured head itself is a candidate (zero deltas).
+            if config.in_range(&HeadTarget { pan, tilt }) {
+                prop_assert!(got.chosen.is_some());
+            }
+            prop_assert_eq!(got.target, expected.target);
+            prop_assert_eq!(got.view_index, expected.view_index);
+            // Out-of-range candidates are never chosen.
+            if let Some(n) = got.chosen {
+                let head = HeadTarget { pan: got.candidates[n].pan, tilt: got.candidates[n].tilt };
+                prop_assert!(config.in_range(&head));
+                prop_assert!(got.candidates[n].score.is_finite());
+            }
+            for c in &got.candidates {
+                let in_range = config.in_range(&HeadTarget { pan: c.pan, tilt: c.tilt });
+                prop_assert_eq!(in_range, c.score.is_finite());
+            }
+        }
+    }
+}
