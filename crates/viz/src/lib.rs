@@ -14,6 +14,11 @@
 //! - `world/obstacles/<name>`: the obstacle's shape (static) and pose (static
 //!   for static obstacles, each tick for moving ones).
 //! - `world/goal`: the goal pose. `world/contacts`: ground-truth contacts.
+//! - `world/camera`: the depth camera's pose and pinhole; `…/depth` its depth image.
+//! - `world/map/occupied`: occupied voxels (decimated in time).
+//! - `world/plan`: the planned base path; `…/swept` its swept volume.
+//! - `world/gaze/candidates`: the optimised controller's candidates by score.
+//! - `plots/coverage`, `plots/timings_ms/<stage>`: time series.
 //! - `log`: text events (contacts are warnings).
 
 use std::net::{IpAddr, SocketAddr, TcpListener};
@@ -22,9 +27,12 @@ use std::time::Duration;
 
 use nalgebra::{Isometry3, Vector3};
 use rerun::RecordingStream;
-use rerun::blueprint::{Blueprint, Spatial3DView, TextLogView, Vertical};
+use rerun::blueprint::{
+    Blueprint, Horizontal, Spatial2DView, Spatial3DView, TextLogView, TimeSeriesView, Vertical,
+};
 use rerun::sink::{FileSink, GrpcSink, LogSink};
 use sightline_core::BasePose;
+use sightline_core::camera::{DepthImage, PinholeCamera};
 use sightline_core::robot::{CollisionShape, RobotModel};
 use sightline_core::scene::{Obstacle, Shape};
 
@@ -44,6 +52,14 @@ pub enum VizError {
     Serve(String),
     #[error("recording failed: {0}")]
     Stream(String),
+}
+
+/// One gaze candidate for the viewer: a unit direction in the world, its score, and whether it won.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GazeArrow {
+    pub direction: [f32; 3],
+    pub score: f64,
+    pub chosen: bool,
 }
 
 /// Options for serving rerun's web viewer from this process.
@@ -272,6 +288,127 @@ impl Recorder {
         self.stream.log("log", &rerun::TextLog::new(text).with_level(level)).map_err(stream_err)
     }
 
+    /// The camera (pose and pinhole) and, when given, its depth image in metres
+    /// (no return, NaN in Sightline's images, is logged as 0, rerun's "no depth").
+    pub fn log_camera(
+        &self,
+        world_from_camera: &Isometry3<f64>,
+        camera: &PinholeCamera,
+        depth: Option<&DepthImage>,
+    ) -> Result<(), VizError> {
+        let rec = &self.stream;
+        rec.log("world/camera", &transform(world_from_camera)).map_err(stream_err)?;
+        rec.log(
+            "world/camera",
+            &rerun::Pinhole::from_focal_length_and_resolution(
+                [camera.fx as f32, camera.fy as f32],
+                [camera.width as f32, camera.height as f32],
+            )
+            .with_principal_point([camera.cx as f32, camera.cy as f32])
+            .with_camera_xyz(rerun::components::ViewCoordinates::RDF)
+            .with_image_plane_distance(0.3),
+        )
+        .map_err(stream_err)?;
+        if let Some(depth) = depth {
+            let bytes: Vec<u8> =
+                depth.depth.iter().flat_map(|d| if d.is_finite() { *d } else { 0.0 }.to_le_bytes()).collect();
+            let image = rerun::DepthImage::from_data_type_and_bytes(
+                bytes,
+                [depth.width, depth.height],
+                rerun::ChannelDatatype::F32,
+            )
+            .with_meter(1.0)
+            .with_colormap(rerun::components::Colormap::Turbo);
+            rec.log("world/camera/depth", &image).map_err(stream_err)?;
+        }
+        Ok(())
+    }
+
+    /// Occupied voxel centres of the map, drawn as small boxes.
+    pub fn log_occupied_voxels(&self, centres: &[[f32; 3]], voxel_size: f64) -> Result<(), VizError> {
+        let half = (voxel_size / 2.0) as f32;
+        self.stream
+            .log(
+                "world/map/occupied",
+                &rerun::Boxes3D::from_centers_and_half_sizes(centres.iter().copied(), [[half; 3]])
+                    .with_colors([[90, 120, 220, 255]])
+                    .with_fill_mode(rerun::FillMode::Solid),
+            )
+            .map_err(stream_err)
+    }
+
+    /// The planned base path, slightly above the floor.
+    pub fn log_plan(&self, poses: &[BasePose]) -> Result<(), VizError> {
+        let strip: Vec<[f32; 3]> = poses.iter().map(|p| [p.x as f32, p.y as f32, 0.02]).collect();
+        self.stream
+            .log(
+                "world/plan",
+                &rerun::LineStrips3D::new([strip]).with_colors([[60, 200, 90, 255]]).with_radii([0.015]),
+            )
+            .map_err(stream_err)
+    }
+
+    /// The swept volume: voxel centres coloured from near (red) to far (yellow) along the plan.
+    pub fn log_swept_volume(
+        &self,
+        centres: &[[f32; 3]],
+        time_indices: &[u16],
+        voxel_size: f64,
+    ) -> Result<(), VizError> {
+        let last = time_indices.iter().copied().max().unwrap_or(1).max(1) as f32;
+        let colors: Vec<[u8; 4]> = time_indices
+            .iter()
+            .map(|&t| {
+                let s = t as f32 / last;
+                [230, (60.0 + 180.0 * s) as u8, 60, 90]
+            })
+            .collect();
+        self.stream
+            .log(
+                "world/plan/swept",
+                &rerun::Points3D::new(centres.iter().copied())
+                    .with_colors(colors)
+                    .with_radii([(voxel_size * 0.35) as f32]),
+            )
+            .map_err(stream_err)
+    }
+
+    /// Gaze candidates as arrows from the camera: length and colour by score
+    /// (blue low, red high; out-of-range candidates are not drawn), the winner in green.
+    pub fn log_gaze_candidates(&self, origin: [f32; 3], candidates: &[GazeArrow]) -> Result<(), VizError> {
+        let finite: Vec<&GazeArrow> = candidates.iter().filter(|c| c.score.is_finite()).collect();
+        let (lo, hi) = finite
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), c| (lo.min(c.score), hi.max(c.score)));
+        let span = (hi - lo).max(f64::MIN_POSITIVE);
+        let mut vectors = Vec::new();
+        let mut colors = Vec::new();
+        for c in &finite {
+            let s = ((c.score - lo) / span) as f32;
+            let length = 0.3 + 0.5 * s;
+            vectors.push(c.direction.map(|d| d * length));
+            colors.push(if c.chosen {
+                [40, 230, 60, 255]
+            } else {
+                [(60.0 + 195.0 * s) as u8, 60, (255.0 - 195.0 * s) as u8, 200]
+            });
+        }
+        self.stream
+            .log(
+                "world/gaze/candidates",
+                &rerun::Arrows3D::from_vectors(vectors)
+                    .with_origins([origin])
+                    .with_colors(colors)
+                    .with_radii([0.006]),
+            )
+            .map_err(stream_err)
+    }
+
+    /// A value on a time-series plot, e.g. `plots/coverage` or `plots/timings_ms/gaze`.
+    pub fn log_scalar(&self, path: &str, value: f64) -> Result<(), VizError> {
+        self.stream.log(path, &rerun::Scalars::single(value)).map_err(stream_err)
+    }
+
     /// Flushes every sink, waiting at most `timeout` (a viewer that went away must not hang the exit).
     pub fn flush(&self, timeout: Duration) -> Result<(), VizError> {
         self.stream.flush_with_timeout(timeout).map_err(|err| VizError::Stream(err.to_string()))
@@ -283,12 +420,22 @@ impl Recorder {
     }
 }
 
-/// The first view a person sees: the 3D scene over the event log.
+/// The first view a person sees: the 3D scene beside the depth image, the
+/// time series (coverage, stage timings) and the event log.
 pub fn default_blueprint() -> Blueprint {
-    Blueprint::new(Vertical::new([
-        Spatial3DView::new("scene").with_origin("world").into(),
-        TextLogView::new("events").with_origin("log").into(),
-    ]))
+    Blueprint::new(
+        Horizontal::new([
+            Spatial3DView::new("scene").with_origin("world").into(),
+            Vertical::new([
+                Spatial2DView::new("depth camera").with_origin("world/camera").into(),
+                TimeSeriesView::new("coverage (%)").with_origin("plots/coverage").into(),
+                TimeSeriesView::new("stage timings (ms)").with_origin("plots/timings_ms").into(),
+                TextLogView::new("events").with_origin("log").into(),
+            ])
+            .into(),
+        ])
+        .with_column_shares([2.0, 1.0]),
+    )
     .with_auto_views(false)
 }
 
