@@ -97,7 +97,8 @@ impl GazeController for Panning {
 
 /// Looks at the planned base position a fixed time ahead, on the floor: plan
 /// index `min(current + ⌈look_ahead_s / step_dt⌉, N − 1)` (reference code), aimed
-/// at from the measured base pose and torso lift.
+/// at from the measured base pose and torso lift. A point within the robot's
+/// footprint keeps the pan and tilts to the lower limit.
 #[derive(Debug, Clone)]
 pub struct LookAhead {
     look_ahead_s: f64,
@@ -125,6 +126,12 @@ impl GazeController for LookAhead {
     fn decide(&mut self, ctx: &GazeContext) -> GazeDecision {
         let Some(index) = self.target_index(ctx) else { return GazeDecision::hold(&ctx.joints) };
         let pose = ctx.plan[index];
+        if pose.distance_to(&ctx.base) <= ctx.robot.footprint_radius(&ctx.joints) {
+            // A point under the robot's own body: no aim reaches it (the camera
+            // swings past it as the head tilts down); look as low as the head can.
+            let tilt = ctx.robot.head_tilt_limits().lower;
+            return GazeDecision::target(HeadTarget { pan: ctx.joints.head_pan, tilt });
+        }
         let aimed =
             aim_at(&self.placement, ctx.robot, &ctx.base, &ctx.joints, &Point3::new(pose.x, pose.y, 0.0));
         GazeDecision::target(HeadTarget { pan: aimed.head_pan, tilt: aimed.head_tilt })

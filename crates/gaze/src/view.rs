@@ -47,11 +47,12 @@ fn heading_and_elevation(v: &Vector3<f64>) -> (f64, f64) {
 /// The head pan and tilt (within the robot's joint limits) whose optical axis
 /// passes through `target_in_world`, from the base pose and torso lift of
 /// `joints`; its pan and tilt are the initial guess. Unreachable targets give
-/// the closest joints on the limits.
+/// joints on the limits, as close to an aim as the search got.
 ///
-/// The camera sits off the pan and tilt axes, so the aim is found by a fixed
-/// point iteration: turn the axis by the heading and elevation errors towards
-/// the target as seen from the current optical centre, until they vanish.
+/// The camera sits off the pan and tilt axes (and swings forward as the HSR's
+/// head tilts down), so the aim is the root of the axis's heading and elevation
+/// errors towards the target, as seen from the moving optical centre: Newton
+/// steps with a finite-difference Jacobian and backtracking.
 pub fn aim_at(
     placement: &CameraPlacement,
     robot: &RobotModel,
@@ -61,33 +62,65 @@ pub fn aim_at(
 ) -> JointState {
     let pan_limits = robot.head_pan_limits();
     let tilt_limits = robot.head_tilt_limits();
-    let mut aimed = robot.clamp_joints(joints);
-    for _ in 0..100 {
-        let world_from_camera = placement.world_from_camera(robot, base, &aimed);
+    let residual = |pan: f64, tilt: f64| {
+        let joints = JointState { head_pan: pan, head_tilt: tilt, ..*joints };
+        let world_from_camera = placement.world_from_camera(robot, base, &joints);
         let to_target = target_in_world - Point3::from(world_from_camera.translation.vector);
-        let axis = world_from_camera.rotation * Vector3::z();
-        let (heading, elevation) = heading_and_elevation(&axis);
+        let (heading, elevation) = heading_and_elevation(&(world_from_camera.rotation * Vector3::z()));
         let (want_heading, want_elevation) = heading_and_elevation(&to_target);
         // Straight above or below the camera every heading is as good.
         let heading_error =
             if to_target.xy().norm() > 1e-9 { wrap_angle(want_heading - heading) } else { 0.0 };
-        let elevation_error = want_elevation - elevation;
-        // Of the pans reaching the wanted heading (mod 2π), the nearest one within the limits.
-        let wanted = aimed.head_pan + heading_error;
-        let pan = [wanted, wanted - std::f64::consts::TAU, wanted + std::f64::consts::TAU]
+        [heading_error, want_elevation - elevation]
+    };
+    let norm = |r: [f64; 2]| r[0].hypot(r[1]);
+    // Of the pans equal to `pan` mod 2π, the one within the limits nearest `from`.
+    let wrap_into_limits = |pan: f64, from: f64| {
+        [pan, pan - std::f64::consts::TAU, pan + std::f64::consts::TAU]
             .into_iter()
             .filter(|p| pan_limits.contains(*p))
-            .min_by(|a, b| (a - aimed.head_pan).abs().total_cmp(&(b - aimed.head_pan).abs()))
-            .unwrap_or_else(|| pan_limits.clamp(wanted));
-        let tilt = tilt_limits.clamp(aimed.head_tilt + elevation_error);
-        let step = (pan - aimed.head_pan).abs().max((tilt - aimed.head_tilt).abs());
-        aimed.head_pan = pan;
-        aimed.head_tilt = tilt;
-        if step < 1e-12 {
+            .min_by(|a, b| (a - from).abs().total_cmp(&(b - from).abs()))
+            .unwrap_or_else(|| pan_limits.clamp(pan))
+    };
+
+    let clamped = robot.clamp_joints(joints);
+    let (mut pan, mut tilt) = (clamped.head_pan, clamped.head_tilt);
+    let mut r = residual(pan, tilt);
+    for _ in 0..50 {
+        if norm(r) < 1e-13 {
+            break;
+        }
+        let h = 1e-7;
+        let (rp, rt) = (residual(pan + h, tilt), residual(pan, tilt + h));
+        let jacobian = [[(rp[0] - r[0]) / h, (rt[0] - r[0]) / h], [(rp[1] - r[1]) / h, (rt[1] - r[1]) / h]];
+        let det = jacobian[0][0] * jacobian[1][1] - jacobian[0][1] * jacobian[1][0];
+        // Newton's step; where the Jacobian is singular, turn by the errors themselves.
+        let step = if det.abs() > 1e-9 {
+            [
+                -(jacobian[1][1] * r[0] - jacobian[0][1] * r[1]) / det,
+                -(-jacobian[1][0] * r[0] + jacobian[0][0] * r[1]) / det,
+            ]
+        } else {
+            [r[0], r[1]]
+        };
+        let mut scale = 1.0;
+        let mut improved = false;
+        for _ in 0..20 {
+            let next_pan = wrap_into_limits(pan + scale * step[0], pan);
+            let next_tilt = tilt_limits.clamp(tilt + scale * step[1]);
+            let next = residual(next_pan, next_tilt);
+            if norm(next) < norm(r) {
+                (pan, tilt, r) = (next_pan, next_tilt, next);
+                improved = true;
+                break;
+            }
+            scale *= 0.5;
+        }
+        if !improved {
             break;
         }
     }
-    aimed
+    JointState { head_pan: pan, head_tilt: tilt, ..clamped }
 }
 
 /// The tilt (within the joint limits) at which the optical axis has elevation
@@ -146,6 +179,9 @@ mod tests {
             Point3::new(-1.5, -1.5, 0.0),
             Point3::new(0.3, -2.0, 1.5),
             Point3::new(1.2, 0.9, 0.0),
+            // Just beyond the base's footprint, straight ahead and to the side.
+            Point3::new(0.3 + 0.3 * 0.7f64.cos(), -0.2 + 0.3 * 0.7f64.sin(), 0.0),
+            Point3::new(0.3 - 0.3 * 0.7f64.sin(), -0.2 + 0.3 * 0.7f64.cos(), 0.0),
         ] {
             for placement in [CameraPlacement::Robot, CameraPlacement::Planar { eye_height: 1.0 }] {
                 let aimed = aim_at(&placement, &robot, &base, &start, &target);
