@@ -1,0 +1,188 @@
+//! The fast caster: a per-frame candidate list instead of a BVH walk per ray.
+//!
+//! Each obstacle's local bounding box is projected into the image once per
+//! frame; a pixel is cast only against the obstacles whose projected box
+//! (widened by a pixel) contains it, nearest box first, stopping as soon as the
+//! next box cannot be nearer than the hit so far. Each test is the shape's own
+//! parry ray cast on the ray in the shape's frame, computed with the same
+//! operations as parry's `RayCast::cast_ray`, so a hit has exactly the distance
+//! the world's query pipeline reports.
+
+use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use rapier3d::glamx::Rot3;
+use rapier3d::math::{Pose, Vector};
+use rapier3d::parry::query::Ray;
+use rapier3d::parry::shape::Shape;
+use rapier3d::prelude::QueryPipeline;
+
+use crate::Rig;
+
+/// Widening of each bounding box (m), far above f32 rounding at room scale.
+const BOX_MARGIN: f64 = 1e-3;
+/// Widening of each projected box (pixels).
+const PIXEL_MARGIN: f64 = 1.0;
+/// Corners nearer the image plane than this (m) make a box cover the whole image.
+const NEAR_PLANE: f64 = 1e-3;
+
+/// One obstacle, prepared for one frame.
+struct Target<'a> {
+    shape: &'a dyn Shape,
+    /// parry's `pose.rotation.inverse()`, taken once.
+    inv_rotation: Rot3,
+    /// parry's `pose.inverse_transform_point(origin)`, taken once.
+    origin_local: Vector,
+    /// A lower bound of the distance from the camera to the shape (m).
+    near: f32,
+    /// Inclusive pixel ranges that may see the shape.
+    u: [u32; 2],
+    v: [u32; 2],
+}
+
+impl std::fmt::Debug for Target<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Target").field("near", &self.near).field("u", &self.u).field("v", &self.v).finish()
+    }
+}
+
+/// The obstacles of one frame, nearest first.
+#[derive(Debug)]
+pub(crate) struct FrameTargets<'a> {
+    targets: Vec<Target<'a>>,
+}
+
+/// The obstacles one image row may see, nearest first.
+#[derive(Debug)]
+pub(crate) struct RowTargets<'s, 'a> {
+    targets: Vec<&'s Target<'a>>,
+    v: u32,
+}
+
+impl<'a> FrameTargets<'a> {
+    pub(crate) fn new(pipeline: &QueryPipeline<'a>, rig: &Rig) -> Self {
+        let origin = to_glam(&rig.origin_in_world.coords);
+        let camera_from_world = rig.world_from_camera.inverse();
+        let model = &rig.model;
+        // The longest pixel ray per metre of depth is at a corner of the image.
+        let (w, h) = (model.width.saturating_sub(1), model.height.saturating_sub(1));
+        let longest = [(0, 0), (w, 0), (0, h), (w, h)]
+            .map(|(u, v)| model.ray_in_camera(u, v).norm())
+            .into_iter()
+            .fold(0.0, f64::max);
+        let reach = model.max_range * longest + BOX_MARGIN;
+        let colliders = pipeline.colliders;
+        let mut targets: Vec<Target<'a>> = colliders
+            .iter()
+            .filter(|(handle, co)| pipeline.filter.test(pipeline.bodies, *handle, co))
+            .filter_map(|(_, co)| {
+                let pose = co.position();
+                let shape = co.shape();
+                let aabb = shape.compute_local_aabb();
+                let inv_rotation = pose.rotation.inverse();
+                let origin_local = pose.inverse_transform_point(origin);
+
+                let (lo, hi) = (to_na(aabb.mins), to_na(aabb.maxs));
+                let o = to_na(origin_local);
+                let gap = (lo - o).sup(&(o - hi)).sup(&Vector3::zeros());
+                let near = gap.norm() - BOX_MARGIN;
+                if near > reach {
+                    return None;
+                }
+                let lo = lo - Vector3::repeat(BOX_MARGIN);
+                let hi = hi + Vector3::repeat(BOX_MARGIN);
+                let camera_from_shape = camera_from_world * to_isometry(pose);
+                let (u, v) = projected_box(model, &camera_from_shape, &lo, &hi)?;
+                Some(Target { shape, inv_rotation, origin_local, near: near.max(0.0) as f32, u, v })
+            })
+            .collect();
+        targets.sort_by(|a, b| a.near.total_cmp(&b.near));
+        Self { targets }
+    }
+
+    pub(crate) fn row(&self, v: u32) -> RowTargets<'_, 'a> {
+        let targets = self.targets.iter().filter(|t| (t.v[0]..=t.v[1]).contains(&v)).collect();
+        RowTargets { targets, v }
+    }
+}
+
+impl RowTargets<'_, '_> {
+    /// The depth of the first hit through pixel `(u, self.v)` within the
+    /// camera's maximum range, before the range limits and noise.
+    pub(crate) fn depth(&self, rig: &Rig, u: u32) -> Option<f64> {
+        let ray = rig.ray(u, self.v);
+        // As `World::cast_ray` does: normalise in f64, then cast in f32.
+        let dir = to_glam(&ray.dir_in_world.normalize());
+        let max = ray.max_distance as f32;
+        let mut best = max;
+        for target in &self.targets {
+            if target.near >= best {
+                break;
+            }
+            if !(target.u[0]..=target.u[1]).contains(&u) {
+                continue;
+            }
+            let local = Ray::new(target.origin_local, target.inv_rotation * dir);
+            if let Some(toi) = target.shape.cast_local_ray(&local, best, true)
+                && toi < best
+            {
+                best = toi;
+            }
+        }
+        (best < max).then(|| best as f64 / ray.length)
+    }
+}
+
+/// The inclusive pixel ranges that may see a box given in its own frame, or
+/// `None` when it lies wholly behind the camera or outside the image.
+fn projected_box(
+    model: &sightline_core::PinholeCamera,
+    camera_from_box: &Isometry3<f64>,
+    lo: &Vector3<f64>,
+    hi: &Vector3<f64>,
+) -> Option<([u32; 2], [u32; 2])> {
+    let corners = (0..8).map(|i| {
+        let pick = |bit: usize, axis: usize| if i & bit == 0 { lo[axis] } else { hi[axis] };
+        camera_from_box * Point3::new(pick(1, 0), pick(2, 1), pick(4, 2))
+    });
+    let (mut in_front, mut behind) = (0, 0);
+    let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) =
+        (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
+    for c in corners {
+        if c.z > NEAR_PLANE {
+            in_front += 1;
+            let (u, v) = (model.fx * c.x / c.z + model.cx, model.fy * c.y / c.z + model.cy);
+            (u_lo, u_hi, v_lo, v_hi) = (u_lo.min(u), u_hi.max(u), v_lo.min(v), v_hi.max(v));
+        } else {
+            behind += 1;
+        }
+    }
+    let (w, h) = (model.width, model.height);
+    if in_front == 0 {
+        // Every pixel ray has positive depth: a box wholly behind the image plane is never hit.
+        return None;
+    }
+    if behind > 0 {
+        return Some(([0, w.saturating_sub(1)], [0, h.saturating_sub(1)]));
+    }
+    // Pixel i's centre is at i + 0.5.
+    let range = |lo: f64, hi: f64, n: u32| -> Option<[u32; 2]> {
+        let first = (lo - 0.5 - PIXEL_MARGIN).floor().max(0.0);
+        let last = (hi - 0.5 + PIXEL_MARGIN).ceil().min(n as f64 - 1.0);
+        (first <= last).then_some([first as u32, last as u32])
+    };
+    Some((range(u_lo, u_hi, w)?, range(v_lo, v_hi, h)?))
+}
+
+fn to_glam(v: &Vector3<f64>) -> Vector {
+    Vector::new(v.x as f32, v.y as f32, v.z as f32)
+}
+
+fn to_na(v: Vector) -> Vector3<f64> {
+    Vector3::new(v.x as f64, v.y as f64, v.z as f64)
+}
+
+fn to_isometry(pose: &Pose) -> Isometry3<f64> {
+    let q = pose.rotation;
+    let rotation =
+        UnitQuaternion::new_normalize(Quaternion::new(q.w as f64, q.x as f64, q.y as f64, q.z as f64));
+    Isometry3::from_parts(Translation3::from(to_na(pose.translation)), rotation)
+}

@@ -1,0 +1,187 @@
+//! `sightline-sensor`: the robot's raycast depth camera.
+//!
+//! It owns the simulated depth sensor on the head: a pinhole model built from
+//! the scene's field of view and resolution ([`DepthCamera::model`]), the
+//! capture of one [`DepthFrame`] from the world's current state (one ray per
+//! pixel centre, cast into the simulator's obstacles), the valid range
+//! (`min_range ..= max_range`, on depth along the optical axis), the optional
+//! seeded noise model, the sensor rate ([`DepthCamera::is_due`]) and the
+//! back-projection of a frame into world points ([`points_in_world`]).
+//!
+//! Conventions: depth is metres along the optical axis (z), row-major from the
+//! top-left pixel; `NaN` means no return: the ray hit nothing within range
+//! (there is no floor collider, so rays towards the floor return nothing), the
+//! first thing it hit was nearer than `min_range` (which hides what lies behind
+//! it, as on a real sensor) or farther than `max_range`, or the pixel dropped out.
+//! The robot never sees itself: its colliders are excluded exactly as by
+//! [`World::cast_ray`].
+//!
+//! It does not integrate frames into a map (the mapping crate does) nor record
+//! them (the viz crate does).
+//!
+//! The fast caster ([`DepthCamera::capture`]) runs in parallel over image rows
+//! and casts each pixel only against the obstacles whose projected bounding box
+//! contains it, nearest first; it calls the very ray-shape tests the world's
+//! query pipeline calls, so it agrees bit for bit with the plain per-pixel loop
+//! of [`World::cast_ray`] ([`DepthCamera::capture_reference`]).
+
+mod cast;
+mod noise;
+
+use nalgebra::{Isometry3, Point3, Vector3};
+use rayon::prelude::*;
+use sightline_core::scene::{DepthNoise, SensorConfig};
+use sightline_core::{DepthFrame, DepthImage, PinholeCamera};
+use sightline_sim::World;
+
+use crate::noise::PixelNoise;
+
+/// The simulated depth camera at the robot's `head_rgbd_sensor_link`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthCamera {
+    model: PinholeCamera,
+    rate_hz: Option<f64>,
+    noise: Option<DepthNoise>,
+    seed: u64,
+}
+
+impl DepthCamera {
+    /// A camera after the scene's sensor settings; `seed` (the scene's) drives the noise.
+    pub fn new(config: &SensorConfig, seed: u64) -> Self {
+        Self { model: PinholeCamera::from_config(config), rate_hz: config.rate_hz, noise: config.noise, seed }
+    }
+
+    pub fn model(&self) -> &PinholeCamera {
+        &self.model
+    }
+
+    pub fn noise(&self) -> Option<DepthNoise> {
+        self.noise
+    }
+
+    /// Whether a capture falls on `tick` of a loop running at `tick_hz`: every
+    /// tick without a rate (or with a rate at or above the tick rate), else on
+    /// tick 0 and on each tick that starts a new sensor period.
+    pub fn is_due(&self, tick: u64, tick_hz: f64) -> bool {
+        match self.rate_hz {
+            Some(rate) if rate < tick_hz => {
+                // The small bias keeps exact multiples (e.g. 10 Hz in a 30 Hz loop) from rounding down.
+                let period = |k: u64| (k as f64 * rate / tick_hz + 1e-9).floor();
+                tick == 0 || period(tick) > period(tick - 1)
+            }
+            _ => true,
+        }
+    }
+
+    /// One depth frame of the world as it is now: the fast, parallel caster.
+    pub fn capture(&self, world: &World) -> DepthFrame {
+        let rig = Rig::new(&self.model, world.world_from_camera());
+        let pipeline = world.query_pipeline();
+        let scene = cast::FrameTargets::new(&pipeline, &rig);
+        self.render(world, &rig, |v| {
+            let row = scene.row(v);
+            move |u| row.depth(&rig, u)
+        })
+    }
+
+    /// The same frame from a plain per-pixel loop of [`World::cast_ray`]: the
+    /// reference the fast caster is tested against.
+    pub fn capture_reference(&self, world: &World) -> DepthFrame {
+        let rig = Rig::new(&self.model, world.world_from_camera());
+        self.render(world, &rig, |v| {
+            let rig = &rig;
+            move |u| {
+                let ray = rig.ray(u, v);
+                world
+                    .cast_ray(&rig.origin_in_world, &ray.dir_in_world, ray.max_distance)
+                    .map(|hit| hit.distance / ray.length)
+            }
+        })
+    }
+
+    /// Fills the image row by row in parallel; `row(v)` gives the raw depth
+    /// (before range limits and noise) of each pixel `u` of row `v`.
+    fn render<R, P>(&self, world: &World, rig: &Rig, row: R) -> DepthFrame
+    where
+        R: Fn(u32) -> P + Sync,
+        P: FnMut(u32) -> Option<f64>,
+    {
+        let (width, height) = (self.model.width, self.model.height);
+        let tick = world.tick();
+        let mut depth = vec![f32::NAN; width as usize * height as usize];
+        depth.par_chunks_mut(width.max(1) as usize).enumerate().for_each(|(v, pixels)| {
+            let v = v as u32;
+            let mut raw = row(v);
+            let mut noise = self.noise.map(|n| PixelNoise::new(n, self.seed, tick, v));
+            for (u, pixel) in pixels.iter_mut().enumerate() {
+                let mut d = raw(u as u32);
+                if let Some(noise) = &mut noise {
+                    d = noise.apply(d);
+                }
+                *pixel = match d {
+                    Some(d) if (self.model.min_range..=self.model.max_range).contains(&d) => d as f32,
+                    _ => f32::NAN,
+                };
+            }
+        });
+        DepthFrame {
+            tick,
+            world_from_camera: rig.world_from_camera,
+            camera: self.model,
+            image: DepthImage { width, height, depth },
+        }
+    }
+}
+
+/// The camera's pose for one frame, and the ray through each pixel.
+#[derive(Debug, Clone, Copy)]
+struct Rig {
+    model: PinholeCamera,
+    world_from_camera: Isometry3<f64>,
+    origin_in_world: Point3<f64>,
+}
+
+/// The ray through one pixel centre.
+#[derive(Debug, Clone, Copy)]
+struct PixelRay {
+    /// Not normalised: the camera ray scaled to z = 1, in the world frame.
+    dir_in_world: Vector3<f64>,
+    /// Its length: the distance along the ray per metre of depth.
+    length: f64,
+    /// The distance along the ray at which the depth reaches `max_range`.
+    max_distance: f64,
+}
+
+impl Rig {
+    fn new(model: &PinholeCamera, world_from_camera: Isometry3<f64>) -> Self {
+        let origin_in_world = Point3::from(world_from_camera.translation.vector);
+        Self { model: *model, world_from_camera, origin_in_world }
+    }
+
+    fn ray(&self, u: u32, v: u32) -> PixelRay {
+        let ray_in_camera = self.model.ray_in_camera(u, v);
+        let length = ray_in_camera.norm();
+        PixelRay {
+            dir_in_world: self.world_from_camera.rotation * ray_in_camera,
+            length,
+            max_distance: self.model.max_range * length,
+        }
+    }
+}
+
+/// The back-projection of pixel `(u, v)` at `depth` into the camera frame.
+pub fn point_in_camera(camera: &PinholeCamera, u: u32, v: u32, depth: f64) -> Point3<f64> {
+    Point3::from(camera.ray_in_camera(u, v) * depth)
+}
+
+/// The world points of every pixel with a return, row-major.
+pub fn points_in_world(frame: &DepthFrame) -> Vec<Point3<f64>> {
+    let image = &frame.image;
+    (0..image.height)
+        .flat_map(|v| (0..image.width).map(move |u| (u, v)))
+        .filter_map(|(u, v)| {
+            let d = image.get(u, v);
+            d.is_finite().then(|| frame.world_from_camera * point_in_camera(&frame.camera, u, v, d as f64))
+        })
+        .collect()
+}
