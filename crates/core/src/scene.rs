@@ -535,6 +535,8 @@ impl Default for PlannerConfig {
 /// How the base is driven.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Driver {
+    /// The GPMP2 planner in receding horizon, on the map built from the camera (the paper's setup).
+    Planner,
     /// Turn towards the goal and drive straight to it at `speed` (m/s), then
     /// turn to the goal heading: the proportional driver used before and
     /// beside the planner, e.g. in tests.
@@ -543,8 +545,7 @@ pub enum Driver {
 
 impl Default for Driver {
     fn default() -> Self {
-        // The planner's speed limit in the reference code.
-        Driver::StraightLine { speed: 0.15 }
+        Driver::Planner
     }
 }
 
@@ -768,8 +769,8 @@ impl Scene {
         if s.record_every == 0 {
             return Err("sensor.record_every must be at least 1".into());
         }
-        match self.driver {
-            Driver::StraightLine { speed } => positive(speed, "driver speed")?,
+        if let Driver::StraightLine { speed } = self.driver {
+            positive(speed, "driver speed")?;
         }
         Ok(())
     }

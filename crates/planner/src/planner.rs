@@ -337,7 +337,34 @@ impl Planner {
             }
             _ => straight_line(&start, &goal, intervals, dt),
         };
-        let problem = self.problem(field, dt, intervals + 1, start, goal);
+        let first = self.solve(field, request, dt, intervals, &start, &goal, initial);
+        let Err(error @ (PlanError::NoCollisionFreePlan { .. } | PlanError::NotConverged { .. })) = first
+        else {
+            return first;
+        };
+        // A straight or warm start can sit on a symmetric saddle (an obstacle dead
+        // ahead pushes neither left nor right): retry from paths bowed to either side.
+        for offset in DETOUR_OFFSETS {
+            let initial = bowed(&straight_line(&start, &goal, intervals, dt), offset, intervals, dt);
+            if let Ok(plan) = self.solve(field, request, dt, intervals, &start, &goal, initial) {
+                return Ok(plan);
+            }
+        }
+        Err(error)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn solve(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        request: &PlanRequest<'_>,
+        dt: f64,
+        intervals: usize,
+        start: &Vector6<f64>,
+        goal: &Vector6<f64>,
+        initial: Vec<Vector6<f64>>,
+    ) -> Result<Plan, PlanError> {
+        let problem = self.problem(field, dt, intervals + 1, *start, *goal);
         let collision_free = |x: &[Vector6<f64>]| {
             let states = x.iter().map(BaseState::from_vector).collect();
             !self.collides(
@@ -365,6 +392,30 @@ impl Planner {
             obstacle_cost_by_interval,
         })
     }
+}
+
+/// Lateral offsets (m, left positive) of the detour starts tried when the first start fails.
+const DETOUR_OFFSETS: [f64; 4] = [0.75, -0.75, 1.5, -1.5];
+
+/// `path` displaced sideways (perpendicular to its start–goal line) by
+/// `offset · sin(π s)` at progress `s`, with the matching velocities; the ends stay put.
+fn bowed(path: &[Vector6<f64>], offset: f64, intervals: usize, dt: f64) -> Vec<Vector6<f64>> {
+    let (first, last) = (path[0], path[intervals]);
+    let along = nalgebra::Vector2::new(last[0] - first[0], last[1] - first[1]);
+    let Some(along) = along.try_normalize(1e-9) else { return path.to_vec() };
+    let normal = nalgebra::Vector2::new(-along.y, along.x);
+    let duration = intervals as f64 * dt;
+    let mut x = path.to_vec();
+    for (k, state) in x.iter_mut().enumerate().take(intervals).skip(1) {
+        let s = k as f64 / intervals as f64;
+        let lateral = offset * (std::f64::consts::PI * s).sin();
+        let rate = offset * std::f64::consts::PI / duration * (std::f64::consts::PI * s).cos();
+        state[0] += normal.x * lateral;
+        state[1] += normal.y * lateral;
+        state[3] += normal.x * rate;
+        state[4] += normal.y * rate;
+    }
+    x
 }
 
 /// Constant velocity from the start to the goal; the end states keep their

@@ -332,10 +332,13 @@ impl StraightLineDriver {
     /// Distance (m) over which the driver slows down before the goal.
     const SLOWDOWN: f64 = 0.3;
 
+    /// The scene's straight-line driver, or one at the planner's speed limit when the scene uses the planner.
     pub fn from_scene(scene: &Scene) -> Self {
-        match scene.driver {
-            Driver::StraightLine { speed } => Self { speed, max_omega: scene.robot.max_velocity.theta },
-        }
+        let speed = match scene.driver {
+            Driver::StraightLine { speed } => speed,
+            Driver::Planner => scene.planner.max_velocity.x,
+        };
+        Self { speed, max_omega: scene.robot.max_velocity.theta }
     }
 
     pub fn command(&self, base: &BasePose, goal: &BasePose) -> BaseVelocity {
