@@ -3,10 +3,13 @@
 //! Each obstacle's local bounding box is projected into the image once per
 //! frame; a pixel is cast only against the obstacles whose projected box
 //! (widened by a pixel) contains it, nearest box first, stopping as soon as the
-//! next box cannot be nearer than the hit so far. Each test is the shape's own
-//! parry ray cast on the ray in the shape's frame, computed with the same
+//! next box cannot be nearer than the hit so far. Each test is the cuboid's own
+//! parry ray cast on the ray in the cuboid's frame, computed with the same
 //! operations as parry's `RayCast::cast_ray`, so a hit has exactly the distance
-//! the world's query pipeline reports.
+//! the world's query pipeline reports. A pixel that may see any other shape (a
+//! cylinder: parry casts it with GJK, whose f32 hits can stray millimetres off
+//! the surface, and the BVH's leaf boxes decide which of those strays count)
+//! is cast through the world's query pipeline itself, as the reference does.
 
 use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
 use rapier3d::glamx::Rot3;
@@ -17,16 +20,20 @@ use rapier3d::prelude::QueryPipeline;
 
 use crate::Rig;
 
-/// Widening of each bounding box (m), far above f32 rounding at room scale.
+/// Widening of a cuboid's bounding box (m), far above f32 rounding at room scale.
 const BOX_MARGIN: f64 = 1e-3;
+/// Widening of any other shape's bounding box (m), above GJK's strays (2.7 mm seen at 3.8 m).
+const CURVED_MARGIN: f64 = 2e-2;
 /// Widening of each projected box (pixels).
 const PIXEL_MARGIN: f64 = 1.0;
-/// Corners nearer the image plane than this (m) make a box cover the whole image.
+/// Boxes are clipped at this depth (m) before projection.
 const NEAR_PLANE: f64 = 1e-3;
 
 /// One obstacle, prepared for one frame.
 struct Target<'a> {
     shape: &'a dyn Shape,
+    /// Not a cuboid: the pixels that may see it go through the query pipeline.
+    curved: bool,
     /// parry's `pose.rotation.inverse()`, taken once.
     inv_rotation: Rot3,
     /// parry's `pose.inverse_transform_point(origin)`, taken once.
@@ -50,11 +57,21 @@ pub(crate) struct FrameTargets<'a> {
     targets: Vec<Target<'a>>,
 }
 
-/// The obstacles one image row may see, nearest first.
-#[derive(Debug)]
+/// The obstacles one image row may see, nearest first, and the world's query
+/// pipeline (not `Sync`: one per row).
 pub(crate) struct RowTargets<'s, 'a> {
     targets: Vec<&'s Target<'a>>,
+    pipeline: QueryPipeline<'a>,
     v: u32,
+}
+
+impl std::fmt::Debug for RowTargets<'_, '_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RowTargets")
+            .field("targets", &self.targets)
+            .field("v", &self.v)
+            .finish_non_exhaustive()
+    }
 }
 
 impl<'a> FrameTargets<'a> {
@@ -68,7 +85,9 @@ impl<'a> FrameTargets<'a> {
             .map(|(u, v)| model.ray_in_camera(u, v).norm())
             .into_iter()
             .fold(0.0, f64::max);
-        let reach = model.max_range * longest + BOX_MARGIN;
+        let reach = model.max_range * longest;
+        // In-image rays meet the clipped-off slab `z < NEAR_PLANE` within this distance.
+        let slab_reach = 2.0 * NEAR_PLANE * longest;
         let colliders = pipeline.colliders;
         let mut targets: Vec<Target<'a>> = colliders
             .iter()
@@ -83,24 +102,33 @@ impl<'a> FrameTargets<'a> {
                 let (lo, hi) = (to_na(aabb.mins), to_na(aabb.maxs));
                 let o = to_na(origin_local);
                 let gap = (lo - o).sup(&(o - hi)).sup(&Vector3::zeros());
-                let near = gap.norm() - BOX_MARGIN;
+                let margin = if shape.as_cuboid().is_some() { BOX_MARGIN } else { CURVED_MARGIN };
+                let near = gap.norm() - margin;
                 if near > reach {
                     return None;
                 }
-                let lo = lo - Vector3::repeat(BOX_MARGIN);
-                let hi = hi + Vector3::repeat(BOX_MARGIN);
+                let lo = lo - Vector3::repeat(margin);
+                let hi = hi + Vector3::repeat(margin);
                 let camera_from_shape = camera_from_world * to_isometry(pose);
-                let (u, v) = projected_box(model, &camera_from_shape, &lo, &hi)?;
-                Some(Target { shape, inv_rotation, origin_local, near: near.max(0.0) as f32, u, v })
+                let (u, v) = projected_box(model, &camera_from_shape, &lo, &hi, near < slab_reach)?;
+                Some(Target {
+                    shape,
+                    curved: shape.as_cuboid().is_none(),
+                    inv_rotation,
+                    origin_local,
+                    near: near.max(0.0) as f32,
+                    u,
+                    v,
+                })
             })
             .collect();
         targets.sort_by(|a, b| a.near.total_cmp(&b.near));
         Self { targets }
     }
 
-    pub(crate) fn row(&self, v: u32) -> RowTargets<'_, 'a> {
+    pub(crate) fn row(&self, v: u32, pipeline: QueryPipeline<'a>) -> RowTargets<'_, 'a> {
         let targets = self.targets.iter().filter(|t| (t.v[0]..=t.v[1]).contains(&v)).collect();
-        RowTargets { targets, v }
+        RowTargets { targets, pipeline, v }
     }
 }
 
@@ -112,6 +140,7 @@ impl RowTargets<'_, '_> {
         // As `World::cast_ray` does: normalise in f64, then cast in f32.
         let dir = to_glam(&ray.dir_in_world.normalize());
         let max = ray.max_distance as f32;
+        let ray_length = ray.length;
         let mut best = max;
         for target in &self.targets {
             if target.near >= best {
@@ -120,6 +149,11 @@ impl RowTargets<'_, '_> {
             if !(target.u[0]..=target.u[1]).contains(&u) {
                 continue;
             }
+            if target.curved {
+                // Exactly `World::cast_ray`'s query.
+                let ray = Ray::new(to_glam(&rig.origin_in_world.coords), dir);
+                return self.pipeline.cast_ray(&ray, max, true).map(|(_, toi)| toi as f64 / ray_length);
+            }
             let local = Ray::new(target.origin_local, target.inv_rotation * dir);
             if let Some(toi) = target.shape.cast_local_ray(&local, best, true)
                 && toi < best
@@ -127,41 +161,56 @@ impl RowTargets<'_, '_> {
                 best = toi;
             }
         }
-        (best < max).then(|| best as f64 / ray.length)
+        (best < max).then(|| best as f64 / ray_length)
     }
 }
 
 /// The inclusive pixel ranges that may see a box given in its own frame, or
-/// `None` when it lies wholly behind the camera or outside the image.
+/// `None` when no pixel ray can meet it.
+///
+/// The part of the box in front of the plane `z = NEAR_PLANE` is the convex hull
+/// of its corners there and of its edges' crossings of that plane; its
+/// projection bounds every pixel whose ray meets the box at a depth beyond the
+/// plane. A box `near` the camera (within reach of the pixel rays' stretch before
+/// the plane) covers the whole image, so that a ray that meets it nearer than
+/// the plane is never missed.
 fn projected_box(
     model: &sightline_core::PinholeCamera,
     camera_from_box: &Isometry3<f64>,
     lo: &Vector3<f64>,
     hi: &Vector3<f64>,
+    near: bool,
 ) -> Option<([u32; 2], [u32; 2])> {
-    let corners = (0..8).map(|i| {
+    let (w, h) = (model.width, model.height);
+    if near {
+        return Some(([0, w.saturating_sub(1)], [0, h.saturating_sub(1)]));
+    }
+    let corners: [Point3<f64>; 8] = std::array::from_fn(|i| {
         let pick = |bit: usize, axis: usize| if i & bit == 0 { lo[axis] } else { hi[axis] };
         camera_from_box * Point3::new(pick(1, 0), pick(2, 1), pick(4, 2))
     });
-    let (mut in_front, mut behind) = (0, 0);
     let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) =
         (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
-    for c in corners {
-        if c.z > NEAR_PLANE {
-            in_front += 1;
-            let (u, v) = (model.fx * c.x / c.z + model.cx, model.fy * c.y / c.z + model.cy);
-            (u_lo, u_hi, v_lo, v_hi) = (u_lo.min(u), u_hi.max(u), v_lo.min(v), v_hi.max(v));
-        } else {
-            behind += 1;
+    let mut add = |c: &Point3<f64>| {
+        let (u, v) = (model.fx * c.x / c.z + model.cx, model.fy * c.y / c.z + model.cy);
+        (u_lo, u_hi, v_lo, v_hi) = (u_lo.min(u), u_hi.max(u), v_lo.min(v), v_hi.max(v));
+    };
+    for c in corners.iter().filter(|c| c.z >= NEAR_PLANE) {
+        add(c);
+    }
+    // The 12 edges join corners differing in one bit.
+    for i in 0..8 {
+        for bit in [1, 2, 4] {
+            let (a, b) = (&corners[i], &corners[i | bit]);
+            if i & bit == 0 && (a.z < NEAR_PLANE) != (b.z < NEAR_PLANE) {
+                let s = (NEAR_PLANE - a.z) / (b.z - a.z);
+                add(&Point3::new(a.x + s * (b.x - a.x), a.y + s * (b.y - a.y), NEAR_PLANE));
+            }
         }
     }
-    let (w, h) = (model.width, model.height);
-    if in_front == 0 {
-        // Every pixel ray has positive depth: a box wholly behind the image plane is never hit.
+    if u_lo > u_hi {
+        // Every pixel ray has positive depth: a box wholly behind the plane is never met.
         return None;
-    }
-    if behind > 0 {
-        return Some(([0, w.saturating_sub(1)], [0, h.saturating_sub(1)]));
     }
     // Pixel i's centre is at i + 0.5.
     let range = |lo: f64, hi: f64, n: u32| -> Option<[u32; 2]> {

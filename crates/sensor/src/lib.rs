@@ -79,7 +79,7 @@ impl DepthCamera {
         let pipeline = world.query_pipeline();
         let scene = cast::FrameTargets::new(&pipeline, &rig);
         self.render(world, &rig, |v| {
-            let row = scene.row(v);
+            let row = scene.row(v, world.query_pipeline());
             move |u| row.depth(&rig, u)
         })
     }
