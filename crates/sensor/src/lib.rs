@@ -20,10 +20,11 @@
 //! them (the viz crate does).
 //!
 //! The fast caster ([`DepthCamera::capture`]) runs in parallel over image rows
-//! and casts each pixel only against the obstacles whose projected bounding box
-//! contains it, nearest first; it calls the very ray-shape tests the world's
-//! query pipeline calls, so it agrees bit for bit with the plain per-pixel loop
-//! of [`World::cast_ray`] ([`DepthCamera::capture_reference`]).
+//! and casts each pixel only against the boxes whose projected bounding box
+//! contains it, nearest first, with the very ray-cuboid test the world's query
+//! pipeline calls; a pixel that may see a cylinder goes through the pipeline
+//! itself. So it agrees bit for bit with the plain per-pixel loop of
+//! [`World::cast_ray`] ([`DepthCamera::capture_reference`]), which the tests check.
 
 mod cast;
 mod noise;
