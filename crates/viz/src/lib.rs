@@ -16,7 +16,6 @@
 //! - `world/goal`: the goal pose. `world/contacts`: ground-truth contacts.
 //! - `log`: text events (contacts are warnings).
 
-use std::net::{IpAddr, SocketAddr, TcpListener};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -28,11 +27,15 @@ use sightline_core::BasePose;
 use sightline_core::robot::{CollisionShape, RobotModel};
 use sightline_core::scene::{Obstacle, Shape};
 
+mod serve;
+
+pub use serve::{
+    DEFAULT_SERVER_MEMORY_LIMIT, RecordingError, RecordingFile, ServeWebOptions, ServedRecording, WebServer,
+    read_recording, serve_recording,
+};
+
 /// The application id every Sightline recording carries.
 pub const APP_ID: &str = "sightline";
-
-/// Default history kept by the served gRPC server for late-joining viewers.
-pub const DEFAULT_SERVER_MEMORY_LIMIT: &str = "1GiB";
 
 #[derive(Debug, thiserror::Error)]
 pub enum VizError {
@@ -46,29 +49,6 @@ pub enum VizError {
     Stream(String),
 }
 
-/// Options for serving rerun's web viewer from this process.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ServeWebOptions {
-    pub bind: IpAddr,
-    /// gRPC port the viewer streams from; a free one when `None`.
-    pub grpc_port: Option<u16>,
-    /// HTTP port of the web viewer; a free one when `None`.
-    pub web_port: Option<u16>,
-    /// How much history the server keeps for late-joining viewers (e.g. "1GiB", "25%").
-    pub memory_limit: String,
-}
-
-impl Default for ServeWebOptions {
-    fn default() -> Self {
-        Self {
-            bind: IpAddr::from([127, 0, 0, 1]),
-            grpc_port: None,
-            web_port: None,
-            memory_limit: DEFAULT_SERVER_MEMORY_LIMIT.to_owned(),
-        }
-    }
-}
-
 /// Where the recording goes.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Sinks {
@@ -76,25 +56,6 @@ pub struct Sinks {
     /// A running viewer's gRPC URL, e.g. `rerun+http://127.0.0.1:9876/proxy`.
     pub connect: Option<String>,
     pub serve_web: Option<ServeWebOptions>,
-}
-
-/// The web viewer served by this process; serving stops when dropped.
-pub struct WebServer {
-    url: String,
-    _web: re_web_viewer_server::WebViewerServer,
-}
-
-impl std::fmt::Debug for WebServer {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("WebServer").field("url", &self.url).finish()
-    }
-}
-
-impl WebServer {
-    /// The URL to open in a browser, with the viewer's `?url=` already pointing at the stream.
-    pub fn url(&self) -> &str {
-        &self.url
-    }
 }
 
 /// A rerun recording of one episode.
@@ -131,8 +92,8 @@ impl Recorder {
         }
         let mut web = None;
         if let Some(options) = &sinks.serve_web {
-            let (sink, server) = serve_web(options)?;
-            log_sinks.push(sink);
+            let (sink, server) = serve::serve_web(options)?;
+            log_sinks.push(Box::new(sink));
             web = Some(server);
         }
         let stream = rerun::RecordingStreamBuilder::new(APP_ID)
@@ -290,43 +251,6 @@ pub fn default_blueprint() -> Blueprint {
         TextLogView::new("events").with_origin("log").into(),
     ]))
     .with_auto_views(false)
-}
-
-fn serve_web(options: &ServeWebOptions) -> Result<(Box<dyn LogSink>, WebServer), VizError> {
-    let memory_limit = rerun::MemoryLimit::parse(&options.memory_limit)
-        .map_err(|err| VizError::Serve(format!("bad history limit `{}`: {err}", options.memory_limit)))?;
-    let grpc_port = match options.grpc_port {
-        Some(port) => port,
-        None => free_port(options.bind)?,
-    };
-    let web_port = match options.web_port {
-        Some(port) => port,
-        None => free_port(options.bind)?,
-    };
-    let server_options = rerun::ServerOptions { memory_limit, ..Default::default() };
-    let sink = rerun::grpc_server::GrpcServerSink::new(&options.bind.to_string(), grpc_port, server_options)
-        .map_err(|err| VizError::Serve(err.to_string()))?;
-    let host = if options.bind.is_unspecified() { "127.0.0.1".to_owned() } else { options.bind.to_string() };
-    let proxy =
-        format!("rerun+http://{}/proxy", SocketAddr::new(host.parse().unwrap_or(options.bind), grpc_port));
-    let web = rerun::serve_web_viewer(rerun::web_viewer::WebViewerConfig {
-        bind_ip: options.bind.to_string(),
-        web_port: re_web_viewer_server::WebViewerServerPort(web_port),
-        connect_to: vec![proxy.clone()],
-        open_browser: false,
-        ..Default::default()
-    })
-    .map_err(|err| VizError::Serve(err.to_string()))?;
-    let url =
-        format!("http://{}/?url={proxy}", SocketAddr::new(host.parse().unwrap_or(options.bind), web_port));
-    Ok((Box::new(sink), WebServer { url, _web: web }))
-}
-
-fn free_port(bind: IpAddr) -> Result<u16, VizError> {
-    TcpListener::bind((bind, 0))
-        .and_then(|listener| listener.local_addr())
-        .map(|addr| addr.port())
-        .map_err(|err| VizError::Serve(format!("no free port on {bind}: {err}")))
 }
 
 /// Whether `path` can be created or overwritten (checked before a run starts).
