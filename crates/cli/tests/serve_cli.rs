@@ -218,3 +218,17 @@ fn view_serves_what_is_readable_of_a_cut_short_recording() {
     assert_serving(&served.url);
     served.interrupt(Duration::from_secs(20));
 }
+
+#[test]
+fn view_warns_when_the_recording_outgrows_the_served_history() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(dir.path().join("short.ron"), MINIMAL).unwrap();
+    record(&dir.path().join("short.ron"), "run.rrd", dir.path());
+    let mut served = Served::start(
+        &["view", "run.rrd", "--serve-web", "--server-memory-limit", "1KiB"],
+        dir.path(),
+        Duration::from_secs(60),
+    );
+    assert!(served.stderr().contains("larger than the served history (1KiB)"), "{}", served.stderr());
+    served.interrupt(Duration::from_secs(20));
+}
