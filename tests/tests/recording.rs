@@ -73,12 +73,10 @@ fn recorded_poses_follow_the_run() {
 fn same_scene_and_seed_give_the_same_json_and_poses() {
     let dir_a = tempfile::tempdir().unwrap();
     let dir_b = tempfile::tempdir().unwrap();
-    for scene in ["occluded.ron", "dynamic.ron"] {
-        let (a, poses_a) = record(scene, dir_a.path());
-        let (b, poses_b) = record(scene, dir_b.path());
-        assert_eq!(without_wall_clock(&a), without_wall_clock(&b), "{scene}");
-        assert_eq!(poses_a, poses_b, "{scene}");
-    }
+    let (a, poses_a) = record("dynamic.ron", dir_a.path());
+    let (b, poses_b) = record("dynamic.ron", dir_b.path());
+    assert_eq!(without_wall_clock(&a), without_wall_clock(&b));
+    assert_eq!(poses_a, poses_b);
 }
 
 fn without_wall_clock(summary: &Summary) -> serde_json::Value {

@@ -155,13 +155,20 @@ fn a_run_writes_its_recording_and_summary() {
 #[test]
 fn a_collision_ends_the_run_and_is_reported() {
     let dir = tempfile::tempdir().unwrap();
-    let scene = repo("scenes/one_obstacle.ron");
-    let out = sim(&[scene.to_str().unwrap(), "--no-record", "--json", "s.json", "--quiet"], dir.path());
-    assert!(out.status.success());
+    // The straight-line driver ignores the map, so it drives into the box.
+    let scene = MINIMAL.replace("x: -1.5", "x: 1.0").replace(
+        "(robot:",
+        "(driver: StraightLine(speed: 0.15), obstacles: [(name: \"crate\", shape: Box(half_extents: (0.2, 0.5, 0.3)), \
+         centre: (0.0, 0.0, 0.3))], robot:",
+    );
+    std::fs::write(dir.path().join("crash.ron"), scene).unwrap();
+    let out = sim(&["crash.ron", "--no-record", "--json", "s.json", "--quiet"], dir.path());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("s.json")).unwrap()).unwrap();
     assert_eq!(json["outcome"], "collision");
-    assert_eq!(json["collisions"][0]["obstacle"], "short_box");
+    assert_eq!(json["success"], false);
+    assert_eq!(json["collisions"][0]["obstacle"], "crate");
     assert!(json["collisions"][0]["tick"].as_u64().unwrap() > 0);
 }
 

@@ -533,9 +533,10 @@ impl Default for PlannerConfig {
 }
 
 /// How the base is driven.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub enum Driver {
     /// The GPMP2 planner in receding horizon, on the map built from the camera (the paper's setup).
+    #[default]
     Planner,
     /// Turn towards the goal and drive straight to it at `speed` (m/s), then
     /// turn to the goal heading: the proportional driver used before and
@@ -543,11 +544,6 @@ pub enum Driver {
     StraightLine { speed: f64 },
 }
 
-impl Default for Driver {
-    fn default() -> Self {
-        Driver::Planner
-    }
-}
 
 /// A validated scene with its robot model.
 #[derive(Debug, Clone)]
