@@ -544,7 +544,6 @@ pub enum Driver {
     StraightLine { speed: f64 },
 }
 
-
 /// A validated scene with its robot model.
 #[derive(Debug, Clone)]
 pub struct LoadedScene {

@@ -36,6 +36,7 @@ use sightline_core::robot::{CollisionShape, RobotModel};
 use sightline_core::scene::{Obstacle, Shape};
 
 mod serve;
+mod viewer_sink;
 
 pub use serve::{
     DEFAULT_SERVER_MEMORY_LIMIT, RecordingError, RecordingFile, ServeWebOptions, ServedRecording, WebServer,
@@ -104,7 +105,7 @@ impl Recorder {
                     url: url.clone(),
                     message: err.to_string(),
                 })?;
-            log_sinks.push(Box::new(GrpcSink::new(uri)));
+            log_sinks.push(Box::new(viewer_sink::ViewerSink::new(GrpcSink::new(uri), url.clone())));
         }
         let mut web = None;
         if let Some(options) = &sinks.serve_web {

@@ -325,6 +325,6 @@ fn warn_if_unreachable(url: &str) {
             std::net::TcpStream::connect_timeout(&addr, std::time::Duration::from_millis(500)).is_ok()
         });
     if !reachable {
-        eprintln!("warning: no viewer answers at {url}; the run goes on and the file recording is kept");
+        eprintln!("warning: no viewer answers at {url} yet; the run goes on and the file recording is kept");
     }
 }
