@@ -184,3 +184,31 @@ fn an_unreachable_viewer_is_only_a_warning() {
     assert!(stderr.contains("warning") && stderr.contains(&url), "{stderr}");
     assert!(dir.path().join("short.rrd").exists(), "the file recording is kept");
 }
+
+#[test]
+fn ctrl_c_ends_the_run_as_interrupted_with_a_valid_recording() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo("scenes/clutter.ron");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sim"))
+        .args([scene.to_str().unwrap(), "--rrd", "run.rrd", "--json", "s.json"])
+        .current_dir(dir.path())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Let the episode get going (clutter takes far longer than this), then interrupt it.
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    let killed = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    assert!(killed.success());
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(130), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("interrupted"));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("s.json")).unwrap()).unwrap();
+    assert_eq!(json["outcome"], "interrupted");
+    assert_eq!(json["success"], false);
+    let recording = sightline_viz::read_recording(&dir.path().join("run.rrd")).expect("a readable recording");
+    assert_eq!(recording.truncated(), None, "flushed and complete");
+    assert_eq!(recording.application_ids(), ["sightline"]);
+    assert!(recording.num_messages() > 100);
+}

@@ -32,7 +32,8 @@ fn one_look_at_the_box_maps_it_occupied_with_free_space_in_front_and_unknown_beh
     let voxel = loaded.scene.workspace.voxel_size;
 
     for (width, height) in [(160, 120), (640, 480)] {
-        let config = SensorConfig { width, height, ..loaded.scene.sensor };
+        // Noise-free: the test is about where things land in the map.
+        let config = SensorConfig { width, height, noise: None, ..loaded.scene.sensor };
         let frame = DepthCamera::new(&config, loaded.scene.seed).capture(&world);
         let mut map = VoxelMap::new(&loaded.scene.workspace);
         map.integrate(&frame).unwrap();
