@@ -1,0 +1,363 @@
+//! Result rows, the run's configuration, the append-only results file, shards
+//! and merging.
+//!
+//! A run directory holds `config.json` (what was run: the benchmark, its
+//! parameters, the methods, the shard) and `results.jsonl`, one [`Row`] per
+//! finished episode, appended and flushed as episodes finish. A rerun with the
+//! same directory reads the rows back and skips their keys; a last line cut
+//! short by a crash is dropped and rewritten.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fs::{File, OpenOptions};
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sightline_core::scene::GazeMethod;
+
+/// The results file of a run directory.
+pub const RESULTS_FILE: &str = "results.jsonl";
+/// The configuration file of a run directory.
+pub const CONFIG_FILE: &str = "config.json";
+/// Ages at occupancy are clipped here (sensor updates), as in the paper's Fig. 7.
+pub const AGE_CLIP: usize = 100;
+
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error("{path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path}:{line}: not a result row: {message}")]
+    BadRow { path: PathBuf, line: usize, message: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl BenchError {
+    pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
+        Self::Io { path: path.to_owned(), source }
+    }
+}
+
+/// Median and 95th percentile of one stage's wall-clock time per call (ms).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    pub median: f64,
+    pub p95: f64,
+    pub calls: usize,
+}
+
+impl Timing {
+    /// Median, p95 and count of the samples (ms); `None` when there are none.
+    pub fn of(samples: &mut [f64]) -> Option<Self> {
+        if samples.is_empty() {
+            return None;
+        }
+        samples.sort_by(f64::total_cmp);
+        let at = |q: f64| samples[((samples.len() - 1) as f64 * q).round() as usize];
+        Some(Self { median: at(0.5), p95: at(0.95), calls: samples.len() })
+    }
+}
+
+/// One finished episode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Row {
+    /// The task: a 3D scene's name, or `env{e}/pair{p}` in 2D.
+    pub task: String,
+    /// The group the report tabulates by: the 3D scene, or `2d`.
+    pub scene: String,
+    pub method: GazeMethod,
+    pub seed: u64,
+    /// `goal`, `collision`, `timeout` (or `planning_failed` in 2D).
+    pub outcome: String,
+    pub success: bool,
+    /// Ever-observed cells/voxels over the whole workspace, in percent.
+    pub coverage_percent: f64,
+    /// Ticks (3D) or steps (2D) until the end.
+    pub steps: u64,
+    pub sim_time_s: f64,
+    pub time_to_goal_s: Option<f64>,
+    pub path_length_m: f64,
+    /// `counts[a]`: entered cells whose age was `a` sensor updates, the last bin
+    /// holding every age ≥ [`AGE_CLIP`].
+    pub age_at_occupancy: Vec<u64>,
+    /// Wall-clock: not deterministic, ignored when rows are compared.
+    pub wall_time_s: f64,
+    pub timings_ms: BTreeMap<String, Timing>,
+}
+
+/// What identifies an episode in a run: task, method, seed.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct Key {
+    pub task: String,
+    /// The method's name ([`GazeMethod::as_str`]).
+    pub method: &'static str,
+    pub seed: u64,
+}
+
+impl std::fmt::Display for Key {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} / {} / seed {}", self.task, self.method, self.seed)
+    }
+}
+
+impl Row {
+    pub fn key(&self) -> Key {
+        Key { task: self.task.clone(), method: self.method.as_str(), seed: self.seed }
+    }
+
+    /// The row without its wall-clock fields: what a deterministic rerun reproduces.
+    pub fn deterministic(&self) -> Row {
+        Row { wall_time_s: 0.0, timings_ms: BTreeMap::new(), ..self.clone() }
+    }
+}
+
+/// `--shard K/N`: the K-th (1-based) of N disjoint slices of the task list,
+/// task `i` belonging to slice `i mod N`, so every slice gets a mix of tasks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl Shard {
+    pub const WHOLE: Shard = Shard { index: 1, count: 1 };
+
+    pub fn contains(&self, position: usize) -> bool {
+        position % self.count == self.index - 1
+    }
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let bad = || format!("shard `{s}`: expected K/N with 1 ≤ K ≤ N, e.g. 2/8");
+        let (k, n) = s.split_once('/').ok_or_else(bad)?;
+        let (index, count): (usize, usize) =
+            (k.trim().parse().map_err(|_| bad())?, n.trim().parse().map_err(|_| bad())?);
+        if index == 0 || count == 0 || index > count {
+            return Err(bad());
+        }
+        Ok(Self { index, count })
+    }
+}
+
+impl std::fmt::Display for Shard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}/{}", self.index, self.count)
+    }
+}
+
+/// What a run directory holds: the benchmark and everything that decides its
+/// rows, and the shard. Two directories can be merged when all but the shard agree.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    /// `2d`, `3d` or `scenes`.
+    pub benchmark: String,
+    pub methods: Vec<GazeMethod>,
+    /// The benchmark's own parameters (environment counts, seeds, scene contents, ...).
+    pub params: serde_json::Value,
+    pub shard: Shard,
+}
+
+impl RunConfig {
+    fn same_run(&self, other: &RunConfig) -> bool {
+        self.benchmark == other.benchmark && self.methods == other.methods && self.params == other.params
+    }
+}
+
+/// Reads `DIR/config.json`; `None` when there is none.
+pub fn read_config(dir: &Path) -> Result<Option<RunConfig>, BenchError> {
+    let path = dir.join(CONFIG_FILE);
+    match std::fs::read_to_string(&path) {
+        Ok(text) => serde_json::from_str(&text).map(Some).map_err(|err| {
+            BenchError::Invalid(format!("{}: not a run configuration: {err}", path.display()))
+        }),
+        Err(err) if err.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(err) => Err(BenchError::io(&path, err)),
+    }
+}
+
+fn write_config(dir: &Path, config: &RunConfig) -> Result<(), BenchError> {
+    let path = dir.join(CONFIG_FILE);
+    let text = serde_json::to_string_pretty(config).expect("a run configuration serialises");
+    std::fs::write(&path, text + "\n").map_err(|err| BenchError::io(&path, err))
+}
+
+/// Reads every row of `DIR/results.jsonl` (none if it does not exist). A last
+/// line without its newline that does not parse (a crash mid-write) is left
+/// out; `truncate_to` then says where the good part ends.
+fn read_rows_at(path: &Path) -> Result<(Vec<Row>, Option<u64>), BenchError> {
+    let file = match File::open(path) {
+        Ok(file) => file,
+        Err(err) if err.kind() == std::io::ErrorKind::NotFound => return Ok((Vec::new(), None)),
+        Err(err) => return Err(BenchError::io(path, err)),
+    };
+    let mut reader = BufReader::new(file);
+    let mut rows = Vec::new();
+    let mut good_end = 0u64;
+    let mut line = String::new();
+    let mut number = 0;
+    loop {
+        line.clear();
+        let read = reader.read_line(&mut line).map_err(|err| BenchError::io(path, err))?;
+        if read == 0 {
+            return Ok((rows, None));
+        }
+        number += 1;
+        let complete = line.ends_with('\n');
+        if line.trim().is_empty() && complete {
+            good_end += read as u64;
+            continue;
+        }
+        if !complete {
+            // The last write was cut short (rows are written with their newline).
+            return Ok((rows, Some(good_end)));
+        }
+        let row = serde_json::from_str::<Row>(line.trim_end()).map_err(|err| BenchError::BadRow {
+            path: path.to_owned(),
+            line: number,
+            message: err.to_string(),
+        })?;
+        rows.push(row);
+        good_end += read as u64;
+    }
+}
+
+/// Every row of a run directory, in file order.
+pub fn read_rows(dir: &Path) -> Result<Vec<Row>, BenchError> {
+    Ok(read_rows_at(&dir.join(RESULTS_FILE))?.0)
+}
+
+/// An open run directory: the rows so far, and the file new rows go to.
+#[derive(Debug)]
+pub struct ResultStore {
+    path: PathBuf,
+    file: File,
+    done: BTreeSet<Key>,
+}
+
+impl ResultStore {
+    /// Opens (creating) `dir` for `config`. An existing directory must hold
+    /// the same run (the same configuration, shard included); its rows are kept.
+    pub fn open(dir: &Path, config: &RunConfig) -> Result<(Self, Vec<Row>), BenchError> {
+        std::fs::create_dir_all(dir).map_err(|err| BenchError::io(dir, err))?;
+        match read_config(dir)? {
+            Some(existing) if existing != *config => {
+                return Err(BenchError::Invalid(format!(
+                    "{} holds another run ({} {}, shard {}); use a new --out directory",
+                    dir.display(),
+                    existing.benchmark,
+                    serde_json::to_string(&existing.params).unwrap_or_default(),
+                    existing.shard
+                )));
+            }
+            Some(_) => {}
+            None => write_config(dir, config)?,
+        }
+        let path = dir.join(RESULTS_FILE);
+        let (rows, truncate_to) = read_rows_at(&path)?;
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|err| BenchError::io(&path, err))?;
+        if let Some(len) = truncate_to {
+            file.set_len(len).map_err(|err| BenchError::io(&path, err))?;
+        }
+        let done = rows.iter().map(Row::key).collect();
+        Ok((Self { path, file, done }, rows))
+    }
+
+    pub fn is_done(&self, key: &Key) -> bool {
+        self.done.contains(key)
+    }
+
+    /// Appends one row and flushes it to the file.
+    pub fn append(&mut self, row: &Row) -> Result<(), BenchError> {
+        let mut line = serde_json::to_string(row).expect("a row serialises");
+        line.push('\n');
+        self.file.write_all(line.as_bytes()).map_err(|err| BenchError::io(&self.path, err))?;
+        self.file.flush().map_err(|err| BenchError::io(&self.path, err))?;
+        self.done.insert(row.key());
+        Ok(())
+    }
+}
+
+/// Combines the run directories `inputs` into `out` (which must not hold
+/// results yet). Rejects inputs of different runs, the same shard twice, and
+/// any episode present in two inputs (saying whether their results differ).
+/// The merged rows are written sorted by key; returns how many.
+pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<usize, BenchError> {
+    if inputs.is_empty() {
+        return Err(BenchError::Invalid("merge needs at least one run directory".into()));
+    }
+    let mut configs = Vec::new();
+    for dir in inputs {
+        let config = read_config(dir)?.ok_or_else(|| {
+            BenchError::Invalid(format!("{}: no {CONFIG_FILE}; not a run directory", dir.display()))
+        })?;
+        configs.push(config);
+    }
+    let first = &configs[0];
+    let mut shards = BTreeMap::new();
+    for (dir, config) in inputs.iter().zip(&configs) {
+        if !config.same_run(first) {
+            return Err(BenchError::Invalid(format!(
+                "{} and {} hold different runs (benchmark, methods or parameters differ)",
+                inputs[0].display(),
+                dir.display()
+            )));
+        }
+        if config.shard.count != first.shard.count {
+            return Err(BenchError::Invalid(format!(
+                "{} is shard {} but {} is shard {}: shards of different splits overlap",
+                inputs[0].display(),
+                first.shard,
+                dir.display(),
+                config.shard
+            )));
+        }
+        if let Some(other) = shards.insert(config.shard.index, dir) {
+            return Err(BenchError::Invalid(format!(
+                "{} and {} are both shard {}",
+                other.display(),
+                dir.display(),
+                config.shard
+            )));
+        }
+    }
+    let mut merged: BTreeMap<Key, (Row, &PathBuf)> = BTreeMap::new();
+    for dir in inputs {
+        for row in read_rows(dir)? {
+            let key = row.key();
+            if let Some((kept, from)) = merged.get(&key) {
+                let how = if kept.deterministic() == row.deterministic() {
+                    "with the same result"
+                } else {
+                    "with different results"
+                };
+                return Err(BenchError::Invalid(format!(
+                    "{key} is in both {} and {} ({how}): overlapping shards",
+                    from.display(),
+                    dir.display()
+                )));
+            }
+            merged.insert(key, (row, dir));
+        }
+    }
+    if !read_rows(out)?.is_empty() {
+        return Err(BenchError::Invalid(format!("{} already holds results", out.display())));
+    }
+    std::fs::create_dir_all(out).map_err(|err| BenchError::io(out, err))?;
+    // The merged directory is the whole run: rerunning it fills in missing shards.
+    let config = RunConfig { shard: Shard::WHOLE, ..first.clone() };
+    write_config(out, &config)?;
+    let path = out.join(RESULTS_FILE);
+    let mut text = String::new();
+    for (row, _) in merged.values() {
+        text.push_str(&serde_json::to_string(row).expect("a row serialises"));
+        text.push('\n');
+    }
+    std::fs::write(&path, text).map_err(|err| BenchError::io(&path, err))?;
+    Ok(merged.len())
+}
