@@ -394,24 +394,14 @@ where
     let n = groups.len();
     let mut chart = ChartBuilder::on(&area)
         .margin(12)
-        .x_label_area_size(36)
+        .x_label_area_size(10)
         .y_label_area_size(56)
-        .build_cartesian_2d(0.0..n as f64, 0.0..y_max)?;
-    let names: Vec<String> = groups.iter().map(|g| g.scene.clone()).collect();
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .x_labels(n.max(1) * 2 + 1)
-        .x_label_formatter(&|x| {
-            let i = x.floor() as usize;
-            if (x - i as f64 - 0.5).abs() < 0.26 {
-                names.get(i).cloned().unwrap_or_default()
-            } else {
-                String::new()
-            }
-        })
-        .y_desc(label)
-        .draw()?;
+        .build_cartesian_2d(0.0..n as f64, 0.0..y_max * 1.08)?;
+    chart.configure_mesh().disable_x_mesh().x_labels(0).y_desc(label).draw()?;
+    // Scene names above their bar groups (a numeric x axis has no category labels).
+    chart.draw_series(groups.iter().enumerate().map(|(gi, g)| {
+        Text::new(g.scene.clone(), (gi as f64 + 0.1, y_max * 1.07), ("sans-serif", 15).into_font())
+    }))?;
     for (gi, g) in groups.iter().enumerate() {
         let width = 0.8 / g.methods.len().max(1) as f64;
         for (mi, s) in g.methods.iter().enumerate() {

@@ -1,0 +1,169 @@
+//! End-to-end tests of the `bench` binary: a tiny 2D benchmark runs, resumes
+//! after a crash without rerunning finished episodes, its shards merge to the
+//! unsharded result, merge rejects overlaps; a tiny 3D scene runs and resumes.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn bench(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_bench")).args(args).output().expect("the bench binary runs")
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn lines(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("results.jsonl")).unwrap().lines().map(str::to_owned).collect()
+}
+
+/// The rows without wall-clock fields, sorted by task, method and seed.
+fn deterministic_rows(dir: &Path) -> Vec<Value> {
+    let mut rows: Vec<Value> = lines(dir)
+        .iter()
+        .map(|l| {
+            let mut v: Value = serde_json::from_str(l).unwrap();
+            let o = v.as_object_mut().unwrap();
+            o.remove("wall_time_s");
+            o.remove("timings_ms");
+            v
+        })
+        .collect();
+    let key = |v: &Value| format!("{} {} {}", v["task"], v["method"], v["seed"]);
+    rows.sort_by_key(key);
+    rows
+}
+
+const TINY_2D: [&str; 8] = ["2d", "--envs", "2", "--pairs", "2", "--methods", "constant,optimised", "--jobs"];
+
+#[test]
+fn tiny_2d_benchmark_resumes_shards_merges_and_reports() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = |name: &str| tmp.path().join(name);
+    let path = |name: &str| dir(name).to_string_lossy().into_owned();
+    let run = |out: &str, extra: &[&str]| {
+        let mut args: Vec<&str> = TINY_2D.to_vec();
+        args.push("2");
+        args.extend(["--out", out]);
+        args.extend(extra);
+        bench(&args)
+    };
+
+    // The whole run: 2 environments × 2 pairs × 2 methods.
+    let whole = path("whole");
+    let out = run(&whole, &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rows = lines(&dir("whole"));
+    assert_eq!(rows.len(), 8);
+    for row in &rows {
+        let v: Value = serde_json::from_str(row).unwrap();
+        assert_eq!(v["scene"], "2d");
+        assert_eq!(v["age_at_occupancy"].as_array().unwrap().len(), 101);
+        assert!(v["coverage_percent"].as_f64().unwrap() > 0.0);
+    }
+
+    // A crash: three rows kept, the fourth cut mid-write. The rerun keeps the
+    // three rows as they were (their wall times prove they did not run again).
+    let kept = rows[..3].to_vec();
+    let cut = &rows[3][..rows[3].len() / 2];
+    std::fs::write(dir("whole").join("results.jsonl"), format!("{}\n{cut}", kept.join("\n"))).unwrap();
+    let out = run(&whole, &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(stderr(&out).contains("ran 5 episodes, skipped 3"), "{}", stderr(&out));
+    let resumed = lines(&dir("whole"));
+    assert_eq!(resumed.len(), 8);
+    assert_eq!(&resumed[..3], &kept[..]);
+    let whole_rows = deterministic_rows(&dir("whole"));
+    // A finished run reruns nothing.
+    let out = run(&whole, &[]);
+    assert!(stderr(&out).contains("ran 0 episodes, skipped 8"), "{}", stderr(&out));
+
+    // Two shards merge to the unsharded result.
+    for k in ["1/2", "2/2"] {
+        let out = run(&path(&format!("shard{}", &k[..1])), &["--shard", k]);
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    assert_eq!(lines(&dir("shard1")).len() + lines(&dir("shard2")).len(), 8);
+    let out = bench(&["merge", &path("shard1"), &path("shard2"), "--out", &path("merged")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(deterministic_rows(&dir("merged")), whole_rows);
+
+    // Overlaps and inconsistent shards are rejected.
+    let out = bench(&["merge", &path("shard1"), &path("shard1"), "--out", &path("twice")]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("both shard 1/2"), "{}", stderr(&out));
+    let out = bench(&["merge", &path("shard1"), &whole, "--out", &path("mixed")]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    // A copy of shard 1 relabelled as shard 2, with one result altered: same keys, different results.
+    std::fs::create_dir_all(dir("fake2")).unwrap();
+    let config = std::fs::read_to_string(dir("shard1").join("config.json")).unwrap();
+    let config = config.replace("\"index\": 1", "\"index\": 2");
+    std::fs::write(dir("fake2").join("config.json"), config).unwrap();
+    let altered = std::fs::read_to_string(dir("shard1").join("results.jsonl")).unwrap().replacen(
+        "\"coverage_percent\":",
+        "\"coverage_percent\":1",
+        1,
+    );
+    std::fs::write(dir("fake2").join("results.jsonl"), altered).unwrap();
+    let out = bench(&["merge", &path("shard1"), &path("fake2"), "--out", &path("bad")]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("with different results"), "{}", stderr(&out));
+
+    // Another configuration into the same directory is refused.
+    let out =
+        bench(&["2d", "--envs", "1", "--pairs", "2", "--methods", "constant,optimised", "--out", &whole]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("holds another run"), "{}", stderr(&out));
+    let out = run(&path("x"), &["--shard", "3/2"]);
+    assert_eq!(out.status.code(), Some(2));
+
+    // The report: tables and plots from the merged rows.
+    let out = bench(&["report", &path("merged")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let md = std::fs::read_to_string(dir("merged").join("report.md")).unwrap();
+    assert!(md.contains("### Success rate (all tasks)") && md.contains("| 2d (4) |"), "{md}");
+    for f in ["success.png", "success.svg", "coverage.png", "rank_first.svg", "age_2d.png"] {
+        assert!(dir("merged").join(f).is_file(), "{f} missing: {md}");
+    }
+}
+
+const TINY_SCENE: &str = r#"(
+    seed: 1,
+    time_limit_s: 30.0,
+    workspace: (nx: 80, ny: 80, nz: 40, voxel_size: 0.05),
+    room: (min: (-1.8, -1.8), max: (1.8, 1.8), wall_thickness: 0.055, wall_height: 1.99, doors: []),
+    robot: (
+        start: (x: -0.4, y: 0.0, theta: 0.0),
+        goal: (x: 0.4, y: 0.0, theta: 0.0),
+        head_tilt: -0.5,
+    ),
+)
+"#;
+
+#[test]
+fn tiny_3d_scene_runs_and_resumes() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scenes = tmp.path().join("scenes");
+    std::fs::create_dir_all(&scenes).unwrap();
+    std::fs::write(scenes.join("tiny.ron"), TINY_SCENE).unwrap();
+    let out_dir = tmp.path().join("out");
+    let (scenes, out_path) = (scenes.to_string_lossy().into_owned(), out_dir.to_string_lossy().into_owned());
+    let args =
+        ["scenes", &scenes, "--reps", "1", "--seed", "4", "--methods", "look-ahead", "--out", &out_path];
+    let out = bench(&args);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rows = lines(&out_dir);
+    assert_eq!(rows.len(), 1);
+    let row: Value = serde_json::from_str(&rows[0]).unwrap();
+    assert_eq!(
+        (row["task"].as_str(), row["method"].as_str(), row["seed"].as_u64()),
+        (Some("tiny"), Some("look_ahead"), Some(4))
+    );
+    assert_eq!(row["success"], true, "{row}");
+    assert!(row["timings_ms"]["gaze"]["calls"].as_u64().unwrap() > 0);
+    let out = bench(&args);
+    assert!(stderr(&out).contains("ran 0 episodes, skipped 1"), "{}", stderr(&out));
+    assert_eq!(lines(&out_dir), rows);
+}
