@@ -396,11 +396,12 @@ where
         .margin(12)
         .x_label_area_size(10)
         .y_label_area_size(56)
-        .build_cartesian_2d(0.0..n as f64, 0.0..y_max * 1.08)?;
+        .build_cartesian_2d(0.0..n as f64, 0.0..y_max * 1.4)?;
     chart.configure_mesh().disable_x_mesh().x_labels(0).y_desc(label).draw()?;
-    // Scene names above their bar groups (a numeric x axis has no category labels).
+    // Scene names above their bar groups (a numeric x axis has no category
+    // labels); the legend goes in the headroom above both.
     chart.draw_series(groups.iter().enumerate().map(|(gi, g)| {
-        Text::new(g.scene.clone(), (gi as f64 + 0.1, y_max * 1.07), ("sans-serif", 15).into_font())
+        Text::new(g.scene.clone(), (gi as f64 + 0.1, y_max * 1.06), ("sans-serif", 15).into_font())
     }))?;
     for (gi, g) in groups.iter().enumerate() {
         let width = 0.8 / g.methods.len().max(1) as f64;
@@ -423,7 +424,12 @@ where
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 10, y + 5)], c.filled()));
         }
     }
-    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()?;
     area.present()?;
     Ok(())
 }
