@@ -189,7 +189,7 @@ fn an_unreachable_viewer_is_only_a_warning() {
 fn ctrl_c_ends_the_run_as_interrupted_with_a_valid_recording() {
     let dir = tempfile::tempdir().unwrap();
     let scene = repo("scenes/clutter.ron");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_sim"))
+    let child = Command::new(env!("CARGO_BIN_EXE_sim"))
         .args([scene.to_str().unwrap(), "--rrd", "run.rrd", "--json", "s.json"])
         .current_dir(dir.path())
         .stdout(std::process::Stdio::piped())
