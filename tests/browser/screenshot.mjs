@@ -120,9 +120,8 @@ function regionStats(png, [fx0, fy0, fx1, fy1]) {
   };
 }
 
-/// A grey, inverted (dark text on light), 3× enlarged copy of a crop: what tesseract reads best.
-function ocrImage(PNG, png, [fx0, fy0, fx1, fy1]) {
-  const scale = 3;
+/// A grey, inverted (dark text on light), enlarged copy of a crop: what tesseract reads best.
+function ocrImage(PNG, png, [fx0, fy0, fx1, fy1], scale) {
   const x0 = Math.floor(fx0 * png.width), y0 = Math.floor(fy0 * png.height);
   const w = Math.floor((fx1 - fx0) * png.width), h = Math.floor((fy1 - fy0) * png.height);
   const out = new PNG({ width: w * scale, height: h * scale });
@@ -147,6 +146,19 @@ function ocrImage(PNG, png, [fx0, fy0, fx1, fy1]) {
     }
   }
   return PNG.sync.write(out);
+}
+
+/// Levenshtein distance between two short strings.
+function editDistance(a, b) {
+  let prev = Array.from({ length: b.length + 1 }, (_, j) => j);
+  for (let i = 1; i <= a.length; i++) {
+    const row = [i];
+    for (let j = 1; j <= b.length; j++) {
+      row.push(Math.min(prev[j] + 1, row[j - 1] + 1, prev[j - 1] + (a[i - 1] === b[j - 1] ? 0 : 1)));
+    }
+    prev = row;
+  }
+  return prev[b.length];
 }
 
 async function main() {
@@ -186,7 +198,9 @@ async function main() {
     }
     const page = context.pages()[0] ?? (await context.newPage());
     page.on("console", (msg) => {
-      if (msg.type() === "error" && consoleErrors.length < 20) consoleErrors.push(msg.text().slice(0, 300));
+      // First lines only, each once: the offline viewer repeats the same failed fetch many times.
+      const line = msg.text().split("\n")[0].slice(0, 300);
+      if (msg.type() === "error" && consoleErrors.length < 20 && !consoleErrors.includes(line)) consoleErrors.push(line);
     });
     page.on("pageerror", (err) => consoleErrors.length < 20 && consoleErrors.push(String(err).slice(0, 300)));
 
@@ -266,12 +280,33 @@ async function main() {
     writeFileSync(args.out, shot);
 
     // 3. The application id is on screen: OCR over the left part of the window (the recordings panel).
+    // Tesseract misreads a letter or two of the small UI font now and then ("signtine"), so the crop is
+    // read at several enlargements and, failing an exact match, a word within two edits of the id counts.
     const ocrPath = join(userDataDir, "ocr.png");
-    writeFileSync(ocrPath, ocrImage(PNG, png, [0, 0, 0.35, 0.6]));
-    const ocr = spawnSync("tesseract", [ocrPath, "stdout", "--psm", "11"], { encoding: "utf8", timeout: 60_000 });
-    const text = (ocr.stdout ?? "").replace(/\s+/g, " ").trim();
-    verdict.ocr_text = text.slice(0, 400);
-    verdict.app_id_on_screen = text.toLowerCase().includes(args.app.toLowerCase());
+    const app = args.app.toLowerCase();
+    const texts = [];
+    let match = null;
+    for (const scale of [3, 4, 2]) {
+      writeFileSync(ocrPath, ocrImage(PNG, png, [0, 0, 0.35, 0.6], scale));
+      const ocr = spawnSync("tesseract", [ocrPath, "stdout", "--psm", "11"], { encoding: "utf8", timeout: 60_000 });
+      const text = (ocr.stdout ?? "").replace(/\s+/g, " ").trim();
+      texts.push(text);
+      if (text.toLowerCase().includes(app)) {
+        match = { scale, word: args.app, edits: 0 };
+        break;
+      }
+    }
+    if (!match) {
+      for (const text of texts) {
+        for (const word of text.toLowerCase().split(/[^a-z0-9_-]+/)) {
+          const edits = editDistance(word, app);
+          if (edits <= 2 && (!match || edits < match.edits)) match = { scale: null, word, edits };
+        }
+      }
+    }
+    verdict.ocr_text = texts[texts.length - 1].slice(0, 400);
+    verdict.ocr_match = match;
+    verdict.app_id_on_screen = match !== null;
     if (!verdict.app_id_on_screen) verdict.failures.push(`the application id \`${args.app}\` is not on screen`);
 
     verdict.console_errors = consoleErrors;
