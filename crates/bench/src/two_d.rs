@@ -327,9 +327,11 @@ pub fn run_episode(
     let grid = *map.grid();
     let eye_height = grid.centre_z(0);
     let placement = CameraPlacement::Planar { eye_height };
-    let mut field = DistanceField::new(&grid, HeightBand::ALL);
     let planner = Planner::new(planner_config(radius, eye_height))
         .map_err(|err| BenchError::Invalid(format!("2D planner: {err}")))?;
+    // Truncated where the planner stops telling distances apart: updates stay local.
+    let mut field = DistanceField::new(&grid, HeightBand::ALL)
+        .with_max_distance(planner.distance_range() + 2.0 * grid.voxel_size);
     let mut horizon = RecedingHorizon::new(planner.clone(), goal);
     let mut gaze = controller(method, &grid)?;
     let camera = camera();
@@ -351,8 +353,8 @@ pub fn run_episode(
     };
     // The start: look towards the goal.
     let toward_goal = wrap_angle((goal.y - start.y).atan2(goal.x - start.x) - start.theta);
-    sense(&mut map, &mut stages, &start, toward_goal.clamp(-FRAC_PI_2, FRAC_PI_2))?;
-    field.rebuild(&map);
+    let first = sense(&mut map, &mut stages, &start, toward_goal.clamp(-FRAC_PI_2, FRAC_PI_2))?;
+    field.update(&map, &first);
     let mut dirty = VoxelBox { min: [0; 3], end: [0; 3] };
 
     let mut occupied: Vec<usize> = footprint_cells(&grid, &start, radius);

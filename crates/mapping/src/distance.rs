@@ -29,6 +29,37 @@ impl Default for HeightBand {
     }
 }
 
+/// A stored value from the squared distance (cells²) to the nearest cell of
+/// the other kind, if there is one: negative inside obstacles, capped at ±`max_distance`.
+fn signed_distance(obstacle: bool, squared: Option<i64>, voxel_size: f64, max_distance: f64) -> f64 {
+    let magnitude = squared.map_or(max_distance, |d| ((d as f64).sqrt() * voxel_size).min(max_distance));
+    if obstacle { -magnitude } else { magnitude }
+}
+
+/// A rectangle of xy cells: columns `i`, rows `j`.
+#[derive(Debug, Clone, PartialEq)]
+struct Window {
+    i: std::ops::Range<usize>,
+    j: std::ops::Range<usize>,
+}
+
+impl Window {
+    fn union(&self, other: &Window) -> Window {
+        Window {
+            i: self.i.start.min(other.i.start)..self.i.end.max(other.i.end),
+            j: self.j.start.min(other.j.start)..self.j.end.max(other.j.end),
+        }
+    }
+
+    /// Grown by `cells` on every side, clipped to the grid.
+    fn grown(&self, cells: usize, grid: &GridGeometry) -> Window {
+        Window {
+            i: self.i.start.saturating_sub(cells)..(self.i.end + cells).min(grid.nx as usize),
+            j: self.j.start.saturating_sub(cells)..(self.j.end + cells).min(grid.ny as usize),
+        }
+    }
+}
+
 /// A signed Euclidean distance field on the map's xy cells, in metres.
 ///
 /// A cell (column `i, j`) is an obstacle when any voxel of its column within
@@ -45,8 +76,11 @@ impl Default for HeightBand {
 /// as in the reference implementation.
 ///
 /// [`DistanceField::update`] re-reads only the columns of a changed region
-/// and recomputes the (exact, linear-time) 2D transform only if an obstacle
-/// cell changed; its result is identical to a full [`DistanceField::rebuild`].
+/// and, if an obstacle cell changed, recomputes the (exact, linear-time) 2D
+/// transform over the window that can see the change: the changed cells'
+/// bounding box grown by `max_distance` for the values written, and by twice
+/// that for the cells read (a truncated value only depends on cells within
+/// `max_distance`). Its result is identical to a full [`DistanceField::rebuild`].
 #[derive(Debug, Clone)]
 pub struct DistanceField {
     grid: GridGeometry,
@@ -67,7 +101,8 @@ impl DistanceField {
         let end = (0..grid.nz).rev().find(|&k| grid.centre_z(k) <= band.max_z).map_or(0, |k| k + 1);
         let cells = grid.layer_len();
         let max_distance = (grid.nx as f64).hypot(grid.ny as f64) * grid.voxel_size;
-        let mut field = Self {
+        // No obstacle anywhere: every cell is max_distance from one.
+        Self {
             grid: *grid,
             band,
             layers: first..end.max(first),
@@ -76,9 +111,25 @@ impl DistanceField {
             max_distance,
             column: vec![0; cells],
             squared: vec![0; cells],
-        };
-        field.transform();
-        field
+        }
+    }
+
+    /// The same field with values capped at ±`max_distance` (metres; at most
+    /// the map's xy diagonal). Queries are exact wherever the interpolated
+    /// distance is within `max_distance − √2·voxel_size`, so a planner that
+    /// reads distances up to `r` wants `r + 2·voxel_size`.
+    ///
+    /// # Panics
+    /// If `max_distance` is not positive (NaN included).
+    pub fn with_max_distance(mut self, max_distance: f64) -> Self {
+        assert!(max_distance > 0.0, "a distance field's max_distance must be positive, got {max_distance}");
+        self.max_distance = max_distance.min(self.max_distance);
+        if self.obstacle.contains(&true) {
+            self.transform_all();
+        } else {
+            self.values.fill(self.max_distance);
+        }
+        self
     }
 
     pub fn band(&self) -> HeightBand {
@@ -122,7 +173,7 @@ impl DistanceField {
     /// If the map's grid is not the one the field was made for.
     pub fn rebuild(&mut self, map: &VoxelMap) {
         self.read_columns(map, &map.grid().full_box());
-        self.transform();
+        self.transform_all();
     }
 
     /// Re-reads the columns of `region` (e.g. [`crate::IntegrationReport::region`])
@@ -131,26 +182,31 @@ impl DistanceField {
     /// # Panics
     /// If the map's grid is not the one the field was made for.
     pub fn update(&mut self, map: &VoxelMap, region: &VoxelBox) -> bool {
-        let changed = self.read_columns(map, region);
-        if changed {
-            self.transform();
-        }
-        changed
+        let Some(changed) = self.read_columns(map, region) else {
+            return false;
+        };
+        // Cells farther than `reach` from every changed cell keep their value.
+        let reach = (self.max_distance / self.grid.voxel_size).ceil() as usize + 1;
+        let written = changed.grown(reach, &self.grid);
+        let read = written.grown(reach, &self.grid);
+        self.transform(read, written);
+        true
     }
 
-    /// Re-reads the obstacle flags of the columns of `region`; whether one changed.
-    fn read_columns(&mut self, map: &VoxelMap, region: &VoxelBox) -> bool {
+    /// Re-reads the obstacle flags of the columns of `region`; the bounding
+    /// box of the cells whose flag changed, if one did.
+    fn read_columns(&mut self, map: &VoxelMap, region: &VoxelBox) -> Option<Window> {
         self.check_grid(map);
         let grid = self.grid;
         let (i0, i1) = (region.min[0].min(grid.nx) as usize, region.end[0].min(grid.nx) as usize);
         let (j0, j1) = (region.min[1].min(grid.ny), region.end[1].min(grid.ny));
         if i0 >= i1 || j0 >= j1 {
-            return false;
+            return None;
         }
         let threshold = map.occupied_log_odds();
         let log_odds = map.log_odds();
         let mut row = vec![false; i1 - i0];
-        let mut changed = false;
+        let mut changed: Option<Window> = None;
         for j in j0..j1 {
             row.fill(false);
             for k in self.layers.clone() {
@@ -162,8 +218,11 @@ impl DistanceField {
             }
             let cells = &mut self.obstacle[j as usize * grid.nx as usize..][i0..i1];
             if cells != row.as_slice() {
+                let first = cells.iter().zip(&row).position(|(a, b)| a != b).unwrap_or(0);
+                let last = cells.iter().zip(&row).rposition(|(a, b)| a != b).unwrap_or(0);
+                let here = Window { i: i0 + first..i0 + last + 1, j: j as usize..j as usize + 1 };
+                changed = Some(changed.map_or(here.clone(), |w| w.union(&here)));
                 cells.copy_from_slice(&row);
-                changed = true;
             }
         }
         changed
@@ -206,43 +265,57 @@ impl DistanceField {
     /// The stored value of a cell from its squared distance (cells²) to the
     /// nearest cell of the other kind, if there is one.
     fn signed(&self, obstacle: bool, squared: Option<i64>) -> f64 {
-        let magnitude = squared
-            .map_or(self.max_distance, |d| ((d as f64).sqrt() * self.grid.voxel_size).min(self.max_distance));
-        if obstacle { -magnitude } else { magnitude }
+        signed_distance(obstacle, squared, self.grid.voxel_size, self.max_distance)
     }
 
-    /// Recomputes every value from the obstacle flags: two exact integer
-    /// Euclidean distance transforms (to the nearest obstacle, and to the
-    /// nearest free cell).
-    fn transform(&mut self) {
-        let (nx, ny) = (self.grid.nx as usize, self.grid.ny as usize);
+    /// Recomputes every value from the obstacle flags.
+    fn transform_all(&mut self) {
+        let all = Window { i: 0..self.grid.nx as usize, j: 0..self.grid.ny as usize };
+        self.transform(all.clone(), all);
+    }
+
+    /// Recomputes the values of the cells in `written` from the obstacle flags
+    /// of the cells in `read` (which contains `written`): two exact integer
+    /// Euclidean distance transforms over `read` (to the nearest obstacle, and
+    /// to the nearest free cell). Exact for `written` when `read` reaches
+    /// `max_distance` beyond it, or is the whole grid.
+    fn transform(&mut self, read: Window, written: Window) {
+        let stride = self.grid.nx as usize;
+        let (nx, ny) = (read.i.len(), read.j.len());
+        let (x0, y0) = (read.i.start, read.j.start);
         let infinity = (nx + ny) as i64;
+        // Window-local scratch: cell (u, v) of the window at `u + nx·v`.
+        let column = &mut self.column[..nx * ny];
+        let squared = &mut self.squared[..nx * ny];
+        let obstacle = &self.obstacle;
+        let flag = |u: usize, v: usize| obstacle[x0 + u + stride * (y0 + v)];
         for obstacles_are_targets in [true, false] {
             // Phase 1: distance along y to the nearest target in the same column,
             // swept a whole row of columns at a time (sequential memory).
-            let is_target = |c: usize| self.obstacle[c] == obstacles_are_targets;
-            for (i, slot) in self.column[..nx].iter_mut().enumerate() {
-                *slot = if is_target(i) { 0 } else { infinity };
+            let is_target = |u: usize, v: usize| flag(u, v) == obstacles_are_targets;
+            for (u, slot) in column[..nx].iter_mut().enumerate() {
+                *slot = if is_target(u, 0) { 0 } else { infinity };
             }
-            for j in 1..ny {
-                let (done, rest) = self.column.split_at_mut(nx * j);
-                let previous = &done[nx * (j - 1)..];
-                for (i, (slot, &above)) in rest[..nx].iter_mut().zip(previous).enumerate() {
-                    *slot = if is_target(nx * j + i) { 0 } else { (above + 1).min(infinity) };
+            for v in 1..ny {
+                let (done, rest) = column.split_at_mut(nx * v);
+                let previous = &done[nx * (v - 1)..];
+                for (u, (slot, &above)) in rest[..nx].iter_mut().zip(previous).enumerate() {
+                    *slot = if is_target(u, v) { 0 } else { (above + 1).min(infinity) };
                 }
             }
-            for j in (0..ny.saturating_sub(1)).rev() {
-                let (head, tail) = self.column.split_at_mut(nx * (j + 1));
+            for v in (0..ny.saturating_sub(1)).rev() {
+                let (head, tail) = column.split_at_mut(nx * (v + 1));
                 let below = &tail[..nx];
-                for (slot, &b) in head[nx * j..].iter_mut().zip(below) {
+                for (slot, &b) in head[nx * v..].iter_mut().zip(below) {
                     *slot = (*slot).min(b + 1);
                 }
             }
             // Phase 2: lower envelope of parabolas along each row (Meijster et al. 2000).
             let mut s = vec![0usize; nx];
             let mut t = vec![0i64; nx];
-            for j in 0..ny {
-                let g = &self.column[nx * j..nx * (j + 1)];
+            for v in written.j.clone() {
+                let v = v - y0;
+                let g = &column[nx * v..nx * (v + 1)];
                 let f = |x: i64, i: usize| (x - i as i64).pow(2) + g[i] * g[i];
                 let sep = |i: usize, u: usize| {
                     let (i64i, i64u) = (i as i64, u as i64);
@@ -268,10 +341,9 @@ impl DistanceField {
                     }
                 }
                 for u in (0..nx).rev() {
-                    let c = u + nx * j;
                     let value = f(u as i64, s[q as usize]);
-                    if self.obstacle[c] != obstacles_are_targets {
-                        self.squared[c] = value;
+                    if flag(u, v) != obstacles_are_targets {
+                        squared[u + nx * v] = value;
                     }
                     if u as i64 == t[q as usize] {
                         q -= 1;
@@ -279,10 +351,15 @@ impl DistanceField {
                 }
             }
         }
-        for c in 0..nx * ny {
-            // Only sums of squares of true distances are below infinity².
-            let squared = (self.squared[c] < infinity * infinity).then_some(self.squared[c]);
-            self.values[c] = self.signed(self.obstacle[c], squared);
+        for y in written.j.clone() {
+            for x in written.i.clone() {
+                let (u, v) = (x - x0, y - y0);
+                // Only sums of squares of true distances are below infinity².
+                let sq = squared[u + nx * v];
+                let squared = (sq < infinity * infinity).then_some(sq);
+                self.values[x + stride * y] =
+                    signed_distance(flag(u, v), squared, self.grid.voxel_size, self.max_distance);
+            }
         }
     }
 
@@ -385,7 +462,7 @@ mod tests {
     }
 
     fn small_maps() -> impl Strategy<Value = (Workspace, Vec<[u32; 3]>, Vec<[u32; 3]>)> {
-        (1u32..14, 1u32..14, 1u32..4).prop_flat_map(|(nx, ny, nz)| {
+        (1u32..24, 1u32..24, 1u32..4).prop_flat_map(|(nx, ny, nz)| {
             let ws = Workspace { nx, ny, nz, voxel_size: 0.1, origin: Some([-0.3, -0.2, 0.0]) };
             let voxel = (0..nx, 0..ny, 0..nz).prop_map(|(i, j, k)| [i, j, k]);
             (Just(ws), prop::collection::vec(voxel.clone(), 0..40), prop::collection::vec(voxel, 0..40))
@@ -398,13 +475,18 @@ mod tests {
         #[test]
         fn transform_and_update_equal_the_brute_force_reference(
             (ws, occupied, free) in small_maps(),
-            (more, cleared) in (prop::collection::vec((0u32..14, 0u32..14, 0u32..4), 0..8), prop::collection::vec((0u32..14, 0u32..14, 0u32..4), 0..8)),
+            (more, cleared) in (prop::collection::vec((0u32..24, 0u32..24, 0u32..4), 0..8), prop::collection::vec((0u32..24, 0u32..24, 0u32..4), 0..8)),
             band in prop_oneof![Just(HeightBand::ALL), Just(HeightBand { min_z: 0.1, max_z: 0.2 })],
+            max_distance in prop_oneof![Just(None), (0.01f64..0.6).prop_map(Some)],
         ) {
             let grid = GridGeometry::new(&ws);
             let mut map = map_with(&ws, &occupied, &free);
-            let mut fast = DistanceField::new(&grid, band);
-            let mut reference = DistanceField::new(&grid, band);
+            let truncate = |field: DistanceField| match max_distance {
+                Some(d) => field.with_max_distance(d),
+                None => field,
+            };
+            let mut fast = truncate(DistanceField::new(&grid, band));
+            let mut reference = truncate(DistanceField::new(&grid, band));
             fast.rebuild(&map);
             reference.rebuild_reference(&map);
             prop_assert_eq!(fast.obstacles(), reference.obstacles());

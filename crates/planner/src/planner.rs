@@ -202,6 +202,16 @@ impl Planner {
         crate::control::goal_reached(pose, goal, &self.config.goal_tolerance)
     }
 
+    /// The largest distance (metres) the planner's costs and collision checks
+    /// tell apart: a field whose values are exact up to here gives the same
+    /// plans as an exact one (its hinge costs are zero, and its checks pass,
+    /// beyond). A bilinearly interpolated field needs its cells exact up to
+    /// this plus √2 cells.
+    pub fn distance_range(&self) -> f64 {
+        let widest = self.config.body_spheres.iter().map(|s| s.radius).fold(0.0, f64::max);
+        widest + self.config.epsilon.max(self.options.min_clearance).max(0.0)
+    }
+
     /// The smallest distance from a body sphere's surface to an obstacle at `pose`.
     pub fn pose_clearance(&self, field: &(impl DistanceQuery + ?Sized), pose: &BasePose) -> f64 {
         let world_from_base = pose.world_from_base();

@@ -145,10 +145,11 @@ pub fn run_episode(
     let mut world = World::new(&scene, robot);
     let camera = DepthCamera::new(&scene.sensor, scene.seed);
     let mut map = VoxelMap::new(&scene.workspace);
-    let mut field = DistanceField::new(map.grid(), HeightBand::HSR);
-    field.rebuild(&map);
     let planner =
         Planner::new(scene.planner.clone()).map_err(|err| RunError::Config(format!("planner: {err}")))?;
+    // Truncated where the planner stops telling distances apart: updates stay local.
+    let mut field = DistanceField::new(map.grid(), HeightBand::HSR)
+        .with_max_distance(planner.distance_range() + 2.0 * map.grid().voxel_size);
     let goal = scene.robot.goal;
     let mut horizon = RecedingHorizon::new(planner, goal);
     let initial_joints = world.joints();
