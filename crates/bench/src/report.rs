@@ -32,6 +32,9 @@ pub struct MethodStats {
     pub solvable_successes: usize,
     /// Mean coverage (%) over the instances where every method succeeded.
     pub mean_coverage_all_succeeded: Option<f64>,
+    /// 2D: mean over the same instances of coverage ÷ the cells within camera
+    /// range of the method's own path (how much of what its path allowed it saw).
+    pub mean_share_of_bound: Option<f64>,
     /// Share of solvable, complete instances where this method ranks first.
     pub rank_first: Option<f64>,
     /// Summed age-at-occupancy histogram over solvable instances.
@@ -111,6 +114,7 @@ fn group(scene: &str, rows: &[&Row]) -> GroupStats {
             solvable_episodes: 0,
             solvable_successes: 0,
             mean_coverage_all_succeeded: None,
+            mean_share_of_bound: None,
             rank_first: None,
             ages: vec![0; AGE_CLIP + 1],
             stage_median_ms: BTreeMap::new(),
@@ -142,6 +146,12 @@ fn group(scene: &str, rows: &[&Row]) -> GroupStats {
                     / all_succeeded.len() as f64,
             );
         }
+        let shares: Option<Vec<f64>> = all_succeeded
+            .iter()
+            .map(|i| i[&m].coverage_bound_percent.filter(|&b| b > 0.0).map(|b| i[&m].coverage_percent / b))
+            .collect();
+        s.mean_share_of_bound =
+            shares.filter(|v| !v.is_empty()).map(|v| v.iter().sum::<f64>() / v.len() as f64);
         s.stage_median_ms = stage_samples[m]
             .iter_mut()
             .filter_map(|(stage, v)| median(v).map(|x| (stage.clone(), x)))
@@ -174,6 +184,78 @@ fn group(scene: &str, rows: &[&Row]) -> GroupStats {
     }
 }
 
+/// One of the paper's qualitative results, checked on a run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TargetCheck {
+    pub target: String,
+    pub measured: String,
+    pub holds: bool,
+}
+
+/// The targets, from the paper's results: in 2D `optimised` succeeds
+/// at least as often as every baseline, covers ≥ 1.5× the best baseline and
+/// ranks first on ≥ 90 % of tasks; on every 3D scene it has the highest
+/// success rate, on `dynamic` it always succeeds, and on the static scenes it
+/// covers ≥ 2× each baseline. Groups without `optimised` are skipped.
+pub fn targets(groups: &[GroupStats]) -> Vec<TargetCheck> {
+    let mut checks = Vec::new();
+    for g in groups {
+        let Some(opt) = g.methods.iter().find(|s| s.method == GazeMethod::Optimised) else {
+            continue;
+        };
+        let baselines: Vec<&MethodStats> = g.methods.iter().filter(|s| s.method != opt.method).collect();
+        let two_d = g.scene == "2d";
+        // Success: over solvable tasks in 2D (the paper's filter), over every episode in 3D.
+        let rate = |s: &MethodStats| if two_d { s.solvable_success_rate() } else { s.success_rate() };
+        let best = baselines
+            .iter()
+            .filter_map(|s| rate(s).map(|r| (r, s.method)))
+            .max_by(|a, b| a.0.total_cmp(&b.0));
+        if let (Some(o), Some((b, method))) = (rate(opt), best) {
+            checks.push(TargetCheck {
+                target: format!("{}: optimised success ≥ every baseline's", g.scene),
+                measured: format!("{} vs {} ({method})", pct(Some(o)), pct(Some(b))),
+                holds: o >= b,
+            });
+        }
+        if g.scene == "dynamic" {
+            checks.push(TargetCheck {
+                target: "dynamic: optimised succeeds on every repetition".into(),
+                measured: format!("{}/{}", opt.successes, opt.episodes),
+                holds: opt.episodes > 0 && opt.successes == opt.episodes,
+            });
+            continue;
+        }
+        let factor = if two_d { 1.5 } else { 2.0 };
+        if let Some(o) = opt.mean_coverage_all_succeeded {
+            let covered: Vec<(f64, GazeMethod)> = baselines
+                .iter()
+                .filter_map(|s| s.mean_coverage_all_succeeded.map(|c| (c, s.method)))
+                .collect();
+            if let Some(&(c, method)) = covered.iter().max_by(|a, b| a.0.total_cmp(&b.0)) {
+                let ratio = if c > 0.0 { o / c } else { f64::INFINITY };
+                checks.push(TargetCheck {
+                    target: format!(
+                        "{}: optimised coverage ≥ {factor}× {}",
+                        g.scene,
+                        if two_d { "the best baseline's" } else { "each baseline's" }
+                    ),
+                    measured: format!("{ratio:.2}× {method} ({o:.2} % vs {c:.2} %)"),
+                    holds: ratio >= factor,
+                });
+            }
+        }
+        if two_d && let Some(r) = opt.rank_first {
+            checks.push(TargetCheck {
+                target: "2d: optimised ranks first on ≥ 90 % of tasks".into(),
+                measured: pct(Some(r)),
+                holds: r >= 0.9,
+            });
+        }
+    }
+    checks
+}
+
 fn pct(x: Option<f64>) -> String {
     x.map_or("–".into(), |x| format!("{:.1} %", 100.0 * x))
 }
@@ -202,6 +284,22 @@ pub fn markdown(groups: &[GroupStats]) -> String {
         md.push('\n');
     };
 
+    let checks = targets(groups);
+    if !checks.is_empty() {
+        md.push_str(
+            "### The paper's results: do they hold here?\n\n| target | measured | holds |\n|---|---|---|\n",
+        );
+        for c in &checks {
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} |",
+                c.target,
+                c.measured,
+                if c.holds { "yes" } else { "**no**" }
+            );
+        }
+        md.push('\n');
+    }
     md.push_str("### Success rate (all tasks)\n\n");
     header(&mut md, "scene (tasks)");
     for g in groups {
@@ -233,6 +331,16 @@ pub fn markdown(groups: &[GroupStats]) -> String {
             (Some(o), Some(c)) if c > 0.0 => format!("{:.2}×", o / c),
             _ => "–".into(),
         });
+    }
+    if groups.iter().any(|g| g.methods.iter().any(|s| s.mean_share_of_bound.is_some())) {
+        md.push_str(
+            "\n### Coverage ÷ the cells within camera range of the method's own path (same tasks; 100 % is all a head could see)\n\n",
+        );
+        header(&mut md, "scene");
+        for g in groups.iter().filter(|g| g.methods.iter().any(|s| s.mean_share_of_bound.is_some())) {
+            let _ = write!(md, "| {} |", g.scene);
+            cells(&mut md, g, &|s| pct(s.mean_share_of_bound));
+        }
     }
     md.push_str("\n### Ranks first (success, then coverage; solvable tasks run with every method)\n\n");
     header(&mut md, "scene (tasks)");
@@ -490,6 +598,7 @@ mod tests {
             outcome: if success { "goal" } else { "collision" }.into(),
             success,
             coverage_percent: coverage,
+            coverage_bound_percent: None,
             steps: 10,
             sim_time_s: 5.0,
             time_to_goal_s: success.then_some(5.0),
@@ -541,5 +650,47 @@ mod tests {
         let md = markdown(&groups);
         assert!(md.contains("| s (1) | 10.00 % | 20.00 % | 40.00 % |"), "{md}");
         assert!(md.contains("| s | 4.00× | 2.00× | 1.00× |"), "{md}");
+    }
+
+    #[test]
+    fn targets_are_checked_per_scene_from_the_rows() {
+        use GazeMethod::*;
+        let scene = |scene: &str, r: Row| Row { scene: scene.into(), ..r };
+        let bounded = |r: Row, bound: f64| Row { coverage_bound_percent: Some(bound), ..r };
+        let rows = vec![
+            // 2d: optimised succeeds as often and ranks first, but covers only 1.2× panning.
+            scene("2d", bounded(row("a", Panning, true, 30.0), 40.0)),
+            scene("2d", bounded(row("a", Optimised, true, 36.0), 40.0)),
+            scene("2d", bounded(row("b", Panning, false, 30.0), 50.0)),
+            scene("2d", bounded(row("b", Optimised, true, 20.0), 50.0)),
+            // dynamic: optimised fails once out of two.
+            scene("dynamic", row("dynamic", Panning, false, 5.0)),
+            scene("dynamic", row("dynamic", Optimised, true, 15.0)),
+            scene("dynamic", Row { seed: 1, ..scene("dynamic", row("dynamic", Panning, false, 5.0)) }),
+            scene("dynamic", Row { seed: 1, ..scene("dynamic", row("dynamic", Optimised, false, 15.0)) }),
+            // free: 2.5× panning, both always succeed.
+            scene("free", row("free", Panning, true, 10.0)),
+            scene("free", row("free", Optimised, true, 25.0)),
+        ];
+        let groups = compute(&rows);
+        let two_d = groups.iter().find(|g| g.scene == "2d").unwrap();
+        let share = two_d.methods.iter().find(|s| s.method == Optimised).unwrap().mean_share_of_bound;
+        assert_eq!(share, Some(36.0 / 40.0), "only task a has every method succeeding");
+        let checks: Vec<(String, bool)> = targets(&groups).into_iter().map(|c| (c.target, c.holds)).collect();
+        let holds = |prefix: &str| {
+            let found: Vec<_> = checks.iter().filter(|(t, _)| t.starts_with(prefix)).collect();
+            assert_eq!(found.len(), 1, "{prefix}: {checks:?}");
+            found[0].1
+        };
+        assert!(holds("2d: optimised success"));
+        assert!(!holds("2d: optimised coverage ≥ 1.5×"));
+        assert!(holds("2d: optimised ranks first"));
+        assert!(holds("dynamic: optimised success ≥"), "1/2 beats 0/2");
+        assert!(!holds("dynamic: optimised succeeds on every repetition"));
+        assert!(holds("free: optimised coverage ≥ 2×"));
+        assert!(holds("free: optimised success"));
+        assert_eq!(checks.len(), 7, "no coverage target on dynamic: {checks:?}");
+        let md = markdown(&groups);
+        assert!(md.contains("| 2d: optimised coverage ≥ 1.5× the best baseline's | 1.20× panning (36.00 % vs 30.00 %) | **no** |"), "{md}");
     }
 }

@@ -72,6 +72,10 @@ pub struct Row {
     pub success: bool,
     /// Ever-observed cells/voxels over the whole workspace, in percent.
     pub coverage_percent: f64,
+    /// 2D only: the cells within camera range of the driven path, in percent
+    /// of the workspace: no head could have covered more on that path.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coverage_bound_percent: Option<f64>,
     /// Ticks (3D) or steps (2D) until the end.
     pub steps: u64,
     pub sim_time_s: f64,

@@ -277,6 +277,49 @@ fn capture(
     }
 }
 
+/// The cells within camera range of a camera position the head could take
+/// along the driven path: an upper bound on any head's coverage of that path
+/// (the FOV stamp ignores occlusion, so a 360° camera would stamp them all).
+struct ReachableCells {
+    seen: Vec<bool>,
+    count: u64,
+    /// Camera range plus the camera's largest distance from the base centre.
+    radius: f64,
+}
+
+impl ReachableCells {
+    fn new(grid: &sightline_mapping::GridGeometry, robot: &RobotModel, placement: CameraPlacement) -> Self {
+        let origin = BasePose { x: 0.0, y: 0.0, theta: 0.0 };
+        let offset = (0..=64)
+            .map(|n| {
+                let head =
+                    JointState { head_pan: -FRAC_PI_2 + PI * n as f64 / 64.0, ..JointState::default() };
+                let t = placement.world_from_camera(robot, &origin, &head).translation;
+                t.x.hypot(t.y)
+            })
+            .fold(0.0, f64::max);
+        Self { seen: vec![false; grid.len()], count: 0, radius: RANGE_CELLS * CELL_M + offset + 1e-6 }
+    }
+
+    /// Adds the disc around a base position.
+    fn add(&mut self, grid: &sightline_mapping::GridGeometry, x: f64, y: f64) {
+        let r = self.radius;
+        for j in grid.centre_range(1, y - r, y + r) {
+            let dy = grid.centre_y(j) - y;
+            let half = (r * r - dy * dy).max(0.0).sqrt();
+            for i in grid.centre_range(0, x - half, x + half) {
+                let seen = &mut self.seen[grid.index(i, j, 0)];
+                self.count += !*seen as u64;
+                *seen = true;
+            }
+        }
+    }
+
+    fn percent(&self) -> f64 {
+        100.0 * self.count as f64 / self.seen.len() as f64
+    }
+}
+
 /// The cells whose centres lie within `radius` of the pose.
 fn footprint_cells(grid: &sightline_mapping::GridGeometry, pose: &BasePose, radius: f64) -> Vec<usize> {
     let mut cells = Vec::new();
@@ -337,10 +380,16 @@ pub fn run_episode(
     let camera = camera();
     let mut stages = Stages::default();
     let mut ages = vec![0u64; AGE_CLIP + 1];
+    let mut reachable = ReachableCells::new(&grid, robot, placement);
 
     let mut state = BaseState::at_rest(start);
     let mut joints = JointState::default();
-    let sense = |map: &mut VoxelMap, stages: &mut Stages, pose: &BasePose, pan: f64| {
+    let sense = |map: &mut VoxelMap,
+                 stages: &mut Stages,
+                 reachable: &mut ReachableCells,
+                 pose: &BasePose,
+                 pan: f64| {
+        reachable.add(&grid, pose.x, pose.y);
         let head = JointState { head_pan: pan, head_tilt: 0.0, ..JointState::default() };
         let world_from_camera = placement.world_from_camera(robot, pose, &head);
         let frame = stages.time("sensor", || capture(env, &camera, world_from_camera));
@@ -353,7 +402,8 @@ pub fn run_episode(
     };
     // The start: look towards the goal.
     let toward_goal = wrap_angle((goal.y - start.y).atan2(goal.x - start.x) - start.theta);
-    let first = sense(&mut map, &mut stages, &start, toward_goal.clamp(-FRAC_PI_2, FRAC_PI_2))?;
+    let first =
+        sense(&mut map, &mut stages, &mut reachable, &start, toward_goal.clamp(-FRAC_PI_2, FRAC_PI_2))?;
     field.update(&map, &first);
     let mut dirty = VoxelBox { min: [0; 3], end: [0; 3] };
 
@@ -426,7 +476,7 @@ pub fn run_episode(
             break "collision";
         }
         // Sense at the new pose.
-        let region = sense(&mut map, &mut stages, &state.pose, joints.head_pan)?;
+        let region = sense(&mut map, &mut stages, &mut reachable, &state.pose, joints.head_pan)?;
         dirty = dirty.union(&region);
     };
     let sim_time_s = step as f64 * STEP_S;
@@ -438,6 +488,7 @@ pub fn run_episode(
         outcome: outcome.into(),
         success: outcome == "goal",
         coverage_percent: map.coverage_percent(),
+        coverage_bound_percent: Some(reachable.percent()),
         steps: step,
         sim_time_s,
         time_to_goal_s: (outcome == "goal").then_some(sim_time_s),

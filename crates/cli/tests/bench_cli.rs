@@ -61,7 +61,10 @@ fn tiny_2d_benchmark_resumes_shards_merges_and_reports() {
         let v: Value = serde_json::from_str(row).unwrap();
         assert_eq!(v["scene"], "2d");
         assert_eq!(v["age_at_occupancy"].as_array().unwrap().len(), 101);
-        assert!(v["coverage_percent"].as_f64().unwrap() > 0.0);
+        let (coverage, bound) =
+            (v["coverage_percent"].as_f64().unwrap(), v["coverage_bound_percent"].as_f64().unwrap());
+        // The bound holds every cell within camera range of the path: at least what the head saw.
+        assert!(coverage > 0.0 && coverage <= bound && bound < 100.0, "{coverage} {bound}");
     }
 
     // A crash: three rows kept, the fourth cut mid-write. The rerun keeps the

@@ -282,6 +282,7 @@ fn row(task: &TaskSpec, s: Summary) -> Row {
         outcome,
         success: s.success,
         coverage_percent: s.coverage_percent,
+        coverage_bound_percent: None,
         steps: s.ticks,
         sim_time_s: s.sim_time_s,
         time_to_goal_s: s.time_to_goal_s,
