@@ -28,7 +28,11 @@ pub struct Frustum {
     apex: Point3<f64>,
     /// Outward unit normals of the right, left, lower and upper side planes, in the world.
     normals: [Vector3<f64>; 4],
+    /// `−1 / normals[n].x`, or 0 where the plane is parallel to x (`row_interval`).
+    minus_inv_nx: [f64; 4],
     range_sq: f64,
+    /// √(rounding slack on `range_sq`) (`row_interval`).
+    root_slack: f64,
 }
 
 /// One grid row's voxels inside a frustum: `first ≤ i < end` at `(j, k)`.
@@ -72,7 +76,9 @@ impl Frustum {
             range,
             apex: Point3::from(world_from_camera.translation.vector),
             normals,
+            minus_inv_nx: normals.map(|n| if n.x.abs() > PARALLEL { -1.0 / n.x } else { 0.0 }),
             range_sq: range * range,
+            root_slack: (1e-9 * (range * range + 1.0)).sqrt(),
         }
     }
 
@@ -128,31 +134,51 @@ impl Frustum {
         let dz = grid.centre_z(k) - self.apex.z;
 
         // A conservative interval of dx = x − apex.x, widened for rounding; the
-        // exact point test trims it afterwards.
-        let slack = 1e-9 * (self.range_sq + 1.0);
+        // exact point test trims it afterwards. Beside it, an interval every
+        // point of which is surely inside (the ball without the slack, the
+        // planes only where they are not parallel to the row): centres a
+        // margin within it need no point test, so most rows need none.
+        let slack = self.root_slack * self.root_slack;
         let q = self.range_sq - dy * dy - dz * dz;
         if q < -slack {
             return None;
         }
-        let half_width = (q.max(0.0) + slack).sqrt();
+        // One square root per row: √(q ± slack) lies within √q ± √slack.
+        let root = q.max(0.0).sqrt();
+        let root_slack = self.root_slack;
+        let half_width = root + root_slack;
+        let sure_half_width = if q > slack { root - root_slack } else { f64::NEG_INFINITY };
         let (mut lo, mut hi) = (-half_width, half_width);
-        for n in &self.normals {
+        let (mut sure_lo, mut sure_hi) = (-sure_half_width, sure_half_width);
+        for (n, &minus_inv_nx) in self.normals.iter().zip(&self.minus_inv_nx) {
             let b = n.y * dy + n.z * dz;
-            if n.x.abs() > PARALLEL {
-                let bound = -b / n.x;
+            if minus_inv_nx != 0.0 {
+                let bound = b * minus_inv_nx;
                 if n.x > 0.0 { hi = hi.min(bound) } else { lo = lo.max(bound) }
             } else if b > 2.0 * PARALLEL * (self.range + 1.0) {
                 // Parallel plane: |n.x·dx| ≤ PARALLEL·range for any inside point,
                 // so a row this far outside has no voxel inside.
                 return None;
+            } else {
+                // Nearly parallel: whether it cuts the row depends on rounding.
+                sure_hi = f64::NEG_INFINITY;
             }
         }
-        let to_t = |dx: f64| (self.apex.x + dx - grid.origin.x) / grid.voxel_size - 0.5;
+        sure_lo = sure_lo.max(lo);
+        sure_hi = sure_hi.min(hi);
+        let inv_voxel = 1.0 / grid.voxel_size;
+        let apex_t = (self.apex.x - grid.origin.x) * inv_voxel - 0.5;
+        let to_t = |dx: f64| apex_t + dx * inv_voxel;
         let widen = |t: f64| WIDEN + 1e-9 * t.abs();
         let (t_lo, t_hi) = (to_t(lo), to_t(hi));
         let candidate = index_range(t_lo - widen(t_lo), t_hi + widen(t_hi), grid.nx);
         let (mut first, mut end) = (candidate.start, candidate.end);
-        let inside = |i: u32| self.contains(&grid.centre(i, j, k));
+        let (t_sure_lo, t_sure_hi) = (to_t(sure_lo), to_t(sure_hi));
+        let (t_sure_lo, t_sure_hi) = (t_sure_lo + widen(t_sure_lo), t_sure_hi - widen(t_sure_hi));
+        let inside = |i: u32| {
+            let t = i as f64;
+            (t >= t_sure_lo && t <= t_sure_hi) || self.contains(&grid.centre(i, j, k))
+        };
         while first < end && !inside(first) {
             first += 1;
         }
@@ -188,11 +214,59 @@ impl Frustum {
     /// of its row whose centres are inside.
     pub fn rows<'a>(&'a self, grid: &'a GridGeometry) -> impl Iterator<Item = RowSpan> + 'a {
         let bounds = self.bounding_box(grid);
+        let corners = self.far_corners();
         (bounds.min[2]..bounds.end[2]).flat_map(move |k| {
-            (bounds.min[1]..bounds.end[1]).filter_map(move |j| {
+            let rows = self.layer_rows(grid, &corners, k);
+            let rows = rows.start.max(bounds.min[1])..rows.end.min(bounds.end[1]);
+            rows.filter_map(move |j| {
                 self.row_interval(grid, j, k).map(|(first, end)| RowSpan { j, k, first, end })
             })
         })
+    }
+
+    /// The four corners of the pyramid's base at depth `range`, in the world frame.
+    fn far_corners(&self) -> [Point3<f64>; 4] {
+        let (r, th, tv) = (self.range, (self.hfov / 2.0).tan(), (self.vfov / 2.0).tan());
+        [(1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0)]
+            .map(|(sx, sy)| self.world_from_camera * Point3::new(sx * r * th, sy * r * tv, r))
+    }
+
+    /// The rows `j` of layer `k` that can hold an inside centre (conservative):
+    /// the y-extent of the layer's plane cut through the pyramid truncated at
+    /// depth `range` (the hull of the apex and `corners`, which holds the
+    /// frustum), and through the range ball. Skips most of the bounding box's
+    /// empty rows when the camera is tilted.
+    fn layer_rows(&self, grid: &GridGeometry, corners: &[Point3<f64>; 4], k: u32) -> std::ops::Range<u32> {
+        let z = grid.centre_z(k);
+        let dz = z - self.apex.z;
+        let ball = self.range_sq - dz * dz;
+        if ball < -1e-9 * (self.range_sq + 1.0) {
+            return 0..0;
+        }
+        // The hull's edges: apex to each corner, and around the far rectangle.
+        let edges = (0..4).flat_map(|n| [(self.apex, corners[n]), (corners[n], corners[(n + 1) % 4])]);
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        let tolerance = 1e-9 * (self.range + self.apex.coords.abs().max() + 1.0);
+        for (p, q) in edges {
+            let (a, b) = (p.z - z, q.z - z);
+            if a.abs() <= tolerance && b.abs() <= tolerance {
+                lo = lo.min(p.y.min(q.y));
+                hi = hi.max(p.y.max(q.y));
+            } else if a.abs() <= tolerance || b.abs() <= tolerance || (a < 0.0) != (b < 0.0) {
+                // The crossing, or the vertex lying in the plane (clamped: rounding near it).
+                let s = (a / (a - b)).clamp(0.0, 1.0);
+                let y = p.y + s * (q.y - p.y);
+                lo = lo.min(y);
+                hi = hi.max(y);
+            }
+        }
+        if lo > hi {
+            return 0..0;
+        }
+        let half = ball.max(0.0).sqrt();
+        let lo = lo.max(self.apex.y - half) - tolerance;
+        let hi = hi.min(self.apex.y + half) + tolerance;
+        grid.centre_range(1, lo, hi)
     }
 
     /// A symmetric frustum that contains the whole image of `camera` (its
@@ -338,9 +412,15 @@ pub(crate) mod tests {
                     }
                 }
             }
-            let from_rows: usize = f.rows(&grid).map(|r| (r.end - r.first) as usize).sum();
-            let brute: usize = (0..grid.len()).filter(|&n| f.contains(&grid.centre_of_index(n))).count();
-            prop_assert_eq!(from_rows, brute);
+            let from_rows: Vec<RowSpan> = f.rows(&grid).collect();
+            let expected: Vec<RowSpan> = (0..grid.nz)
+                .flat_map(|k| (0..grid.ny).map(move |j| (j, k)))
+                .filter_map(|(j, k)| {
+                    let brute = brute_row(&f, &grid, j, k);
+                    (!brute.is_empty()).then(|| RowSpan { j, k, first: brute[0], end: brute[brute.len() - 1] + 1 })
+                })
+                .collect();
+            prop_assert_eq!(from_rows, expected);
         }
     }
 }
