@@ -215,17 +215,27 @@ impl Frustum {
     pub fn rows<'a>(&'a self, grid: &'a GridGeometry) -> impl Iterator<Item = RowSpan> + 'a {
         let bounds = self.bounding_box(grid);
         let corners = self.far_corners();
-        (bounds.min[2]..bounds.end[2]).flat_map(move |k| {
-            let rows = self.layer_rows(grid, &corners, k);
-            let rows = rows.start.max(bounds.min[1])..rows.end.min(bounds.end[1]);
-            rows.filter_map(move |j| {
-                self.row_interval(grid, j, k).map(|(first, end)| RowSpan { j, k, first, end })
-            })
+        (bounds.min[2]..bounds.end[2]).flat_map(move |k| self.layer_spans(grid, &bounds, &corners, k))
+    }
+
+    /// The non-empty row spans of layer `k`, for [`Self::rows`] and per-layer
+    /// parallel loops: `bounds` is [`Self::bounding_box`], `corners` [`Self::far_corners`].
+    pub(crate) fn layer_spans<'a>(
+        &'a self,
+        grid: &'a GridGeometry,
+        bounds: &VoxelBox,
+        corners: &[Point3<f64>; 4],
+        k: u32,
+    ) -> impl Iterator<Item = RowSpan> + use<'a> {
+        let rows = self.layer_rows(grid, corners, k);
+        let rows = rows.start.max(bounds.min[1])..rows.end.min(bounds.end[1]);
+        rows.filter_map(move |j| {
+            self.row_interval(grid, j, k).map(|(first, end)| RowSpan { j, k, first, end })
         })
     }
 
     /// The four corners of the pyramid's base at depth `range`, in the world frame.
-    fn far_corners(&self) -> [Point3<f64>; 4] {
+    pub(crate) fn far_corners(&self) -> [Point3<f64>; 4] {
         let (r, th, tv) = (self.range, (self.hfov / 2.0).tan(), (self.vfov / 2.0).tan());
         [(1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0)]
             .map(|(sx, sy)| self.world_from_camera * Point3::new(sx * r * th, sy * r * tv, r))

@@ -7,7 +7,7 @@ use sightline_core::DepthFrame;
 use sightline_core::scene::Workspace;
 
 use crate::MappingError;
-use crate::frustum::Frustum;
+use crate::frustum::{Frustum, RowSpan};
 use crate::grid::{GridGeometry, VoxelBox};
 
 /// Probabilities of the log-odds occupancy model (OctoMap's defaults).
@@ -329,6 +329,7 @@ impl VoxelMap {
 
         // 3. Miss updates over the frustum's voxels, in parallel by layer.
         let bounds = frustum.bounding_box(&grid);
+        let corners = frustum.far_corners();
         let marks = &self.hit_marks;
         let log = self.log;
         let layer_len = grid.layer_len();
@@ -342,8 +343,7 @@ impl VoxelMap {
                 let k = k as u32;
                 let layer_start = k as usize * layer_len;
                 let mut freed = 0;
-                for j in bounds.min[1]..bounds.end[1] {
-                    let Some((first, end)) = frustum.row_interval(&grid, j, k) else { continue };
+                for RowSpan { j, first, end, .. } in frustum.layer_spans(&grid, &bounds, &corners, k) {
                     let row = j as usize * nx;
                     for i in first..end {
                         let in_layer = row + i as usize;
