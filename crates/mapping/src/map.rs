@@ -345,13 +345,14 @@ impl VoxelMap {
                 let mut freed = 0;
                 for RowSpan { j, first, end, .. } in frustum.layer_spans(&grid, &bounds, &corners, k) {
                     let row = j as usize * nx;
+                    let view = projector.row_view(&grid, j, k);
                     for i in first..end {
                         let in_layer = row + i as usize;
                         let index = layer_start + in_layer;
                         if marks[index / 64] & (1 << (index % 64)) != 0 {
                             continue;
                         }
-                        if projector.sees_free(&grid.centre(i, j, k)) {
+                        if view.sees_free(grid.centre_x(i)) {
                             layer[in_layer] = log.apply(layer[in_layer], log.miss);
                             freed += 1;
                         }
@@ -489,6 +490,23 @@ impl<'a> Projector<'a> {
             .map_or(NO_VOXEL, |[i, j, k]| grid.index(i, j, k) as u32)
     }
 
+    /// [`Self::sees_free`] for the centres of row `(j, k)`, with the row's
+    /// share of the projection computed once (the same operations in the same
+    /// order, so the same results).
+    fn row_view(&self, grid: &GridGeometry, j: u32, k: u32) -> RowView<'_> {
+        let r = &self.camera_from_world;
+        let (dy, dz) = (grid.centre_y(j) - self.apex.y, grid.centre_z(k) - self.apex.z);
+        RowView {
+            projector: self,
+            along: [r[(0, 0)], r[(1, 0)], r[(2, 0)]],
+            rest: [
+                r[(0, 1)] * dy + r[(0, 2)] * dz,
+                r[(1, 1)] * dy + r[(1, 2)] * dz,
+                r[(2, 1)] * dy + r[(2, 2)] * dz,
+            ],
+        }
+    }
+
     /// Whether the ray through the pixel a point projects to passes in front of
     /// it: the point is closer (along the optical axis) than that pixel's return,
     /// or the pixel has no return and the point is beyond the minimum range.
@@ -497,11 +515,17 @@ impl<'a> Projector<'a> {
         let r = &self.camera_from_world;
         let (dx, dy, dz) = (p.x - self.apex.x, p.y - self.apex.y, p.z - self.apex.z);
         let qz = r[(2, 0)] * dx + (r[(2, 1)] * dy + r[(2, 2)] * dz);
+        let qx = r[(0, 0)] * dx + (r[(0, 1)] * dy + r[(0, 2)] * dz);
+        let qy = r[(1, 0)] * dx + (r[(1, 1)] * dy + r[(1, 2)] * dz);
+        self.sees_free_in_camera(qx, qy, qz)
+    }
+
+    /// [`Self::sees_free`] for a point at `(qx, qy, qz)` in the optical frame.
+    #[inline]
+    fn sees_free_in_camera(&self, qx: f64, qy: f64, qz: f64) -> bool {
         if qz.is_nan() || qz <= 0.0 {
             return false;
         }
-        let qx = r[(0, 0)] * dx + (r[(0, 1)] * dy + r[(0, 2)] * dz);
-        let qy = r[(1, 0)] * dx + (r[(1, 1)] * dy + r[(1, 2)] * dz);
         let camera = &self.frame.camera;
         let inv = 1.0 / qz;
         let u = camera.fx * (qx * inv) + camera.cx;
@@ -515,6 +539,26 @@ impl<'a> Projector<'a> {
         } else {
             self.clear_no_return && qz >= camera.min_range
         }
+    }
+}
+
+/// One grid row's share of a [`Projector`]'s camera transform.
+struct RowView<'a> {
+    projector: &'a Projector<'a>,
+    /// The camera-from-world rotation's first column (how x moves the point in the optical frame).
+    along: [f64; 3],
+    /// The rotation applied to the row's (dy, dz), per optical axis.
+    rest: [f64; 3],
+}
+
+impl RowView<'_> {
+    /// [`Projector::sees_free`] at the row's centre with world x coordinate `x`.
+    #[inline]
+    fn sees_free(&self, x: f64) -> bool {
+        let dx = x - self.projector.apex.x;
+        let [ax, ay, az] = self.along;
+        let [rx, ry, rz] = self.rest;
+        self.projector.sees_free_in_camera(ax * dx + rx, ay * dx + ry, az * dx + rz)
     }
 }
 
