@@ -806,7 +806,11 @@ pub(crate) mod tests {
                 (
                     (-0.6f64..1.6, -0.6f64..1.6, -0.2f64..1.2, -3.2f64..3.2, -1.4f64..1.4, -0.5f64..0.5),
                     (2u32..10, 1u32..8, 0.2f64..2.6, 0.05f64..2.0, 0.0f64..0.5, 0.5f64..3.0),
-                    prop::collection::vec(prop_oneof![3 => 0.05f32..3.0, 1 => Just(f32::NAN)], 80),
+                    prop_oneof![
+                        prop::collection::vec(prop_oneof![3 => 0.05f32..3.0, 1 => Just(f32::NAN)], 80),
+                        // A flat return everywhere: every row's free run ends at the same depth.
+                        (0.05f32..3.0).prop_map(|d| vec![d; 80]),
+                    ],
                     any::<bool>(),
                 ),
                 1..4,
