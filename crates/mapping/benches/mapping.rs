@@ -103,27 +103,26 @@ fn benches(c: &mut Criterion) {
         let mut field = DistanceField::new(with_box.grid(), HeightBand::HSR);
         b.iter(|| field.rebuild(&with_box))
     });
-    c.bench_function("distance field update after a frame (changed cells)", |b| {
-        let mut field = DistanceField::new(with_box.grid(), HeightBand::HSR);
-        field.rebuild(&with_box);
-        let mut flip = false;
-        b.iter(|| {
-            flip = !flip;
-            let changed = field.update(if flip { &without } else { &with_box }, &report.region);
-            assert!(changed);
-        })
-    });
-    // As the runner uses it: truncated at the default planner's reach (0.27 m sphere + ε 0.5 m) + 2 voxels.
-    c.bench_function("distance field update after a frame, truncated at 0.87 m", |b| {
-        let mut field = DistanceField::new(with_box.grid(), HeightBand::HSR).with_max_distance(0.87);
-        field.rebuild(&with_box);
-        let mut flip = false;
-        b.iter(|| {
-            flip = !flip;
-            let changed = field.update(if flip { &without } else { &with_box }, &report.region);
-            assert!(changed);
-        })
-    });
+    // Untruncated, and truncated as the runner uses it: at the default
+    // planner's reach (0.27 m sphere + ε 0.5 m) + 2 voxels.
+    for (name, max_distance) in
+        [("(changed cells)", None), ("(changed cells, truncated at 0.87 m)", Some(0.87))]
+    {
+        c.bench_function(&format!("distance field update after a frame {name}"), |b| {
+            let field = DistanceField::new(with_box.grid(), HeightBand::HSR);
+            let mut field = match max_distance {
+                Some(d) => field.with_max_distance(d),
+                None => field,
+            };
+            field.rebuild(&with_box);
+            let mut flip = false;
+            b.iter(|| {
+                flip = !flip;
+                let changed = field.update(if flip { &without } else { &with_box }, &report.region);
+                assert!(changed);
+            })
+        });
+    }
 
     // 40 plan states 0.5 s apart at 0.15 m/s, curving, head panning.
     let states: Vec<(BasePose, JointState)> = (0..40)
