@@ -35,6 +35,18 @@ pub struct Frustum {
     root_slack: f64,
 }
 
+/// A layer's share of [`Frustum::row_interval`]: what does not change along `j`.
+#[derive(Debug, Clone, Copy)]
+struct Layer {
+    k: u32,
+    dz_sq: f64,
+    /// `normals[n].z · dz`.
+    plane_z: [f64; 4],
+    inv_voxel: f64,
+    /// The apex's x in index units (centres at whole numbers).
+    apex_t: f64,
+}
+
 /// One grid row's voxels inside a frustum: `first ≤ i < end` at `(j, k)`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct RowSpan {
@@ -130,8 +142,26 @@ impl Frustum {
     /// `contains(&grid.centre(i, j, k))` holds (the frustum is convex, so they
     /// form one run), or `None` if there are none.
     pub fn row_interval(&self, grid: &GridGeometry, j: u32, k: u32) -> Option<(u32, u32)> {
-        let dy = grid.centre_y(j) - self.apex.y;
+        self.row_interval_in(grid, &self.layer(grid, k), j)
+    }
+
+    /// What `row_interval` computes once per layer.
+    fn layer(&self, grid: &GridGeometry, k: u32) -> Layer {
         let dz = grid.centre_z(k) - self.apex.z;
+        let inv_voxel = 1.0 / grid.voxel_size;
+        Layer {
+            k,
+            dz_sq: dz * dz,
+            plane_z: self.normals.map(|n| n.z * dz),
+            inv_voxel,
+            apex_t: (self.apex.x - grid.origin.x) * inv_voxel - 0.5,
+        }
+    }
+
+    /// [`Self::row_interval`] of row `j` in `layer`.
+    fn row_interval_in(&self, grid: &GridGeometry, layer: &Layer, j: u32) -> Option<(u32, u32)> {
+        let k = layer.k;
+        let dy = grid.centre_y(j) - self.apex.y;
 
         // A conservative interval of dx = x − apex.x, widened for rounding; the
         // exact point test trims it afterwards. Beside it, an interval every
@@ -139,7 +169,7 @@ impl Frustum {
         // planes only where they are not parallel to the row): centres a
         // margin within it need no point test, so most rows need none.
         let slack = self.root_slack * self.root_slack;
-        let q = self.range_sq - dy * dy - dz * dz;
+        let q = self.range_sq - dy * dy - layer.dz_sq;
         if q < -slack {
             return None;
         }
@@ -150,8 +180,9 @@ impl Frustum {
         let sure_half_width = if q > slack { root - root_slack } else { f64::NEG_INFINITY };
         let (mut lo, mut hi) = (-half_width, half_width);
         let (mut sure_lo, mut sure_hi) = (-sure_half_width, sure_half_width);
-        for (n, &minus_inv_nx) in self.normals.iter().zip(&self.minus_inv_nx) {
-            let b = n.y * dy + n.z * dz;
+        for ((n, &minus_inv_nx), &plane_z) in self.normals.iter().zip(&self.minus_inv_nx).zip(&layer.plane_z)
+        {
+            let b = n.y * dy + plane_z;
             if minus_inv_nx != 0.0 {
                 let bound = b * minus_inv_nx;
                 if n.x > 0.0 { hi = hi.min(bound) } else { lo = lo.max(bound) }
@@ -166,9 +197,7 @@ impl Frustum {
         }
         sure_lo = sure_lo.max(lo);
         sure_hi = sure_hi.min(hi);
-        let inv_voxel = 1.0 / grid.voxel_size;
-        let apex_t = (self.apex.x - grid.origin.x) * inv_voxel - 0.5;
-        let to_t = |dx: f64| apex_t + dx * inv_voxel;
+        let to_t = |dx: f64| layer.apex_t + dx * layer.inv_voxel;
         let widen = |t: f64| WIDEN + 1e-9 * t.abs();
         let (t_lo, t_hi) = (to_t(lo), to_t(hi));
         let candidate = index_range(t_lo - widen(t_lo), t_hi + widen(t_hi), grid.nx);
@@ -229,8 +258,9 @@ impl Frustum {
     ) -> impl Iterator<Item = RowSpan> + use<'a> {
         let rows = self.layer_rows(grid, corners, k);
         let rows = rows.start.max(bounds.min[1])..rows.end.min(bounds.end[1]);
+        let layer = self.layer(grid, k);
         rows.filter_map(move |j| {
-            self.row_interval(grid, j, k).map(|(first, end)| RowSpan { j, k, first, end })
+            self.row_interval_in(grid, &layer, j).map(|(first, end)| RowSpan { j, k, first, end })
         })
     }
 
