@@ -215,14 +215,44 @@ pub(crate) fn index_range(t_lo: f64, t_hi: f64, n: u32) -> std::ops::Range<u32> 
     if t_lo.is_nan() || t_hi.is_nan() || t_lo > t_hi || t_hi < 0.0 || t_lo >= n as f64 {
         return 0..0;
     }
-    let first = t_lo.ceil().max(0.0) as u32;
-    let end = (t_hi.floor() + 1.0).min(n as f64) as u32;
+    // ceil and floor by truncation (0 ≤ t < n here): libm's calls were a
+    // tenth of a gaze decision on the x86-64 baseline, which has no round
+    // instruction.
+    let first = if t_lo <= 0.0 {
+        0
+    } else {
+        let t = t_lo as u32;
+        t + ((t as f64) < t_lo) as u32
+    };
+    let end = if t_hi >= n as f64 { n } else { t_hi as u32 + 1 };
     first..end.max(first)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    /// `index_range` written with `ceil` and `floor`.
+    fn index_range_reference(t_lo: f64, t_hi: f64, n: u32) -> std::ops::Range<u32> {
+        if t_lo.is_nan() || t_hi.is_nan() || t_lo > t_hi || t_hi < 0.0 || t_lo >= n as f64 {
+            return 0..0;
+        }
+        let first = t_lo.ceil().max(0.0) as u32;
+        let end = (t_hi.floor() + 1.0).min(n as f64) as u32;
+        first..end.max(first)
+    }
+
+    proptest! {
+        #[test]
+        fn index_range_equals_its_ceil_floor_reference(
+            t_lo in prop_oneof![-300.0f64..300.0, (-300i32..300).prop_map(f64::from), Just(f64::NEG_INFINITY), Just(f64::NAN), Just(-0.0)],
+            t_hi in prop_oneof![-300.0f64..300.0, (-300i32..300).prop_map(f64::from), Just(f64::INFINITY), Just(f64::NAN), Just(-0.0)],
+            n in 0u32..260,
+        ) {
+            prop_assert_eq!(index_range(t_lo, t_hi, n), index_range_reference(t_lo, t_hi, n));
+        }
+    }
 
     fn small() -> GridGeometry {
         GridGeometry::new(&Workspace { nx: 5, ny: 4, nz: 3, voxel_size: 0.1, origin: Some([1.0, -2.0, 0.5]) })
