@@ -7,7 +7,7 @@ use std::sync::atomic::AtomicBool;
 use rayon::prelude::*;
 use sightline_core::Scene;
 use sightline_core::scene::GazeMethod;
-use sightline_runner::{Outcome, RunOptions, Summary, run_episode};
+use sightline_runner::{NoObserver, Outcome, RunOptions, Summary, run_episode};
 use sightline_tests::scene_path;
 
 fn run(scene: &str, method: GazeMethod) -> Summary {
@@ -17,7 +17,7 @@ fn run(scene: &str, method: GazeMethod) -> Summary {
 fn run_seed(scene: &str, method: GazeMethod, seed: Option<u64>) -> Summary {
     let loaded = Scene::load(&scene_path(scene)).unwrap();
     let options = RunOptions { method: Some(method), seed };
-    run_episode(&loaded, &options, None, &AtomicBool::new(false), &mut |_| {}).unwrap()
+    run_episode(&loaded, &options, &mut NoObserver, &AtomicBool::new(false), &mut |_| {}).unwrap()
 }
 
 /// Every (seed, method) episode of a scene, in parallel (each one is deterministic).

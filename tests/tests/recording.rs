@@ -7,7 +7,7 @@ use rerun::external::re_chunk_store::{ChunkStore, ChunkStoreConfig};
 use sightline_core::Scene;
 use sightline_runner::{RunOptions, Summary, run_episode};
 use sightline_tests::scene_path;
-use sightline_viz::{Recorder, Sinks};
+use sightline_viz::{EpisodeRecorder, Recorder, Sinks};
 
 /// Runs a scene into an .rrd file and returns the summary and the base link's
 /// logged translation per tick.
@@ -16,14 +16,11 @@ pub fn record(scene: &str, dir: &std::path::Path) -> (Summary, BTreeMap<i64, [f3
     let path = dir.join(format!("{scene}.rrd"));
     let mut recorder =
         Recorder::new("test", &Sinks { file: Some(path.clone()), ..Default::default() }).unwrap();
-    let summary = run_episode(
-        &loaded,
-        &RunOptions::default(),
-        Some(&mut recorder),
-        &AtomicBool::new(false),
-        &mut |_| {},
-    )
-    .unwrap();
+    let mut observer =
+        EpisodeRecorder::new(&mut recorder, loaded.scene.sensor.record_every, loaded.scene.tick_hz);
+    let summary =
+        run_episode(&loaded, &RunOptions::default(), &mut observer, &AtomicBool::new(false), &mut |_| {})
+            .unwrap();
     recorder.flush(std::time::Duration::from_secs(10)).unwrap();
     drop(recorder);
     (summary, base_translations(&path))

@@ -1,29 +1,31 @@
 //! `sightline-bench`: the paper's benchmarks (Finean et al., RA-L 2022, Sec. V).
 //!
-//! It owns the benchmark protocol, not the stack: the 2D benchmark
-//! ([`two_d`]: generated environments, a step-based loop over the mapping,
-//! planner and gaze crates on a flat map), the task lists and their parallel,
-//! resumable, shardable execution ([`tasks`]), the results files and merging
-//! ([`results`]), and the paper's tables and plots ([`report`]). The 3D
-//! episodes come from `sightline-runner` through the caller (the `bench`
-//! binary), so this crate does not depend on the runner or on rerun.
+//! It owns the benchmark protocol, not the stack: every episode runs through
+//! the runner's one closed loop. It holds the 2D benchmark ([`two_d`]:
+//! generated environments, and the flat plant and ray cast that the runner's
+//! episode runs on a one-layer map), the 3D and any-folder scene runs
+//! ([`run_scenes`]), the task lists and their parallel, resumable, shardable
+//! execution ([`tasks`]), the results files and merging ([`results`]), and
+//! the paper's tables and plots ([`report`]). It does not record (no rerun).
 
 pub mod report;
 pub mod results;
 pub mod tasks;
 pub mod two_d;
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
-use sightline_core::RobotModel;
-use sightline_core::scene::GazeMethod;
+use sightline_core::scene::{GazeMethod, LoadedScene};
+use sightline_core::{RobotModel, Scene};
+use sightline_runner::{NoObserver, RunOptions, run_episode};
 
-pub use results::{
-    BenchError, Key, ResultStore, Row, RunConfig, Shard, Timing, merge, read_config, read_rows,
-};
+pub use results::{BenchError, Key, ResultStore, Row, RunConfig, Shard, merge, read_config, read_rows};
 pub use tasks::{Execution, TaskSpec, execute};
 pub use two_d::Params2d;
+
+/// The 3D benchmark's scenes (paper Sec. V-B), in `scenes/`.
+pub const SCENES_3D: [&str; 5] = ["free", "one_obstacle", "occluded", "clutter", "dynamic"];
 
 /// Everything a run needs besides its tasks.
 #[derive(Debug, Clone)]
@@ -66,6 +68,61 @@ pub fn run_2d(
         (0..params.envs).map(|e| two_d::environment(params.seed, e, params.pairs, radius)).collect();
     let tasks = two_d::tasks(params, settings.methods);
     execute(&tasks, settings.shard, &mut store, settings.jobs, interrupt, settings.progress, |task, stop| {
-        two_d::run_episode(&environments[task.env], task.pair, task.method, task.seed, &robot, stop)
+        two_d::run_episode(&environments[task.env], task, &robot, stop)
+    })
+}
+
+/// Runs (or resumes) scene files into `settings.out`: every scene × `reps`
+/// repetitions × method, repetition `r` with seed `seed + r`. `benchmark`
+/// names the run in its configuration (`3d`, `scenes`).
+pub fn run_scenes(
+    benchmark: &str,
+    paths: &[PathBuf],
+    reps: u64,
+    seed: u64,
+    settings: &RunSettings,
+    interrupt: &AtomicBool,
+) -> Result<Execution, BenchError> {
+    if reps == 0 {
+        return Err(BenchError::Invalid("--reps must be at least 1".into()));
+    }
+    let mut scenes: Vec<LoadedScene> = Vec::new();
+    let mut texts = Vec::new();
+    for path in paths {
+        let loaded = Scene::load(path)?;
+        if scenes.iter().any(|s| s.scene.name == loaded.scene.name) {
+            return Err(BenchError::Invalid(format!("two scenes are named `{}`", loaded.scene.name)));
+        }
+        let text = std::fs::read_to_string(path).map_err(|err| BenchError::io(path, err))?;
+        texts.push(serde_json::json!({ "name": loaded.scene.name, "ron": text }));
+        scenes.push(loaded);
+    }
+    let config = RunConfig {
+        benchmark: benchmark.into(),
+        methods: settings.methods.to_vec(),
+        params: serde_json::json!({ "reps": reps, "seed": seed, "scenes": texts }),
+        shard: settings.shard,
+    };
+    let (mut store, _) = ResultStore::open(settings.out, &config)?;
+    let mut tasks = Vec::new();
+    for (env, loaded) in scenes.iter().enumerate() {
+        for rep in 0..reps {
+            for &method in settings.methods {
+                tasks.push(TaskSpec {
+                    task: loaded.scene.name.clone(),
+                    scene: loaded.scene.name.clone(),
+                    method,
+                    seed: seed + rep,
+                    env,
+                    pair: 0,
+                });
+            }
+        }
+    }
+    execute(&tasks, settings.shard, &mut store, settings.jobs, interrupt, settings.progress, |task, stop| {
+        let options = RunOptions { seed: Some(task.seed), method: Some(task.method) };
+        let summary = run_episode(&scenes[task.env], &options, &mut NoObserver, stop, &mut |_| {})
+            .map_err(|err| BenchError::run(task, err))?;
+        Ok(Row::from_summary(task, summary, None))
     })
 }

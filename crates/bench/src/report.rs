@@ -20,7 +20,10 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 use sightline_core::scene::GazeMethod;
 
-use crate::results::{AGE_CLIP, BenchError, Row};
+use crate::results::{BenchError, Row};
+
+/// The age histogram's clip (its last bin), as a bin count.
+const AGE_CLIP: usize = sightline_runner::AGE_CLIP as usize;
 
 /// One method's numbers in one group.
 #[derive(Debug, Clone, PartialEq)]
@@ -586,6 +589,7 @@ where
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sightline_runner::Outcome;
 
     fn row(task: &str, method: GazeMethod, success: bool, coverage: f64) -> Row {
         let mut ages = vec![0; AGE_CLIP + 1];
@@ -595,7 +599,7 @@ mod tests {
             scene: "s".into(),
             method,
             seed: 0,
-            outcome: if success { "goal" } else { "collision" }.into(),
+            outcome: if success { Outcome::Goal } else { Outcome::Collision },
             success,
             coverage_percent: coverage,
             coverage_bound_percent: None,

@@ -13,15 +13,16 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use sightline_core::SceneError;
 use sightline_core::scene::GazeMethod;
+use sightline_runner::{Outcome, RunError, StageTiming, Summary};
+
+use crate::tasks::TaskSpec;
 
 /// The results file of a run directory.
 pub const RESULTS_FILE: &str = "results.jsonl";
 /// The configuration file of a run directory.
 pub const CONFIG_FILE: &str = "config.json";
-/// Ages at occupancy are clipped here (sensor updates), as in the paper's Fig. 7.
-pub const AGE_CLIP: usize = 100;
-
 #[derive(Debug, thiserror::Error)]
 pub enum BenchError {
     #[error("{path}: {source}")]
@@ -30,31 +31,24 @@ pub enum BenchError {
     BadRow { path: PathBuf, line: usize, message: String },
     #[error("{0}")]
     Invalid(String),
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    #[error("{task} ({method})")]
+    Run {
+        task: String,
+        method: GazeMethod,
+        #[source]
+        source: RunError,
+    },
 }
 
 impl BenchError {
     pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
         Self::Io { path: path.to_owned(), source }
     }
-}
 
-/// Median and 95th percentile of one stage's wall-clock time per call (ms).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct Timing {
-    pub median: f64,
-    pub p95: f64,
-    pub calls: usize,
-}
-
-impl Timing {
-    /// Median, p95 and count of the samples (ms); `None` when there are none.
-    pub fn of(samples: &mut [f64]) -> Option<Self> {
-        if samples.is_empty() {
-            return None;
-        }
-        samples.sort_by(f64::total_cmp);
-        let at = |q: f64| samples[((samples.len() - 1) as f64 * q).round() as usize];
-        Some(Self { median: at(0.5), p95: at(0.95), calls: samples.len() })
+    pub(crate) fn run(task: &TaskSpec, source: RunError) -> Self {
+        Self::Run { task: task.task.clone(), method: task.method, source }
     }
 }
 
@@ -67,8 +61,7 @@ pub struct Row {
     pub scene: String,
     pub method: GazeMethod,
     pub seed: u64,
-    /// `goal`, `collision`, `timeout` (or `planning_failed` in 2D).
-    pub outcome: String,
+    pub outcome: Outcome,
     pub success: bool,
     /// Ever-observed cells/voxels over the whole workspace, in percent.
     pub coverage_percent: f64,
@@ -82,11 +75,11 @@ pub struct Row {
     pub time_to_goal_s: Option<f64>,
     pub path_length_m: f64,
     /// `counts[a]`: entered cells whose age was `a` sensor updates, the last bin
-    /// holding every age ≥ [`AGE_CLIP`].
+    /// holding every age ≥ [`AGE_CLIP`](sightline_runner::AGE_CLIP).
     pub age_at_occupancy: Vec<u64>,
     /// Wall-clock: not deterministic, ignored when rows are compared.
     pub wall_time_s: f64,
-    pub timings_ms: BTreeMap<String, Timing>,
+    pub timings_ms: BTreeMap<String, StageTiming>,
 }
 
 /// What identifies an episode in a run: task, method, seed.
@@ -107,6 +100,28 @@ impl std::fmt::Display for Key {
 impl Row {
     pub fn key(&self) -> Key {
         Key { task: self.task.clone(), method: self.method.as_str(), seed: self.seed }
+    }
+
+    /// The row of a finished episode of `task`; `None` for an interrupted one.
+    /// `coverage_bound_percent` is the 2D benchmark's bound on coverage.
+    pub fn from_summary(task: &TaskSpec, s: Summary, coverage_bound_percent: Option<f64>) -> Option<Row> {
+        (s.outcome != Outcome::Interrupted).then(|| Row {
+            task: task.task.clone(),
+            scene: task.scene.clone(),
+            method: s.method,
+            seed: s.seed,
+            outcome: s.outcome,
+            success: s.success,
+            coverage_percent: s.coverage_percent,
+            coverage_bound_percent,
+            steps: s.ticks,
+            sim_time_s: s.sim_time_s,
+            time_to_goal_s: s.time_to_goal_s,
+            path_length_m: s.path_length_m,
+            age_at_occupancy: s.age_at_occupancy.counts,
+            wall_time_s: s.wall_time_s,
+            timings_ms: s.timings_ms,
+        })
     }
 
     /// The row without its wall-clock fields: what a deterministic rerun reproduces.

@@ -1,4 +1,4 @@
-//! The paper's 2D benchmark (Sec. V-A) through the 3D stack on a flat map.
+//! The paper's 2D benchmark (Sec. V-A) through the runner's episode on a flat map.
 //!
 //! The workspace is 1000 × 1000 cells of [`CELL_M`] = 5 cm (50 m × 50 m) with
 //! `nz = 1`, perimeter walls one cell thick and five random axis-aligned
@@ -18,6 +18,14 @@
 //! one gaze decision (pan only, clamped to [−π/2, π/2]), the base following
 //! the plan exactly for one step, then one sensor update at the new pose.
 //!
+//! It is the runner's [`Episode`] with a scene built in code ([`scene`]: one
+//! layer, a tick of one planning period, the paper's 2D gaze) and its two
+//! seams filled by this module: [`FlatPlant`] (the base jumps to the plan's
+//! next state, the head to its target within [−π/2, π/2], collision is the
+//! footprint circle against the rectangles) and [`FlatCast`] (the exact 2D
+//! ray cast). Everything else, from the map update to the age at occupancy,
+//! is the 3D loop's own code.
+//!
 //! The sensor is an exact 2D ray cast against the ground-truth rectangles:
 //! a one-row depth image of [`PIXELS`] pixels over the π/2 field of view (one
 //! pixel per 0.6 cells of arc at the 200-cell range), integrated by the same
@@ -27,25 +35,27 @@
 //! camera looks towards the goal (pan clamped to the range) and takes one
 //! frame, as in the paper's 3D protocol; Constant then holds the base front.
 
-use std::collections::BTreeMap;
 use std::f64::consts::{FRAC_PI_2, PI};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Instant;
+use std::sync::atomic::AtomicBool;
 
 use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use sightline_core::scene::{BaseLimits, BodySphere, GazeConfig, GazeMethod, PlannerConfig, Workspace};
-use sightline_core::{BasePose, DepthFrame, DepthImage, JointState, PinholeCamera, RobotModel, wrap_angle};
-use sightline_gaze::{
-    CameraPlacement, Constant, GazeContext, GazeController, HeadTarget, LookAhead, Observations, Optimised,
-    OptimisedConfig, Panning,
+use sightline_core::scene::{
+    BaseLimits, BodySphere, Driver, GazeConfig, GazeMethod, Obstacle, PlannerConfig, RobotConfig, Scene,
+    SensorConfig, Shape, Workspace,
 };
-use sightline_mapping::{DistanceField, Frustum, HeightBand, VoxelBox, VoxelMap};
-use sightline_planner::{BaseState, Planner, RecedingHorizon, Trajectory, Update};
+use sightline_core::{
+    BasePose, DepthFrame, DepthImage, JointLimits, JointState, PinholeCamera, RobotModel, wrap_angle,
+};
+use sightline_gaze::CameraPlacement;
+use sightline_mapping::GridGeometry;
+use sightline_planner::BaseState;
+use sightline_runner::observer::{self, Observer, ObserverError};
+use sightline_runner::{Act, BaseAct, CollisionRecord, Episode, Plant, Sensor};
 
-use crate::results::{AGE_CLIP, BenchError, Row, Timing};
+use crate::results::{BenchError, Row};
 use crate::tasks::TaskSpec;
 
 /// Cells per side of the square workspace (paper: 1000 × 1000).
@@ -227,20 +237,55 @@ pub fn planner_config(radius: f64, eye_height: f64) -> PlannerConfig {
     }
 }
 
-fn controller(
+/// The scene of one 2D task: the workspace, the start and goal, a tick of one
+/// planning period, the one-row camera, the paper's 2D gaze with `method`,
+/// and the 2D planner. The rectangles are the plant's, not the scene's.
+pub fn scene(
+    env: &Environment,
+    pair: usize,
     method: GazeMethod,
-    grid: &sightline_mapping::GridGeometry,
-) -> Result<Box<dyn GazeController>, BenchError> {
-    let placement = CameraPlacement::Planar { eye_height: grid.centre_z(0) };
-    let defaults = GazeConfig::default();
-    let err = |e: sightline_gaze::GazeError| BenchError::Invalid(e.to_string());
-    Ok(match method {
-        GazeMethod::Constant => Box::new(Constant::new(HeadTarget { pan: 0.0, tilt: 0.0 })),
-        GazeMethod::Panning => {
-            Box::new(Panning::new(defaults.panning_rate, STEP_S, [-FRAC_PI_2, FRAC_PI_2], 0.0).map_err(err)?)
-        }
-        GazeMethod::LookAhead => Box::new(LookAhead::new(defaults.look_ahead_s, placement).map_err(err)?),
-        GazeMethod::Optimised => Box::new(Optimised::new(OptimisedConfig::paper_2d(grid)).map_err(err)?),
+    seed: u64,
+    robot: &RobotModel,
+) -> Result<Scene, BenchError> {
+    let (start, goal) = *env
+        .pairs
+        .get(pair)
+        .ok_or_else(|| BenchError::Invalid(format!("environment {} has no pair {pair}", env.index)))?;
+    let workspace = workspace();
+    let eye_height = GridGeometry::new(&workspace).centre_z(0);
+    let limits = BaseLimits { x: SPEED, y: SPEED, theta: SPEED };
+    Ok(Scene {
+        name: task_name(env.index, pair),
+        seed,
+        tick_hz: 1.0 / STEP_S,
+        time_limit_s: MAX_STEPS as f64 * STEP_S,
+        workspace,
+        robot: RobotConfig {
+            urdf: None,
+            start,
+            goal,
+            head_pan: 0.0,
+            head_tilt: 0.0,
+            torso_lift: 0.0,
+            max_velocity: limits,
+            max_acceleration: limits,
+        },
+        room: None,
+        obstacles: Vec::new(),
+        sensor: SensorConfig {
+            width: PIXELS,
+            height: 1,
+            hfov_deg: FOV.to_degrees(),
+            vfov_deg: FOV.to_degrees(),
+            min_range: 0.0,
+            max_range: RANGE_CELLS * CELL_M,
+            rate_hz: None,
+            noise: None,
+            record_every: 1,
+        },
+        gaze: GazeConfig { method, ..GazeConfig::paper_2d(RANGE_CELLS * CELL_M) },
+        planner: PlannerConfig { replan_hz: 1.0 / STEP_S, ..planner_config(robot_radius(robot), eye_height) },
+        driver: Driver::Planner,
     })
 }
 
@@ -249,38 +294,165 @@ pub fn camera() -> PinholeCamera {
     PinholeCamera::from_fov(PIXELS, 1, FOV, FOV, 0.0, RANGE_CELLS * CELL_M)
 }
 
-/// One frame of the exact 2D ray cast from `world_from_camera`.
-fn capture(
-    env: &Environment,
-    camera: &PinholeCamera,
-    world_from_camera: nalgebra::Isometry3<f64>,
-) -> DepthFrame {
-    let origin = [world_from_camera.translation.x, world_from_camera.translation.y];
-    let depth = (0..camera.width)
-        .map(|u| {
-            let ray_in_camera = camera.ray_in_camera(u, 0);
-            let ray: Vector3<f64> = world_from_camera.rotation * ray_in_camera;
-            let planar = ray.x.hypot(ray.y);
-            let dir = [ray.x / planar, ray.y / planar];
-            match env.cast(origin, dir) {
-                // The optical-axis depth of a hit `d` metres along the ray.
-                Some(d) if d <= camera.max_range => (d / ray_in_camera.norm()) as f32,
-                _ => f32::NAN,
-            }
-        })
-        .collect();
-    DepthFrame {
-        tick: 0,
-        world_from_camera,
-        camera: *camera,
-        image: DepthImage { width: camera.width, height: 1, depth },
+/// The 2D plant: the base takes the plan's state one step ahead exactly (or
+/// stays without a plan), the head takes its pan target within [−π/2, π/2]
+/// at once (tilt stays level), and the robot collides when its footprint
+/// circle, checked every cell of travel, overlaps a rectangle.
+#[derive(Debug)]
+pub struct FlatPlant<'e> {
+    env: &'e Environment,
+    radius: f64,
+    tick: u64,
+    state: BaseState,
+    joints: JointState,
+    /// The rectangles as (thin) boxes, for observers.
+    obstacles: Vec<Obstacle>,
+}
+
+impl<'e> FlatPlant<'e> {
+    /// The plant at `start`, the head turned towards `goal` as far as it pans.
+    pub fn new(env: &'e Environment, start: BasePose, goal: &BasePose, radius: f64) -> Self {
+        let toward_goal = wrap_angle((goal.y - start.y).atan2(goal.x - start.x) - start.theta);
+        let joints =
+            JointState { head_pan: toward_goal.clamp(-FRAC_PI_2, FRAC_PI_2), ..JointState::default() };
+        let obstacles = env
+            .rects
+            .iter()
+            .enumerate()
+            .map(|(n, r)| Obstacle {
+                name: rect_name(n),
+                shape: Shape::Box {
+                    half_extents: [(r.max[0] - r.min[0]) / 2.0, (r.max[1] - r.min[1]) / 2.0, CELL_M / 2.0],
+                },
+                centre: [(r.min[0] + r.max[0]) / 2.0, (r.min[1] + r.max[1]) / 2.0, CELL_M / 2.0],
+                yaw: 0.0,
+                motion: None,
+            })
+            .collect();
+        Self { env, radius, tick: 0, state: BaseState::at_rest(start), joints, obstacles }
+    }
+}
+
+/// The name of rectangle `n` of an environment: the four walls, then the boxes.
+fn rect_name(n: usize) -> String {
+    match n {
+        0 => "wall_south".into(),
+        1 => "wall_north".into(),
+        2 => "wall_west".into(),
+        3 => "wall_east".into(),
+        n => format!("box_{}", n - 4),
+    }
+}
+
+impl Plant for FlatPlant<'_> {
+    fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    fn time_s(&self) -> f64 {
+        self.tick as f64 * STEP_S
+    }
+
+    fn base_pose(&self) -> BasePose {
+        self.state.pose
+    }
+
+    fn base_state(&self) -> BaseState {
+        self.state
+    }
+
+    fn joints(&self) -> JointState {
+        self.joints
+    }
+
+    fn head_pan_limits(&self) -> JointLimits {
+        JointLimits { lower: -FRAC_PI_2, upper: FRAC_PI_2, velocity: f64::INFINITY }
+    }
+
+    fn step(&mut self, act: &Act) -> Option<CollisionRecord> {
+        self.joints.head_pan = act.head.pan.clamp(-FRAC_PI_2, FRAC_PI_2);
+        let from = self.state.pose;
+        let next = match act.base {
+            BaseAct::Follow(desired) => desired,
+            BaseAct::Stop | BaseAct::StraightTo(_) => BaseState::at_rest(from),
+        };
+        let checks = ((from.distance_to(&next.pose) / CELL_M).ceil() as usize).max(1);
+        let hit = (1..=checks).find_map(|n| {
+            let s = n as f64 / checks as f64;
+            let x = from.x + (next.pose.x - from.x) * s;
+            let y = from.y + (next.pose.y - from.y) * s;
+            self.env.rects.iter().position(|r| r.distance(x, y) < self.radius)
+        });
+        self.state = next;
+        self.tick += 1;
+        hit.map(|n| CollisionRecord { tick: self.tick, time_s: self.time_s(), obstacle: rect_name(n) })
+    }
+
+    fn obstacles(&self) -> &[Obstacle] {
+        &self.obstacles
+    }
+
+    fn obstacle_poses(&self) -> Vec<(Vector3<f64>, f64)> {
+        self.obstacles.iter().map(|o| o.pose_at(0.0)).collect()
+    }
+}
+
+/// The 2D sensor: an exact ray cast against the rectangles into a one-row
+/// depth image, from a planar camera at the layer's height.
+#[derive(Debug)]
+pub struct FlatCast<'r> {
+    pub camera: PinholeCamera,
+    pub placement: CameraPlacement,
+    pub robot: &'r RobotModel,
+}
+
+impl<'e> Sensor<FlatPlant<'e>> for FlatCast<'_> {
+    fn camera(&self) -> &PinholeCamera {
+        &self.camera
+    }
+
+    fn placement(&self) -> CameraPlacement {
+        self.placement
+    }
+
+    fn is_due(&self, _tick: u64, _tick_hz: f64) -> bool {
+        true
+    }
+
+    fn capture(&self, plant: &FlatPlant<'e>) -> DepthFrame {
+        let world_from_camera =
+            self.placement.world_from_camera(self.robot, &plant.base_pose(), &plant.joints());
+        let camera = &self.camera;
+        let origin = [world_from_camera.translation.x, world_from_camera.translation.y];
+        let depth = (0..camera.width)
+            .map(|u| {
+                let ray_in_camera = camera.ray_in_camera(u, 0);
+                let ray: Vector3<f64> = world_from_camera.rotation * ray_in_camera;
+                let planar = ray.x.hypot(ray.y);
+                let dir = [ray.x / planar, ray.y / planar];
+                match plant.env.cast(origin, dir) {
+                    // The optical-axis depth of a hit `d` metres along the ray.
+                    Some(d) if d <= camera.max_range => (d / ray_in_camera.norm()) as f32,
+                    _ => f32::NAN,
+                }
+            })
+            .collect();
+        DepthFrame {
+            tick: plant.tick(),
+            world_from_camera,
+            camera: *camera,
+            image: DepthImage { width: camera.width, height: 1, depth },
+        }
     }
 }
 
 /// The cells within camera range of a camera position the head could take
 /// along the driven path: an upper bound on any head's coverage of that path
 /// (the FOV stamp ignores occlusion, so a 360° camera would stamp them all).
+/// An observer: it adds the disc around the base at every frame.
+#[derive(Debug)]
 struct ReachableCells {
+    grid: GridGeometry,
     seen: Vec<bool>,
     count: u64,
     /// Camera range plus the camera's largest distance from the base centre.
@@ -288,7 +460,7 @@ struct ReachableCells {
 }
 
 impl ReachableCells {
-    fn new(grid: &sightline_mapping::GridGeometry, robot: &RobotModel, placement: CameraPlacement) -> Self {
+    fn new(grid: &GridGeometry, robot: &RobotModel, placement: CameraPlacement) -> Self {
         let origin = BasePose { x: 0.0, y: 0.0, theta: 0.0 };
         let offset = (0..=64)
             .map(|n| {
@@ -298,12 +470,23 @@ impl ReachableCells {
                 t.x.hypot(t.y)
             })
             .fold(0.0, f64::max);
-        Self { seen: vec![false; grid.len()], count: 0, radius: RANGE_CELLS * CELL_M + offset + 1e-6 }
+        Self {
+            grid: *grid,
+            seen: vec![false; grid.len()],
+            count: 0,
+            radius: RANGE_CELLS * CELL_M + offset + 1e-6,
+        }
     }
 
-    /// Adds the disc around a base position.
-    fn add(&mut self, grid: &sightline_mapping::GridGeometry, x: f64, y: f64) {
-        let r = self.radius;
+    fn percent(&self) -> f64 {
+        100.0 * self.count as f64 / self.seen.len() as f64
+    }
+}
+
+impl Observer for ReachableCells {
+    fn frame(&mut self, frame: &observer::Frame) -> Result<(), ObserverError> {
+        let (grid, r) = (&self.grid, self.radius);
+        let (x, y) = (frame.base.x, frame.base.y);
         for j in grid.centre_range(1, y - r, y + r) {
             let dy = grid.centre_y(j) - y;
             let half = (r * r - dy * dy).max(0.0).sqrt();
@@ -313,190 +496,27 @@ impl ReachableCells {
                 *seen = true;
             }
         }
-    }
-
-    fn percent(&self) -> f64 {
-        100.0 * self.count as f64 / self.seen.len() as f64
+        Ok(())
     }
 }
 
-/// The cells whose centres lie within `radius` of the pose.
-fn footprint_cells(grid: &sightline_mapping::GridGeometry, pose: &BasePose, radius: f64) -> Vec<usize> {
-    let mut cells = Vec::new();
-    for j in grid.centre_range(1, pose.y - radius, pose.y + radius) {
-        for i in grid.centre_range(0, pose.x - radius, pose.x + radius) {
-            if (grid.centre_x(i) - pose.x).hypot(grid.centre_y(j) - pose.y) <= radius {
-                cells.push(grid.index(i, j, 0));
-            }
-        }
-    }
-    cells
-}
-
-#[derive(Debug, Default)]
-struct Stages {
-    samples: BTreeMap<&'static str, Vec<f64>>,
-}
-
-impl Stages {
-    fn time<T>(&mut self, stage: &'static str, f: impl FnOnce() -> T) -> T {
-        let start = Instant::now();
-        let out = f();
-        self.samples.entry(stage).or_default().push(start.elapsed().as_secs_f64() * 1e3);
-        out
-    }
-
-    fn summarise(mut self) -> BTreeMap<String, Timing> {
-        self.samples.iter_mut().filter_map(|(k, v)| Timing::of(v).map(|t| (k.to_string(), t))).collect()
-    }
-}
-
-/// Runs one 2D episode; `None` when interrupted.
+/// Runs one 2D task through the runner's episode; `None` when interrupted.
 pub fn run_episode(
     env: &Environment,
-    pair: usize,
-    method: GazeMethod,
-    seed: u64,
+    task: &TaskSpec,
     robot: &RobotModel,
     interrupt: &AtomicBool,
 ) -> Result<Option<Row>, BenchError> {
-    let started = Instant::now();
-    let (start, goal) = *env
-        .pairs
-        .get(pair)
-        .ok_or_else(|| BenchError::Invalid(format!("environment {} has no pair {pair}", env.index)))?;
-    let radius = robot_radius(robot);
-    let mut map = VoxelMap::new(&workspace());
-    let grid = *map.grid();
-    let eye_height = grid.centre_z(0);
-    let placement = CameraPlacement::Planar { eye_height };
-    let planner = Planner::new(planner_config(radius, eye_height))
-        .map_err(|err| BenchError::Invalid(format!("2D planner: {err}")))?;
-    // Truncated where the planner stops telling distances apart: updates stay local.
-    let mut field = DistanceField::new(&grid, HeightBand::ALL)
-        .with_max_distance(planner.distance_range() + 2.0 * grid.voxel_size);
-    let mut horizon = RecedingHorizon::new(planner.clone(), goal);
-    let mut gaze = controller(method, &grid)?;
-    let camera = camera();
-    let mut stages = Stages::default();
-    let mut ages = vec![0u64; AGE_CLIP + 1];
+    let scene = scene(env, task.pair, task.method, task.seed, robot)?;
+    let grid = GridGeometry::new(&scene.workspace);
+    let placement = CameraPlacement::Planar { eye_height: grid.centre_z(0) };
+    let plant = FlatPlant::new(env, scene.robot.start, &scene.robot.goal, robot_radius(robot));
+    let sensor = FlatCast { camera: camera(), placement, robot };
     let mut reachable = ReachableCells::new(&grid, robot, placement);
-
-    let mut state = BaseState::at_rest(start);
-    let mut joints = JointState::default();
-    let sense = |map: &mut VoxelMap,
-                 stages: &mut Stages,
-                 reachable: &mut ReachableCells,
-                 pose: &BasePose,
-                 pan: f64| {
-        reachable.add(&grid, pose.x, pose.y);
-        let head = JointState { head_pan: pan, head_tilt: 0.0, ..JointState::default() };
-        let world_from_camera = placement.world_from_camera(robot, pose, &head);
-        let frame = stages.time("sensor", || capture(env, &camera, world_from_camera));
-        stages.time("mapping", || {
-            let report =
-                map.integrate(&frame).map_err(|err| BenchError::Invalid(format!("2D map: {err}")))?;
-            map.stamp_frustum(&Frustum::new(world_from_camera, FOV, FOV, camera.max_range));
-            Ok::<_, BenchError>(report.region)
-        })
-    };
-    // The start: look towards the goal.
-    let toward_goal = wrap_angle((goal.y - start.y).atan2(goal.x - start.x) - start.theta);
-    let first =
-        sense(&mut map, &mut stages, &mut reachable, &start, toward_goal.clamp(-FRAC_PI_2, FRAC_PI_2))?;
-    field.update(&map, &first);
-    let mut dirty = VoxelBox { min: [0; 3], end: [0; 3] };
-
-    let mut occupied: Vec<usize> = footprint_cells(&grid, &start, radius);
-    let mut path_length_m = 0.0;
-    let mut step = 0u64;
-    let outcome = loop {
-        if interrupt.load(Ordering::Relaxed) {
-            return Ok(None);
-        }
-        let time = step as f64 * STEP_S;
-        if planner.goal_reached(&state.pose, &goal) {
-            break "goal";
-        }
-        if step >= MAX_STEPS {
-            break "timeout";
-        }
-        // Plan on everything seen so far.
-        if !dirty.is_empty() {
-            stages.time("distance_field", || field.update(&map, &dirty));
-            dirty = VoxelBox { min: [0; 3], end: [0; 3] };
-        }
-        let update = stages.time("planner", || horizon.update(time, &state, &field));
-        let trajectory: Option<&Trajectory> = match update {
-            Update::Failed { .. } => None,
-            _ => horizon.trajectory(),
-        };
-        // Look: one decision on the current plan.
-        if let Some(trajectory) = trajectory {
-            let plan: Vec<BasePose> = trajectory.states().iter().map(|s| s.pose).collect();
-            let current_index =
-                (((time - trajectory.start_time()) / trajectory.support_dt()).floor().max(0.0) as usize)
-                    .min(plan.len() - 1);
-            let ctx = GazeContext {
-                observations: Observations::from(&map),
-                robot,
-                plan: &plan,
-                current_index,
-                step_dt: trajectory.support_dt(),
-                base: state.pose,
-                joints,
-                time,
-            };
-            let decision = stages.time("gaze", || gaze.decide(&ctx));
-            joints.head_pan = decision.target.pan.clamp(-FRAC_PI_2, FRAC_PI_2);
-        }
-        // Act: the base follows the plan for one step (or waits without one).
-        let next = match trajectory {
-            Some(trajectory) => trajectory.state_at(time + STEP_S),
-            None => BaseState::at_rest(state.pose),
-        };
-        let travelled = state.pose.distance_to(&next.pose);
-        let checks = ((travelled / CELL_M).ceil() as usize).max(1);
-        let hit = (1..=checks).any(|n| {
-            let s = n as f64 / checks as f64;
-            let x = state.pose.x + (next.pose.x - state.pose.x) * s;
-            let y = state.pose.y + (next.pose.y - state.pose.y) * s;
-            env.clearance(x, y) < radius
-        });
-        path_length_m += travelled;
-        state = next;
-        step += 1;
-        // Ages of the cells the body enters, before this step's frame.
-        let now = footprint_cells(&grid, &state.pose, radius);
-        for &cell in now.iter().filter(|c| occupied.binary_search(c).is_err()) {
-            ages[(map.age(cell) as usize).min(AGE_CLIP)] += 1;
-        }
-        occupied = now;
-        if hit {
-            break "collision";
-        }
-        // Sense at the new pose.
-        let region = sense(&mut map, &mut stages, &mut reachable, &state.pose, joints.head_pan)?;
-        dirty = dirty.union(&region);
-    };
-    let sim_time_s = step as f64 * STEP_S;
-    Ok(Some(Row {
-        task: task_name(env.index, pair),
-        scene: "2d".into(),
-        method,
-        seed,
-        outcome: outcome.into(),
-        success: outcome == "goal",
-        coverage_percent: map.coverage_percent(),
-        coverage_bound_percent: Some(reachable.percent()),
-        steps: step,
-        sim_time_s,
-        time_to_goal_s: (outcome == "goal").then_some(sim_time_s),
-        path_length_m,
-        age_at_occupancy: ages,
-        wall_time_s: started.elapsed().as_secs_f64(),
-        timings_ms: stages.summarise(),
-    }))
+    let episode = Episode::new(&scene, robot, plant, sensor).map_err(|err| BenchError::run(task, err))?;
+    let summary = sightline_runner::run(episode, &mut reachable, interrupt, &mut |_| {})
+        .map_err(|err| BenchError::run(task, err))?;
+    Ok(Row::from_summary(task, summary, Some(reachable.percent())))
 }
 
 #[cfg(test)]

@@ -420,9 +420,13 @@ pub struct GazeConfig {
     pub view_range_m: f64,
     /// The sweep and the scored camera pose start this many plan steps ahead of the current one.
     pub sweep_offset: u32,
-    /// Candidate pan offsets from the measured head pan (rad).
+    /// Whether `pan_deltas` and `tilt_deltas` are offsets from the measured
+    /// head (the reference code's 3D primitives) or joint positions (the
+    /// paper's 2D primitives).
+    pub primitives: Primitives,
+    /// Candidate pan offsets from the measured head pan (rad), or pans with `primitives: Absolute`.
     pub pan_deltas: Vec<f64>,
-    /// Candidate tilt offsets from the measured head tilt (rad).
+    /// Candidate tilt offsets from the measured head tilt (rad), or tilts with `primitives: Absolute`.
     pub tilt_deltas: Vec<f64>,
     /// Candidates outside these pan / tilt ranges score −∞.
     pub candidate_pan_range: [f64; 2],
@@ -449,6 +453,7 @@ impl Default for GazeConfig {
             max_age: 1000,
             view_range_m: 3.5,
             sweep_offset: 2,
+            primitives: Primitives::Relative,
             // The reference code's 16 pan × 9 tilt primitives (its ±3.14 are literal values, not π).
             pan_deltas: vec![
                 -3.14, -2.0, -1.5, -1.25, -1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.14,
@@ -461,6 +466,41 @@ impl Default for GazeConfig {
             panning_range: [-3.5, 1.6],
         }
     }
+}
+
+impl GazeConfig {
+    /// The paper's 2D benchmark (Sec. V-A) on a flat map: 17 pans every π/16
+    /// over [−π/2, π/2] from the base front (joint positions), tilt 0,
+    /// c1 = 1e6, c2 = 1e3, c3 = 1, τs = 3, τc = 3, Panning over the same pan
+    /// range, the gaze frustum's range `view_range_m` (the paper: 200 cells).
+    pub fn paper_2d(view_range_m: f64) -> Self {
+        use std::f64::consts::{FRAC_PI_2, PI};
+        Self {
+            c1: 1e6,
+            c2: 1e3,
+            c3: 1.0,
+            tau_s: 3,
+            tau_c: 3,
+            view_range_m,
+            primitives: Primitives::Absolute,
+            pan_deltas: (0..17).map(|n| (n as f64 - 8.0) * (PI / 16.0)).collect(),
+            tilt_deltas: vec![0.0],
+            candidate_pan_range: [-FRAC_PI_2, FRAC_PI_2],
+            candidate_tilt_range: [0.0, 0.0],
+            panning_range: [-FRAC_PI_2, FRAC_PI_2],
+            ..Self::default()
+        }
+    }
+}
+
+/// How the optimised gaze's candidate lists are read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum Primitives {
+    /// Offsets from the measured head pan and tilt.
+    #[default]
+    Relative,
+    /// Pan and tilt joint positions.
+    Absolute,
 }
 
 /// A sphere of the planner's body model, in the base frame.

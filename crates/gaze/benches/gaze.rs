@@ -8,13 +8,15 @@
 //!
 //! Each is measured on a rayon pool of one thread and of two.
 
+use std::f64::consts::FRAC_PI_2;
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use sightline_core::scene::{GazeConfig, Workspace};
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::{
-    GazeContext, GazeController, Observations, Optimised, OptimisedConfig, RewardMap, score_frustum,
+    CameraPlacement, GazeContext, GazeController, Observations, Optimised, OptimisedConfig, RewardMap,
+    score_frustum,
 };
 use sightline_mapping::{Frustum, SweptVolume, VoxelBox, VoxelMap};
 
@@ -78,7 +80,7 @@ fn case_3d() -> Case {
     let ws = Workspace::default();
     let robot = RobotModel::builtin_hsr();
     let camera = PinholeCamera::from_fov(640, 480, 58f64.to_radians(), 45f64.to_radians(), 0.8, 7.0);
-    let config = OptimisedConfig::from_scene(&GazeConfig::default(), &camera);
+    let config = OptimisedConfig::from_config(&GazeConfig::default(), &camera, CameraPlacement::Robot);
     let plan = plan(BasePose::new(-2.0, 0.0, 0.0), 42);
     let map = stamped_map(&ws, &robot, &plan[..10], 400, config.hfov, config.vfov, config.view_range);
     let joints = JointState { torso_lift: 0.0, head_pan: 0.2, head_tilt: -0.35 };
@@ -89,7 +91,10 @@ fn case_2d() -> Case {
     let ws = Workspace { nx: 1000, ny: 1000, nz: 1, voxel_size: 0.05, origin: None };
     let robot = RobotModel::builtin_hsr();
     let map = VoxelMap::new(&ws);
-    let config = OptimisedConfig::paper_2d(map.grid());
+    // The 2D benchmark's one-row camera and planar placement.
+    let camera = PinholeCamera::from_fov(512, 1, FRAC_PI_2, FRAC_PI_2, 0.0, 10.0);
+    let placement = CameraPlacement::Planar { eye_height: map.grid().centre_z(0) };
+    let config = OptimisedConfig::from_config(&GazeConfig::paper_2d(10.0), &camera, placement);
     let plan = plan(BasePose::new(-5.0, 0.0, 0.0), 42);
     // Stamp with the planar camera of the 2D configuration.
     let mut map = map;

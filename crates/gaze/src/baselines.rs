@@ -2,10 +2,9 @@
 
 use nalgebra::Point3;
 use sightline_core::scene::{GazeConfig, GazeMethod};
-use sightline_core::{JointState, RobotModel};
 
 use crate::view::{CameraPlacement, aim_at, tilt_for_elevation};
-use crate::{GazeContext, GazeController, GazeDecision, GazeError, HeadTarget, PANNING_FLOOR_ANGLE};
+use crate::{GazeContext, GazeController, GazeDecision, GazeError, HeadTarget, PANNING_FLOOR_ANGLE, Rig};
 
 /// The head stays fixed relative to the base.
 #[derive(Debug, Clone)]
@@ -57,15 +56,17 @@ impl Panning {
         Ok(Self { rate, period_s, range, tilt, state: None })
     }
 
-    /// The scene's rate, period and range, with the tilt at which the robot's
-    /// optical axis meets the floor at 30° (for the HSR, whose optical axis is
-    /// parallel to the tilt link, −π/6; the reference code used −π/4).
-    pub fn from_config(
-        config: &GazeConfig,
-        robot: &RobotModel,
-        joints: &JointState,
-    ) -> Result<Self, GazeError> {
-        let tilt = tilt_for_elevation(&CameraPlacement::Robot, robot, joints, -PANNING_FLOOR_ANGLE);
+    /// The configuration's rate, period and range, with the tilt at which the
+    /// robot's optical axis meets the floor at 30° (for the HSR, whose optical
+    /// axis is parallel to the tilt link, −π/6; the reference code used −π/4).
+    /// A planar camera (the 2D benchmark's) only pans: its tilt stays level.
+    pub fn from_config(config: &GazeConfig, rig: &Rig) -> Result<Self, GazeError> {
+        let tilt = match rig.placement {
+            CameraPlacement::Robot => {
+                tilt_for_elevation(&rig.placement, rig.robot, &rig.initial, -PANNING_FLOOR_ANGLE)
+            }
+            CameraPlacement::Planar { .. } => 0.0,
+        };
         Self::new(config.panning_rate, config.period_s, config.panning_range, tilt)
     }
 

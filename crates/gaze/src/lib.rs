@@ -29,7 +29,7 @@ mod view;
 
 use sightline_core::scene::{GazeConfig, GazeMethod};
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
-use sightline_mapping::{GridGeometry, VoxelMap};
+use sightline_mapping::{GridGeometry, SweptVolume, VoxelMap};
 
 pub use baselines::{Constant, LookAhead, Panning};
 pub use optimised::{Candidates, Optimised, OptimisedConfig};
@@ -133,6 +133,11 @@ pub trait GazeController: Send + std::fmt::Debug {
     fn decide(&mut self, ctx: &GazeContext) -> GazeDecision;
 
     fn method(&self) -> GazeMethod;
+
+    /// The swept volume the last decision scored, for controllers that use one.
+    fn swept_volume(&self) -> Option<&SweptVolume> {
+        None
+    }
 }
 
 /// An invalid controller configuration.
@@ -147,21 +152,29 @@ impl std::fmt::Display for GazeError {
 
 impl std::error::Error for GazeError {}
 
-/// The controller a scene asks for, with the scene's parameters, for the robot
-/// model with its kinematic camera; `initial` is the head pose the episode
-/// starts with (what [`Constant`] keeps).
-pub fn controller_from_config(
-    config: &GazeConfig,
-    camera: &PinholeCamera,
-    robot: &RobotModel,
-    initial: &JointState,
-) -> Result<Box<dyn GazeController>, GazeError> {
+/// What a controller needs to know of the robot and its camera.
+#[derive(Debug, Clone, Copy)]
+pub struct Rig<'a> {
+    pub robot: &'a RobotModel,
+    /// The depth camera (its field of view is the scoring frustum's).
+    pub camera: &'a PinholeCamera,
+    /// How head joints place the camera.
+    pub placement: CameraPlacement,
+    /// The head pose the episode starts with (what [`Constant`] keeps).
+    pub initial: JointState,
+}
+
+/// The controller a configuration asks for, on a rig: the one factory every
+/// experiment uses.
+pub fn controller(config: &GazeConfig, rig: &Rig) -> Result<Box<dyn GazeController>, GazeError> {
     Ok(match config.method {
         GazeMethod::Constant => {
-            Box::new(Constant::new(HeadTarget { pan: initial.head_pan, tilt: initial.head_tilt }))
+            Box::new(Constant::new(HeadTarget { pan: rig.initial.head_pan, tilt: rig.initial.head_tilt }))
         }
-        GazeMethod::Panning => Box::new(Panning::from_config(config, robot, initial)?),
-        GazeMethod::LookAhead => Box::new(LookAhead::new(config.look_ahead_s, CameraPlacement::Robot)?),
-        GazeMethod::Optimised => Box::new(Optimised::new(OptimisedConfig::from_scene(config, camera))?),
+        GazeMethod::Panning => Box::new(Panning::from_config(config, rig)?),
+        GazeMethod::LookAhead => Box::new(LookAhead::new(config.look_ahead_s, rig.placement)?),
+        GazeMethod::Optimised => {
+            Box::new(Optimised::new(OptimisedConfig::from_config(config, rig.camera, rig.placement))?)
+        }
     })
 }

@@ -2,7 +2,7 @@
 //! largest total reward inside the field of view.
 
 use rayon::prelude::*;
-use sightline_core::scene::{GazeConfig, GazeMethod, Workspace};
+use sightline_core::scene::{GazeConfig, GazeMethod, Primitives, Workspace};
 use sightline_core::{BasePose, JointState, PinholeCamera};
 use sightline_mapping::{Frustum, GridGeometry, SweptVolume, VoxelBox};
 
@@ -75,14 +75,15 @@ pub struct OptimisedConfig {
 }
 
 impl OptimisedConfig {
-    /// The scene's gaze parameters (the paper's 3D defaults) with the depth
-    /// camera's field of view, on the robot's kinematic camera.
-    pub fn from_scene(config: &GazeConfig, camera: &PinholeCamera) -> Self {
+    /// The configured gaze parameters with the depth camera's field of view,
+    /// its candidates read as `config.primitives` says, on a camera placement.
+    pub fn from_config(config: &GazeConfig, camera: &PinholeCamera, placement: CameraPlacement) -> Self {
+        let (pans, tilts) = (config.pan_deltas.clone(), config.tilt_deltas.clone());
         Self {
             reward: RewardParams::from_config(config),
-            candidates: Candidates::Relative {
-                pan_deltas: config.pan_deltas.clone(),
-                tilt_deltas: config.tilt_deltas.clone(),
+            candidates: match config.primitives {
+                Primitives::Relative => Candidates::Relative { pan_deltas: pans, tilt_deltas: tilts },
+                Primitives::Absolute => Candidates::Absolute { pans, tilts },
             },
             pan_range: config.candidate_pan_range,
             tilt_range: config.candidate_tilt_range,
@@ -90,30 +91,7 @@ impl OptimisedConfig {
             vfov: camera.vfov(),
             view_range: config.view_range_m,
             sweep_offset: config.sweep_offset as usize,
-            placement: CameraPlacement::Robot,
-        }
-    }
-
-    /// The paper's 2D benchmark (Sec. V-A) on a flat map: 17 absolute pans every
-    /// π/16 over [−π/2, π/2] relative to the base front, tilt 0, opening π/2,
-    /// range 200 cells, c1 = 1e6, c2 = 1e3, c3 = 1, τs = 3, τc = 3, a planar
-    /// camera at the height of the layer's cell centres.
-    pub fn paper_2d(grid: &GridGeometry) -> Self {
-        use std::f64::consts::{FRAC_PI_2, PI};
-        Self {
-            reward: RewardParams::paper_2d(),
-            candidates: Candidates::Absolute {
-                pans: (0..17).map(|n| (n as f64 - 8.0) * (PI / 16.0)).collect(),
-                tilts: vec![0.0],
-            },
-            pan_range: [-FRAC_PI_2, FRAC_PI_2],
-            tilt_range: [0.0, 0.0],
-            hfov: FRAC_PI_2,
-            // Irrelevant in a flat map with a level axis; any opening in (0, π) sees the wedge.
-            vfov: FRAC_PI_2,
-            view_range: 200.0 * grid.voxel_size,
-            sweep_offset: GazeConfig::default().sweep_offset as usize,
-            placement: CameraPlacement::Planar { eye_height: grid.centre_z(0) },
+            placement,
         }
     }
 
@@ -184,11 +162,6 @@ impl Optimised {
 
     pub fn config(&self) -> &OptimisedConfig {
         &self.config
-    }
-
-    /// The swept volume of the last decision (time indices from the sweep's start).
-    pub fn swept_volume(&self) -> Option<&SweptVolume> {
-        self.swept.as_ref()
     }
 
     /// The plan index the sweep starts at and the candidates are scored at.
@@ -282,6 +255,11 @@ impl Optimised {
 impl GazeController for Optimised {
     fn decide(&mut self, ctx: &GazeContext) -> GazeDecision {
         self.decide_with(ctx, false)
+    }
+
+    /// The swept volume of the last decision (time indices from the sweep's start).
+    fn swept_volume(&self) -> Option<&SweptVolume> {
+        self.swept.as_ref()
     }
 
     fn method(&self) -> GazeMethod {

@@ -47,11 +47,6 @@ impl RewardParams {
         }
     }
 
-    /// The paper's 2D values (Sec. V-A): c1 = 1e6, c2 = 1e3, c3 = 1, τs = 3, τc = 3.
-    pub fn paper_2d() -> Self {
-        Self { c1: 1e6, c2: 1e3, c3: 1.0, tau_s: 3, tau_c: 3, max_age: GazeConfig::default().max_age }
-    }
-
     /// `t_i` of a voxel with this stamp.
     #[inline]
     pub fn age(&self, stamp: u32, update_count: u32) -> u32 {

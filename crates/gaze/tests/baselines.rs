@@ -5,11 +5,15 @@ mod common;
 use common::{context, room_workspace, straight_plan};
 use nalgebra::{Point3, Vector3};
 use sightline_core::scene::GazeConfig;
-use sightline_core::{BasePose, JointState, RobotModel};
+use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::{
     CameraPlacement, Constant, GazeController, HeadTarget, LookAhead, Observations, PANNING_FLOOR_ANGLE,
-    Panning,
+    Panning, Rig,
 };
+
+fn camera() -> PinholeCamera {
+    PinholeCamera::from_fov(160, 120, 58f64.to_radians(), 45f64.to_radians(), 0.8, 7.0)
+}
 use sightline_mapping::GridGeometry;
 
 #[test]
@@ -38,7 +42,16 @@ fn panning_steps_at_its_rate_and_reverses_at_its_limits() {
     let observations = Observations::new(grid, &stamps, 0);
     let robot = RobotModel::builtin_hsr();
     let config = GazeConfig::default();
-    let mut gaze = Panning::from_config(&config, &robot, &JointState::default()).unwrap();
+    let mut gaze = Panning::from_config(
+        &config,
+        &Rig {
+            robot: &robot,
+            camera: &camera(),
+            placement: CameraPlacement::Robot,
+            initial: JointState::default(),
+        },
+    )
+    .unwrap();
     let plan = straight_plan([0.0, 0.0], 0.0, 0.075, 60, 0.0);
     let [lo, hi] = config.panning_range;
     let step = config.panning_rate * config.period_s;

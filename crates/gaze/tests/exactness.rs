@@ -9,8 +9,8 @@ use proptest::prelude::*;
 use sightline_core::scene::{GazeConfig, Workspace};
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::{
-    GazeController, HeadTarget, Observations, Optimised, OptimisedConfig, RewardMap, RewardParams,
-    score_frustum, score_frustum_reference,
+    CameraPlacement, GazeController, HeadTarget, Observations, Optimised, OptimisedConfig, RewardMap,
+    RewardParams, score_frustum, score_frustum_reference,
 };
 use sightline_mapping::{Frustum, GridGeometry};
 
@@ -160,7 +160,11 @@ proptest! {
             .collect();
         let robot = RobotModel::builtin_hsr();
         let camera = PinholeCamera::from_fov(160, 120, 58f64.to_radians(), 45f64.to_radians(), 0.8, 7.0);
-        let mut config = OptimisedConfig::from_scene(&GazeConfig { view_range_m: 1.5, ..GazeConfig::default() }, &camera);
+        let mut config = OptimisedConfig::from_config(
+            &GazeConfig { view_range_m: 1.5, ..GazeConfig::default() },
+            &camera,
+            CameraPlacement::Robot,
+        );
         config.reward = params;
         if planar {
             config.placement = sightline_gaze::CameraPlacement::Planar { eye_height: 0.9 };

@@ -7,8 +7,8 @@ use nalgebra::Point3;
 use sightline_core::scene::GazeConfig;
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::{
-    GazeContext, GazeController, GazeDecision, HeadTarget, Observations, Optimised, OptimisedConfig,
-    score_frustum_reference,
+    CameraPlacement, GazeContext, GazeController, GazeDecision, HeadTarget, Observations, Optimised,
+    OptimisedConfig, score_frustum_reference,
 };
 use sightline_mapping::{GridGeometry, SweptVolume};
 
@@ -16,7 +16,7 @@ const NOW: u32 = 1000;
 
 fn config() -> OptimisedConfig {
     let camera = PinholeCamera::from_fov(160, 120, 58f64.to_radians(), 45f64.to_radians(), 0.8, 7.0);
-    OptimisedConfig::from_scene(&GazeConfig::default(), &camera)
+    OptimisedConfig::from_config(&GazeConfig::default(), &camera, CameraPlacement::Robot)
 }
 
 /// Stamps: every voxel observed just now, except swept voxels, whose stamp
@@ -196,13 +196,21 @@ fn swept_time_indices_count_plan_steps_from_the_sweep_start() {
     assert_eq!(held, GazeDecision::hold(&joints));
 }
 
+/// The 2D benchmark's gaze: its configuration, a one-row π/2 camera, a planar placement.
+fn paper_2d(grid: &GridGeometry) -> OptimisedConfig {
+    use std::f64::consts::FRAC_PI_2;
+    let camera = PinholeCamera::from_fov(512, 1, FRAC_PI_2, FRAC_PI_2, 0.0, 200.0 * grid.voxel_size);
+    let placement = CameraPlacement::Planar { eye_height: grid.centre_z(0) };
+    OptimisedConfig::from_config(&GazeConfig::paper_2d(200.0 * grid.voxel_size), &camera, placement)
+}
+
 #[test]
 fn the_2d_configuration_picks_among_17_absolute_pans() {
     use sightline_core::scene::Workspace;
     let ws = Workspace { nx: 120, ny: 120, nz: 1, voxel_size: 0.05, origin: None };
     let grid = GridGeometry::new(&ws);
     let robot = RobotModel::builtin_hsr();
-    let cfg = OptimisedConfig::paper_2d(&grid);
+    let cfg = paper_2d(&grid);
     assert_eq!(cfg.candidates.len(), 17);
     assert_eq!(cfg.view_range, 10.0);
     // The plan goes diagonally forward-left: 3π/16 off the base front.

@@ -4,7 +4,7 @@ use nalgebra::Vector3;
 use sightline_core::scene::BaseLimits;
 use sightline_core::{BasePose, wrap_angle};
 
-use crate::trajectory::Trajectory;
+use crate::trajectory::{BaseState, Trajectory};
 
 /// Whether `pose` is within `tolerance` of `goal` (|Δx|, |Δy| in m, |Δθ| wrapped, in rad).
 pub fn goal_reached(pose: &BasePose, goal: &BasePose, tolerance: &BaseLimits) -> bool {
@@ -39,8 +39,7 @@ impl Default for TrackingGains {
 }
 
 /// The command that tracks `trajectory` at `time` from the `measured` pose:
-/// the plan's velocity plus feedback on the pose error, rotated into the base
-/// frame and scaled down uniformly (keeping its direction) to fit `limits`.
+/// [`track_state`] of the plan's state at that time.
 pub fn track(
     trajectory: &Trajectory,
     time: f64,
@@ -48,7 +47,18 @@ pub fn track(
     gains: &TrackingGains,
     limits: &BaseLimits,
 ) -> BodyVelocity {
-    let desired = trajectory.state_at(time);
+    track_state(&trajectory.state_at(time), measured, gains, limits)
+}
+
+/// The command that tracks the `desired` state from the `measured` pose: the
+/// desired velocity plus feedback on the pose error, rotated into the base
+/// frame and scaled down uniformly (keeping its direction) to fit `limits`.
+pub fn track_state(
+    desired: &BaseState,
+    measured: &BasePose,
+    gains: &TrackingGains,
+    limits: &BaseLimits,
+) -> BodyVelocity {
     let feedback = Vector3::new(
         gains.position * (desired.pose.x - measured.x),
         gains.position * (desired.pose.y - measured.y),
@@ -70,7 +80,6 @@ pub fn track(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::trajectory::BaseState;
     use std::f64::consts::{FRAC_PI_2, PI};
 
     const LIMITS: BaseLimits = BaseLimits { x: 0.15, y: 0.15, theta: 0.5 };

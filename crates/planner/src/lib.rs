@@ -24,7 +24,7 @@ mod receding;
 mod solver;
 mod trajectory;
 
-pub use control::{BodyVelocity, TrackingGains, goal_reached, track};
+pub use control::{BodyVelocity, TrackingGains, goal_reached, track, track_state};
 pub use field::{BoxField, BoxFootprint, DistanceQuery, SampledField};
 pub use planner::{Clearance, Plan, PlanError, PlanRequest, Planner, PlannerOptions};
 pub use receding::{RecedingHorizon, ReplanReason, Update};

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sightline_core::BasePose;
 use sightline_core::robot::{JointState, RobotModel};
 use sightline_core::scene::Workspace;
@@ -13,40 +13,56 @@ use sightline_mapping::{MappingError, SweptVolume, VoxelMap};
 pub const AGE_CLIP: u32 = 100;
 
 /// Median and 95th percentile of one stage's time per call, in milliseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StageTiming {
     pub median: f64,
     pub p95: f64,
     pub calls: usize,
 }
 
-/// Collects wall-clock durations per stage.
+impl StageTiming {
+    /// Median, p95 and count of the samples (ms); `None` when there are none.
+    pub fn of(samples: &mut [f64]) -> Option<Self> {
+        if samples.is_empty() {
+            return None;
+        }
+        samples.sort_by(f64::total_cmp);
+        let at = |q: f64| samples[((samples.len() - 1) as f64 * q).round() as usize];
+        Some(Self { median: at(0.5), p95: at(0.95), calls: samples.len() })
+    }
+}
+
+/// Wall-clock durations per stage of the loop (the only thing in an episode
+/// that reads the clock).
 #[derive(Debug, Default)]
-pub(crate) struct Timings {
+pub struct Timings {
     samples: BTreeMap<&'static str, Vec<f64>>,
 }
 
 impl Timings {
-    pub(crate) fn time<T>(&mut self, stage: &'static str, f: impl FnOnce() -> T) -> T {
+    /// Runs `f`, adding its duration to `stage`.
+    pub fn time<T>(&mut self, stage: &'static str, f: impl FnOnce() -> T) -> T {
         let start = Instant::now();
         let out = f();
-        self.samples.entry(stage).or_default().push(start.elapsed().as_secs_f64() * 1e3);
+        self.add(stage, start.elapsed());
         out
     }
 
-    /// The latest sample of each stage.
-    pub(crate) fn latest(&self) -> impl Iterator<Item = (&'static str, f64)> + '_ {
+    /// Adds one measured duration to `stage`.
+    pub fn add(&mut self, stage: &'static str, duration: std::time::Duration) {
+        self.samples.entry(stage).or_default().push(duration.as_secs_f64() * 1e3);
+    }
+
+    /// The latest sample of each stage (ms).
+    pub fn latest(&self) -> impl Iterator<Item = (&'static str, f64)> + '_ {
         self.samples.iter().filter_map(|(stage, samples)| samples.last().map(|v| (*stage, *v)))
     }
 
-    pub(crate) fn summarise(mut self) -> BTreeMap<String, StageTiming> {
+    /// Median and p95 per stage.
+    pub fn summarise(mut self) -> BTreeMap<String, StageTiming> {
         self.samples
             .iter_mut()
-            .map(|(stage, samples)| {
-                samples.sort_by(f64::total_cmp);
-                let at = |q: f64| samples[((samples.len() - 1) as f64 * q).round() as usize];
-                (stage.to_string(), StageTiming { median: at(0.5), p95: at(0.95), calls: samples.len() })
-            })
+            .filter_map(|(stage, samples)| StageTiming::of(samples).map(|t| (stage.to_string(), t)))
             .collect()
     }
 }
@@ -54,7 +70,7 @@ impl Timings {
 /// How old (in sensor updates since last inside the FOV frustum) each voxel was
 /// when the robot's body entered it: `counts[a]` voxels had age `a`, the last
 /// bin holding every age ≥ [`AGE_CLIP`].
-#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct AgeHistogram {
     pub counts: Vec<u64>,
 }

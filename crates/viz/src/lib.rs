@@ -6,6 +6,7 @@
 //! process (offline: the wasm ships inside the `rerun` crate). Other crates
 //! hand it plain data; rerun's own math types (glam 0.30) never leak out —
 //! poses cross this boundary as nalgebra isometries and become plain arrays.
+//! [`EpisodeRecorder`] is the runner's observer that logs an episode as it runs.
 //!
 //! Entity layout:
 //! - `world`: z up (static `ViewCoordinates`).
@@ -35,8 +36,11 @@ use sightline_core::camera::{DepthImage, PinholeCamera};
 use sightline_core::robot::{CollisionShape, RobotModel};
 use sightline_core::scene::{Obstacle, Shape};
 
+mod episode;
 mod serve;
 mod viewer_sink;
+
+pub use episode::EpisodeRecorder;
 
 pub use serve::{
     DEFAULT_SERVER_MEMORY_LIMIT, RecordingError, RecordingFile, ServeWebOptions, ServedRecording, WebServer,
@@ -118,15 +122,6 @@ impl Recorder {
             .set_sinks(log_sinks)
             .map_err(|err| VizError::Stream(err.to_string()))?;
         Ok(Self::with_stream(stream, web))
-    }
-
-    /// A recording kept in memory, for tests.
-    pub fn in_memory(recording_name: &str) -> Result<(Self, rerun::sink::MemorySinkStorage), VizError> {
-        let (stream, storage) = rerun::RecordingStreamBuilder::new(APP_ID)
-            .recording_name(recording_name)
-            .memory()
-            .map_err(|err| VizError::Stream(err.to_string()))?;
-        Ok((Self::with_stream(stream, None), storage))
     }
 
     fn with_stream(stream: RecordingStream, web: Option<WebServer>) -> Self {

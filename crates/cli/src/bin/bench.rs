@@ -6,13 +6,8 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::{Args, Parser, Subcommand};
-use sightline_bench::{BenchError, Execution, Params2d, Row, RunConfig, RunSettings, Shard, TaskSpec};
-use sightline_core::Scene;
-use sightline_core::scene::{GazeMethod, LoadedScene};
-use sightline_runner::{Outcome, RunOptions, Summary, run_episode};
-
-/// The 3D benchmark's scenes (paper Sec. V-B), in `scenes/`.
-const SCENES_3D: [&str; 5] = ["free", "one_obstacle", "occluded", "clutter", "dynamic"];
+use sightline_bench::{BenchError, Execution, Params2d, RunSettings, SCENES_3D, Shard};
+use sightline_core::scene::GazeMethod;
 
 #[derive(Debug, Parser)]
 #[command(name = "bench", about = "Sightline's benchmarks: the paper's 2D and 3D experiments")]
@@ -211,88 +206,10 @@ fn run_scenes(
     run: &RunArgs,
     default_out: &str,
 ) -> Result<ExitCode, BenchError> {
-    if reps.reps == 0 {
-        return Err(BenchError::Invalid("--reps must be at least 1".into()));
-    }
     let out = run.out.clone().unwrap_or_else(|| PathBuf::from(default_out));
     let methods = methods(&run.methods)?;
     let settings = settings(run, &out, &methods)?;
-    let mut scenes: Vec<LoadedScene> = Vec::new();
-    let mut texts = Vec::new();
-    for path in &paths {
-        let loaded = Scene::load(path).map_err(|err| BenchError::Invalid(err.to_string()))?;
-        if scenes.iter().any(|s| s.scene.name == loaded.scene.name) {
-            return Err(BenchError::Invalid(format!("two scenes are named `{}`", loaded.scene.name)));
-        }
-        let text = std::fs::read_to_string(path)
-            .map_err(|err| BenchError::Invalid(format!("{}: {err}", path.display())))?;
-        texts.push(serde_json::json!({ "name": loaded.scene.name, "ron": text }));
-        scenes.push(loaded);
-    }
-    let config = RunConfig {
-        benchmark: benchmark.into(),
-        methods: methods.clone(),
-        params: serde_json::json!({ "reps": reps.reps, "seed": reps.seed, "scenes": texts }),
-        shard: run.shard,
-    };
-    let (mut store, _) = sightline_bench::ResultStore::open(&out, &config)?;
-    let mut tasks = Vec::new();
-    for (env, loaded) in scenes.iter().enumerate() {
-        for rep in 0..reps.reps {
-            for &method in &methods {
-                tasks.push(TaskSpec {
-                    task: loaded.scene.name.clone(),
-                    scene: loaded.scene.name.clone(),
-                    method,
-                    seed: reps.seed + rep,
-                    env,
-                    pair: 0,
-                });
-            }
-        }
-    }
     install_interrupt()?;
-    let done = sightline_bench::execute(
-        &tasks,
-        settings.shard,
-        &mut store,
-        settings.jobs,
-        &INTERRUPTED,
-        settings.progress,
-        |task, interrupt| {
-            let options = RunOptions { seed: Some(task.seed), method: Some(task.method) };
-            let summary = run_episode(&scenes[task.env], &options, None, interrupt, &mut |_| {})
-                .map_err(|err| BenchError::Invalid(format!("{} ({}): {err}", task.task, task.method)))?;
-            Ok((summary.outcome != Outcome::Interrupted).then(|| row(task, summary)))
-        },
-    )?;
+    let done = sightline_bench::run_scenes(benchmark, &paths, reps.reps, reps.seed, &settings, &INTERRUPTED)?;
     finish(&out, &done)
-}
-
-fn row(task: &TaskSpec, s: Summary) -> Row {
-    let outcome = serde_json::to_value(s.outcome)
-        .ok()
-        .and_then(|v| v.as_str().map(str::to_owned))
-        .unwrap_or_else(|| format!("{:?}", s.outcome));
-    Row {
-        task: task.task.clone(),
-        scene: task.scene.clone(),
-        method: s.method,
-        seed: s.seed,
-        outcome,
-        success: s.success,
-        coverage_percent: s.coverage_percent,
-        coverage_bound_percent: None,
-        steps: s.ticks,
-        sim_time_s: s.sim_time_s,
-        time_to_goal_s: s.time_to_goal_s,
-        path_length_m: s.path_length_m,
-        age_at_occupancy: s.age_at_occupancy.counts,
-        wall_time_s: s.wall_time_s,
-        timings_ms: s
-            .timings_ms
-            .into_iter()
-            .map(|(k, t)| (k, sightline_bench::Timing { median: t.median, p95: t.p95, calls: t.calls }))
-            .collect(),
-    }
 }

@@ -17,8 +17,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::Context;
 use clap::Parser;
 use sightline_core::scene::{GazeMethod, Scene};
-use sightline_runner::{Outcome, RunOptions, run_episode};
-use sightline_viz::{Recorder, ServeWebOptions, Sinks};
+use sightline_runner::{NoObserver, Outcome, RunOptions, run_episode};
+use sightline_viz::{EpisodeRecorder, Recorder, ServeWebOptions, Sinks};
 
 /// Runs a Sightline scene: the robot drives to its goal in a simulated room
 /// while the chosen gaze method points its head camera.
@@ -225,7 +225,14 @@ fn run(args: Args) -> anyhow::Result<ExitCode> {
     };
 
     let options = RunOptions { seed: args.seed, method: args.method };
-    let summary = run_episode(&loaded, &options, recorder.as_mut(), &interrupt, &mut progress)?;
+    let summary = match recorder.as_mut() {
+        Some(rec) => {
+            let (image_every, tick_hz) = (loaded.scene.sensor.record_every, loaded.scene.tick_hz);
+            let mut observer = EpisodeRecorder::new(rec, image_every, tick_hz);
+            run_episode(&loaded, &options, &mut observer, &interrupt, &mut progress)?
+        }
+        None => run_episode(&loaded, &options, &mut NoObserver, &interrupt, &mut progress)?,
+    };
     if let Some(bar) = bar {
         bar.finish_and_clear();
     }
