@@ -104,11 +104,17 @@ impl Rect {
         Self { min: [m(i), m(j)], max: [m(i + w), m(j + h)] }
     }
 
-    /// Distance from a point to the rectangle (0 inside).
-    pub fn distance(&self, x: f64, y: f64) -> f64 {
-        let dx = (self.min[0] - x).max(0.0).max(x - self.max[0]);
-        let dy = (self.min[1] - y).max(0.0).max(y - self.max[1]);
-        dx.hypot(dy)
+    /// The rectangle as a scene obstacle: a box one cell high on the floor.
+    fn obstacle(&self, name: String) -> Obstacle {
+        let half = |a: usize| (self.max[a] - self.min[a]) / 2.0;
+        let centre = |a: usize| (self.min[a] + self.max[a]) / 2.0;
+        Obstacle {
+            name,
+            shape: Shape::Box { half_extents: [half(0), half(1), CELL_M / 2.0] },
+            centre: [centre(0), centre(1), CELL_M / 2.0],
+            yaw: 0.0,
+            motion: None,
+        }
     }
 
     /// The first `t ≥ 0` at which the ray `origin + t·dir` is inside (slab method).
@@ -136,13 +142,34 @@ pub struct Environment {
     pub index: usize,
     /// The four perimeter walls followed by the [`OBSTACLES`] rectangles.
     pub rects: Vec<Rect>,
+    /// The same rectangles as scene obstacles (`wall_*`, `box_*`).
+    obstacles: Vec<Obstacle>,
     pub pairs: Vec<(BasePose, BasePose)>,
 }
 
 impl Environment {
+    pub fn new(index: usize, rects: Vec<Rect>, pairs: Vec<(BasePose, BasePose)>) -> Self {
+        let obstacles = rects.iter().enumerate().map(|(n, r)| r.obstacle(rect_name(n))).collect();
+        Self { index, rects, obstacles, pairs }
+    }
+
+    pub fn obstacles(&self) -> &[Obstacle] {
+        &self.obstacles
+    }
+
+    /// The nearest obstacle to a point (index and planar distance, 0 inside).
+    fn nearest(&self, x: f64, y: f64) -> (usize, f64) {
+        let p = nalgebra::Vector2::new(x, y);
+        self.obstacles
+            .iter()
+            .map(|o| o.footprint_distance(p, 0.0))
+            .enumerate()
+            .fold((usize::MAX, f64::INFINITY), |best, (n, d)| if d < best.1 { (n, d) } else { best })
+    }
+
     /// The clearance of a point: its distance to the nearest rectangle.
     pub fn clearance(&self, x: f64, y: f64) -> f64 {
-        self.rects.iter().map(|r| r.distance(x, y)).fold(f64::INFINITY, f64::min)
+        self.nearest(x, y).1
     }
 
     /// The distance along a unit ray to the first rectangle, if any.
@@ -179,7 +206,7 @@ pub fn environment(seed: u64, index: usize, pairs: usize, radius: f64) -> Enviro
         let j = rng.random_range(1..=n - 1 - h);
         rects.push(Rect::cells(i, j, w, h));
     }
-    let mut env = Environment { index, rects, pairs: Vec::with_capacity(pairs) };
+    let mut env = Environment::new(index, rects, Vec::with_capacity(pairs));
     let side = n as f64 * CELL_M;
     let clear = radius + CELL_M;
     let free_pose = |rng: &mut ChaCha8Rng| loop {
@@ -305,8 +332,6 @@ pub struct FlatPlant<'e> {
     tick: u64,
     state: BaseState,
     joints: JointState,
-    /// The rectangles as (thin) boxes, for observers.
-    obstacles: Vec<Obstacle>,
 }
 
 impl<'e> FlatPlant<'e> {
@@ -315,21 +340,7 @@ impl<'e> FlatPlant<'e> {
         let toward_goal = wrap_angle((goal.y - start.y).atan2(goal.x - start.x) - start.theta);
         let joints =
             JointState { head_pan: toward_goal.clamp(-FRAC_PI_2, FRAC_PI_2), ..JointState::default() };
-        let obstacles = env
-            .rects
-            .iter()
-            .enumerate()
-            .map(|(n, r)| Obstacle {
-                name: rect_name(n),
-                shape: Shape::Box {
-                    half_extents: [(r.max[0] - r.min[0]) / 2.0, (r.max[1] - r.min[1]) / 2.0, CELL_M / 2.0],
-                },
-                centre: [(r.min[0] + r.max[0]) / 2.0, (r.min[1] + r.max[1]) / 2.0, CELL_M / 2.0],
-                yaw: 0.0,
-                motion: None,
-            })
-            .collect();
-        Self { env, radius, tick: 0, state: BaseState::at_rest(start), joints, obstacles }
+        Self { env, radius, tick: 0, state: BaseState::at_rest(start), joints }
     }
 }
 
@@ -381,7 +392,8 @@ impl Plant for FlatPlant<'_> {
             let s = n as f64 / checks as f64;
             let x = from.x + (next.pose.x - from.x) * s;
             let y = from.y + (next.pose.y - from.y) * s;
-            self.env.rects.iter().position(|r| r.distance(x, y) < self.radius)
+            let (nearest, clearance) = self.env.nearest(x, y);
+            (clearance < self.radius).then_some(nearest)
         });
         self.state = next;
         self.tick += 1;
@@ -389,11 +401,11 @@ impl Plant for FlatPlant<'_> {
     }
 
     fn obstacles(&self) -> &[Obstacle] {
-        &self.obstacles
+        self.env.obstacles()
     }
 
     fn obstacle_poses(&self) -> Vec<(Vector3<f64>, f64)> {
-        self.obstacles.iter().map(|o| o.pose_at(0.0)).collect()
+        self.env.obstacles().iter().map(|o| o.pose_at(0.0)).collect()
     }
 }
 
@@ -522,6 +534,7 @@ pub fn run_episode(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sightline_runner::HeadCommand;
 
     #[test]
     fn environments_are_seeded_prefixes_with_free_starts_and_goals() {
@@ -547,11 +560,58 @@ mod tests {
 
     #[test]
     fn ray_cast_hits_the_nearest_face() {
-        let env = Environment { index: 0, rects: vec![Rect::cells(100, 0, 10, 1000)], pairs: vec![] };
+        let env = Environment::new(0, vec![Rect::cells(100, 0, 10, 1000)], vec![]);
         let d = env.cast([1.0, 10.0], [1.0, 0.0]).unwrap();
         assert!((d - 4.0).abs() < 1e-12);
         assert!(env.cast([1.0, 10.0], [-1.0, 0.0]).is_none());
         let diagonal = env.cast([1.0, 10.0], [0.6, 0.8]).unwrap();
         assert!((diagonal - 4.0 / 0.6).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_flat_plant_follows_the_plan_exactly_and_stops_on_a_rectangle() {
+        let robot = RobotModel::builtin_hsr();
+        let radius = robot_radius(&robot);
+        // A wall at x = 5 m; the robot starts at x = 4 m, heading for it.
+        let env = Environment::new(0, vec![Rect::cells(100, 0, 10, 1000)], vec![]);
+        let start = BasePose::new(4.0, 10.0, 0.0);
+        let goal = BasePose::new(9.0, 10.0, 0.0);
+        let mut plant = FlatPlant::new(&env, start, &goal, radius);
+        assert_eq!(plant.joints().head_pan, 0.0, "the goal is straight ahead");
+        let head = HeadCommand { pan: 2.5, tilt: -0.3, pan_speed: 1.0, tilt_speed: 1.0 };
+        let towards = |x: f64| BaseAct::Follow(BaseState::at_rest(BasePose::new(x, 10.0, 0.0)));
+        assert_eq!(plant.step(&Act { base: towards(4.3), head }), None);
+        assert_eq!(plant.base_pose(), BasePose::new(4.3, 10.0, 0.0), "the plan's state, exactly");
+        assert_eq!(
+            (plant.joints().head_pan, plant.joints().head_tilt),
+            (FRAC_PI_2, 0.0),
+            "pan only, within ±π/2"
+        );
+        assert_eq!((plant.tick(), plant.time_s()), (1, STEP_S));
+        assert_eq!(plant.step(&Act { base: BaseAct::Stop, head }), None);
+        assert_eq!(plant.base_pose().x, 4.3, "stop stays");
+        let contact = plant.step(&Act { base: towards(4.9), head }).expect("the footprint reaches the wall");
+        assert_eq!(contact.obstacle, "wall_south", "the first rectangle is named as the south wall");
+        assert_eq!(contact.tick, 3);
+    }
+
+    #[test]
+    fn a_2d_task_runs_through_the_episode_to_its_goal() {
+        let robot = RobotModel::builtin_hsr();
+        let env = environment(0, 0, 1, robot_radius(&robot));
+        let task = &tasks(&Params2d { envs: 1, pairs: 1, seed: 0 }, &[GazeMethod::Optimised])[0];
+        let row = run_episode(&env, task, &robot, &AtomicBool::new(false)).unwrap().unwrap();
+        assert!(row.success, "{row:?}");
+        assert_eq!(row.sim_time_s, row.steps as f64 * STEP_S);
+        let bound = row.coverage_bound_percent.unwrap();
+        assert!(
+            row.coverage_percent > 0.0 && row.coverage_percent <= bound,
+            "{} ≤ {bound}",
+            row.coverage_percent
+        );
+        assert!(row.age_at_occupancy.iter().sum::<u64>() > 0);
+        for stage in ["sensor", "mapping", "distance_field", "planner", "gaze", "physics"] {
+            assert!(row.timings_ms.contains_key(stage), "{stage} timed");
+        }
     }
 }

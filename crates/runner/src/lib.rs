@@ -32,6 +32,8 @@ pub use episode::Episode;
 pub use metrics::{AGE_CLIP, AgeHistogram, StageTiming, Timings};
 pub use observer::{NoObserver, Observer, ObserverError};
 pub use plant::{Act, BaseAct, Plant, Sensor, SimPlant};
+/// The head part of an [`Act`]: the target and the speeds to approach it at.
+pub use sightline_sim::HeadCommand;
 
 /// How an episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
