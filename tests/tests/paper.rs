@@ -5,9 +5,9 @@
 use std::sync::atomic::AtomicBool;
 
 use rayon::prelude::*;
-use sightline_core::Scene;
-use sightline_core::scene::GazeMethod;
+use sightline_gaze::GazeMethod;
 use sightline_runner::{Outcome, RunOptions, Summary, run_episode};
+use sightline_scene::Scene;
 use sightline_tests::scene_path;
 
 fn run(scene: &str, method: GazeMethod) -> Summary {

@@ -4,8 +4,8 @@ use std::collections::BTreeMap;
 use std::sync::atomic::AtomicBool;
 
 use rerun::external::re_chunk_store::{ChunkStore, ChunkStoreConfig};
-use sightline_core::Scene;
 use sightline_runner::{RunOptions, Summary, run_episode};
+use sightline_scene::Scene;
 use sightline_tests::scene_path;
 use sightline_viz::{Recorder, Sinks};
 

@@ -17,7 +17,7 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use sightline_core::RobotModel;
-use sightline_core::scene::GazeMethod;
+use sightline_gaze::GazeMethod;
 
 pub use results::{
     BenchError, Key, ResultStore, Row, RunConfig, Shard, Timing, merge, read_config, read_rows,

@@ -18,7 +18,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
-use sightline_core::scene::GazeMethod;
+use sightline_gaze::GazeMethod;
 
 use crate::results::{AGE_CLIP, BenchError, Row};
 

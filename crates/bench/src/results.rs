@@ -13,7 +13,7 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use sightline_core::scene::GazeMethod;
+use sightline_gaze::GazeMethod;
 
 /// The results file of a run directory.
 pub const RESULTS_FILE: &str = "results.jsonl";

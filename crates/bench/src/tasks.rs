@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
-use sightline_core::scene::GazeMethod;
+use sightline_gaze::GazeMethod;
 
 use crate::results::{BenchError, Key, ResultStore, Row, Shard};
 

@@ -36,14 +36,16 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use sightline_core::scene::{BaseLimits, BodySphere, GazeConfig, GazeMethod, PlannerConfig, Workspace};
+use sightline_core::world::{BaseLimits, Workspace};
 use sightline_core::{BasePose, DepthFrame, DepthImage, JointState, PinholeCamera, RobotModel, wrap_angle};
 use sightline_gaze::{
     CameraPlacement, Constant, GazeContext, GazeController, HeadTarget, LookAhead, Observations, Optimised,
     OptimisedConfig, Panning,
 };
+use sightline_gaze::{GazeConfig, GazeMethod};
 use sightline_mapping::{DistanceField, Frustum, HeightBand, VoxelBox, VoxelMap};
 use sightline_planner::{BaseState, Planner, RecedingHorizon, Trajectory, Update};
+use sightline_planner::{BodySphere, PlannerConfig};
 
 use crate::results::{AGE_CLIP, BenchError, Row, Timing};
 use crate::tasks::TaskSpec;

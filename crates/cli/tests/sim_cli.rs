@@ -100,6 +100,40 @@ fn waypoint_times_not_increasing() {
 }
 
 #[test]
+fn bad_gaze_and_planner_values_are_named_whatever_the_method() {
+    // Once an assert deep in the frustum (a panic), or a late exit 1 without the file.
+    rejects(
+        &MINIMAL.replace("(robot:", "(gaze: (method: constant, view_range_m: -1.0), robot:"),
+        &["bad.ron: gaze.view_range_m", "-1"],
+    );
+    rejects(&MINIMAL.replace("(robot:", "(gaze: (method: panning, c1: NaN), robot:"), &["gaze.c1", "NaN"]);
+    rejects(
+        &MINIMAL.replace(
+            "(robot:",
+            "(planner: (body_spheres: [(centre: (0, 0, 0.1), radius: 0.2), (centre: (0, 0, 0.5), radius: 0.2), \
+             (centre: (0, 0, 0.9), radius: 0.0)]), robot:",
+        ),
+        &["planner.body_spheres[2].radius", "positive"],
+    );
+    rejects(&MINIMAL.replace("(robot:", "(sensor: (width: 4000000000), robot:"), &["sensor.width", "4096"]);
+}
+
+#[test]
+fn a_wrongly_typed_value_is_named_with_its_position() {
+    rejects(&MINIMAL.replace("(robot:", "(gaze: (tau_c: -1), robot:"), &["bad.ron:1:", "gaze.tau_c"]);
+}
+
+#[test]
+fn an_unreadable_scene_is_an_os_failure_not_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir(dir.path().join("folder.ron")).unwrap();
+    let out = sim(&["folder.ron", "--no-record"], dir.path());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.starts_with("error: folder.ron: cannot read scene file: "), "{stderr}");
+}
+
+#[test]
 fn missing_urdf() {
     rejects(
         &MINIMAL.replace("(start:", "(urdf: \"robots/missing.urdf\", start:"),

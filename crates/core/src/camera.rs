@@ -3,8 +3,6 @@
 
 use nalgebra::{Isometry3, Vector3};
 
-use crate::scene::SensorConfig;
-
 /// A pinhole camera in the optical convention: z forward, x right, y down;
 /// pixel (u, v) has its centre at (u + 0.5, v + 0.5), u to the right, v down.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,17 +32,6 @@ impl PinholeCamera {
             min_range,
             max_range,
         }
-    }
-
-    pub fn from_config(config: &SensorConfig) -> Self {
-        Self::from_fov(
-            config.width,
-            config.height,
-            config.hfov_deg.to_radians(),
-            config.vfov_deg.to_radians(),
-            config.min_range,
-            config.max_range,
-        )
     }
 
     pub fn hfov(&self) -> f64 {

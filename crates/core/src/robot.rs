@@ -23,8 +23,19 @@ pub const CAMERA_LINK: &str = "head_rgbd_sensor_link";
 pub enum RobotError {
     #[error("robot model {path}: file not found")]
     NotFound { path: PathBuf },
-    #[error("robot model {source_name}: cannot parse URDF: {message}")]
-    Parse { source_name: String, message: String },
+    /// The file exists but cannot be read: an OS failure.
+    #[error("robot model {path}: cannot read it")]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("robot model {source_name}: cannot parse URDF")]
+    Parse {
+        source_name: String,
+        #[source]
+        source: Box<urdf_rs::UrdfError>,
+    },
     #[error("robot model {source_name}: {message}")]
     Invalid { source_name: String, message: String },
 }
@@ -161,7 +172,7 @@ impl RobotModel {
     pub fn from_urdf_file(path: &Path) -> Result<Self, RobotError> {
         let text = std::fs::read_to_string(path).map_err(|err| match err.kind() {
             std::io::ErrorKind::NotFound => RobotError::NotFound { path: path.to_owned() },
-            _ => RobotError::Parse { source_name: path.display().to_string(), message: err.to_string() },
+            _ => RobotError::Read { path: path.to_owned(), source: err },
         })?;
         Self::from_urdf_str(&text, &path.display().to_string())
     }
@@ -170,7 +181,7 @@ impl RobotModel {
     pub fn from_urdf_str(text: &str, source_name: &str) -> Result<Self, RobotError> {
         let urdf = urdf_rs::read_from_string(text).map_err(|err| RobotError::Parse {
             source_name: source_name.to_owned(),
-            message: err.to_string(),
+            source: Box::new(err),
         })?;
         Self::from_urdf(&urdf, source_name)
     }

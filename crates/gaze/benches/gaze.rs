@@ -11,8 +11,9 @@
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use sightline_core::scene::{GazeConfig, Workspace};
+use sightline_core::world::Workspace;
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
+use sightline_gaze::GazeConfig;
 use sightline_gaze::{
     GazeContext, GazeController, Observations, Optimised, OptimisedConfig, RewardMap, score_frustum,
 };

@@ -1,11 +1,14 @@
 //! The paper's three heuristic baselines (Sec. IV).
 
 use nalgebra::Point3;
-use sightline_core::scene::{GazeConfig, GazeMethod};
+use sightline_core::field::{self, FieldError};
 use sightline_core::{JointState, RobotModel};
 
 use crate::view::{CameraPlacement, aim_at, tilt_for_elevation};
-use crate::{GazeContext, GazeController, GazeDecision, GazeError, HeadTarget, PANNING_FLOOR_ANGLE};
+use crate::{
+    GazeConfig, GazeContext, GazeController, GazeDecision, GazeError, GazeMethod, HeadTarget,
+    PANNING_FLOOR_ANGLE,
+};
 
 /// The head stays fixed relative to the base.
 #[derive(Debug, Clone)]
@@ -47,13 +50,12 @@ pub struct Panning {
 }
 
 impl Panning {
+    /// Errors name the scene's fields (`panning_rate`, `period_s`, `panning_range`).
     pub fn new(rate: f64, period_s: f64, range: [f64; 2], tilt: f64) -> Result<Self, GazeError> {
-        if !(rate.is_finite() && rate > 0.0 && period_s.is_finite() && period_s > 0.0) {
-            return Err(GazeError(format!("panning rate {rate} and period {period_s} must be positive")));
-        }
-        if !(range[0].is_finite() && range[1].is_finite() && range[0] < range[1] && tilt.is_finite()) {
-            return Err(GazeError(format!("panning range {range:?} / tilt {tilt} invalid")));
-        }
+        field::positive("panning_rate", rate)?;
+        field::positive("period_s", period_s)?;
+        field::interval("panning_range", range, true)?;
+        field::finite("tilt", tilt)?;
         Ok(Self { rate, period_s, range, tilt, state: None })
     }
 
@@ -107,10 +109,13 @@ pub struct LookAhead {
 
 impl LookAhead {
     pub fn new(look_ahead_s: f64, placement: CameraPlacement) -> Result<Self, GazeError> {
-        if !(look_ahead_s.is_finite() && look_ahead_s >= 0.0) {
-            return Err(GazeError(format!("look-ahead time {look_ahead_s} must be finite and ≥ 0")));
-        }
+        Self::check(look_ahead_s)?;
         Ok(Self { look_ahead_s, placement })
+    }
+
+    /// The look-ahead time is finite and ≥ 0.
+    pub(crate) fn check(look_ahead_s: f64) -> Result<(), FieldError> {
+        field::non_negative("look_ahead_s", look_ahead_s)
     }
 
     /// The plan index looked at, `None` for an empty plan.

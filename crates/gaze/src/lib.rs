@@ -1,6 +1,8 @@
 //! `sightline-gaze`: where the head camera should look next.
 //!
-//! It owns the gaze controllers behind one trait, [`GazeController`]:
+//! It owns the gaze section of a scene ([`GazeConfig`], [`GazeMethod`], checked
+//! by [`GazeConfig::validate`]) and the gaze controllers behind one trait,
+//! [`GazeController`]:
 //! - [`Constant`]: the head stays fixed relative to the base;
 //! - [`Panning`]: pans back and forth at a constant rate, tilted so the optical
 //!   axis meets the floor at 30°;
@@ -23,17 +25,20 @@
 //! simulate anything.
 
 mod baselines;
+mod config;
 mod optimised;
 mod reward;
 mod view;
 
-use sightline_core::scene::{GazeConfig, GazeMethod};
-use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
+use sightline_core::{BasePose, FieldError, JointState, PinholeCamera, RobotModel};
 use sightline_mapping::{GridGeometry, VoxelMap};
 
 pub use baselines::{Constant, LookAhead, Panning};
+pub use config::{
+    GazeConfig, GazeMethod, MAX_CANDIDATE_OFFSET, MAX_CANDIDATES, MAX_PANNING_RATE, MAX_PERIOD_S,
+};
 pub use optimised::{Candidates, Optimised, OptimisedConfig};
-pub use reward::{RewardMap, RewardParams, score_frustum, score_frustum_reference};
+pub use reward::{MAX_REWARD, RewardMap, RewardParams, score_frustum, score_frustum_reference};
 pub use sightline_mapping::Frustum;
 pub use view::{CameraPlacement, aim_at, tilt_for_elevation};
 
@@ -135,17 +140,12 @@ pub trait GazeController: Send + std::fmt::Debug {
     fn method(&self) -> GazeMethod;
 }
 
-/// An invalid controller configuration.
-#[derive(Debug, Clone, PartialEq)]
-pub struct GazeError(pub String);
-
-impl std::fmt::Display for GazeError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "invalid gaze configuration: {}", self.0)
-    }
+/// Why a gaze controller cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GazeError {
+    #[error("invalid gaze configuration")]
+    InvalidConfig(#[from] FieldError),
 }
-
-impl std::error::Error for GazeError {}
 
 /// The controller a scene asks for, with the scene's parameters, for the robot
 /// model with its kinematic camera; `initial` is the head pose the episode
@@ -156,6 +156,7 @@ pub fn controller_from_config(
     robot: &RobotModel,
     initial: &JointState,
 ) -> Result<Box<dyn GazeController>, GazeError> {
+    config.validate()?;
     Ok(match config.method {
         GazeMethod::Constant => {
             Box::new(Constant::new(HeadTarget { pan: initial.head_pan, tilt: initial.head_tilt }))

@@ -2,13 +2,16 @@
 //! largest total reward inside the field of view.
 
 use rayon::prelude::*;
-use sightline_core::scene::{GazeConfig, GazeMethod, Workspace};
+use sightline_core::field::{self, FieldError};
+use sightline_core::world::Workspace;
 use sightline_core::{BasePose, JointState, PinholeCamera};
 use sightline_mapping::{Frustum, GridGeometry, SweptVolume, VoxelBox};
 
 use crate::reward::{RewardMap, RewardParams, score_frustum, score_frustum_reference};
 use crate::view::CameraPlacement;
-use crate::{GazeContext, GazeController, GazeDecision, GazeError, HeadTarget, ScoredCandidate};
+use crate::{
+    GazeConfig, GazeContext, GazeController, GazeDecision, GazeError, GazeMethod, HeadTarget, ScoredCandidate,
+};
 
 /// The head poses considered at each decision, in order: every pan with every
 /// tilt, pan outermost.
@@ -117,22 +120,28 @@ impl OptimisedConfig {
         }
     }
 
+    /// Errors name this type's fields (`reward.c1`, `candidates`, `pan_range`, `hfov`, ...).
     pub fn validate(&self) -> Result<(), GazeError> {
-        self.reward.validate().map_err(GazeError)?;
+        self.reward.validate().map_err(|err| err.within("reward"))?;
         if self.candidates.is_empty() || !self.candidates.values().all(f64::is_finite) {
-            return Err(GazeError(format!("candidates must be non-empty and finite: {:?}", self.candidates)));
+            return Err(FieldError::new(
+                "candidates",
+                format!("must be non-empty and finite, got {:?}", self.candidates),
+            )
+            .into());
         }
-        let interval = |r: [f64; 2]| r[0].is_finite() && r[1].is_finite() && r[0] <= r[1];
-        if !interval(self.pan_range) || !interval(self.tilt_range) {
-            return Err(GazeError(format!("candidate ranges {:?} / {:?}", self.pan_range, self.tilt_range)));
-        }
-        let angle = |a: f64| a > 0.0 && a < std::f64::consts::PI;
-        if !(angle(self.hfov) && angle(self.vfov) && self.view_range.is_finite() && self.view_range >= 0.0) {
-            return Err(GazeError(format!(
-                "frustum {} × {} rad, range {} m: angles must be in (0, π), range finite and ≥ 0",
-                self.hfov, self.vfov, self.view_range
-            )));
-        }
+        field::interval("pan_range", self.pan_range, false)?;
+        field::interval("tilt_range", self.tilt_range, false)?;
+        let angle = |a: f64, name: &str| {
+            if a > 0.0 && a < std::f64::consts::PI {
+                Ok(())
+            } else {
+                Err(FieldError::new(name, format!("must be in (0, π) rad, got {a}")))
+            }
+        };
+        angle(self.hfov, "hfov")?;
+        angle(self.vfov, "vfov")?;
+        field::non_negative("view_range", self.view_range)?;
         Ok(())
     }
 

@@ -2,10 +2,16 @@
 //! turn a frustum's total reward into two lookups per grid row.
 
 use rayon::prelude::*;
-use sightline_core::scene::GazeConfig;
+use sightline_core::field::{self, FieldError};
+
+use crate::GazeConfig;
 use sightline_mapping::{Frustum, GridGeometry, RowSpan, VoxelBox};
 
 use crate::Observations;
+
+/// Largest reward of one voxel: whole-number rewards up to this keep the sum
+/// over a frustum of a million voxels exact in `f64` (below 2⁵³).
+pub const MAX_REWARD: f64 = 1e9;
 
 /// The parameters of Eq. (2).
 ///
@@ -27,8 +33,8 @@ pub struct RewardParams {
     pub c1: f64,
     pub c2: f64,
     pub c3: f64,
-    /// The last swept time index (from the sweep's start) that is "near".
-    pub tau_s: u32,
+    /// τs, a count of plan steps: the last swept time index (from the sweep's start) that is "near".
+    pub near_steps: u32,
     /// Ages below this (sensor updates) count as recently observed.
     pub tau_c: u32,
     /// Ages are clipped here; it is also the age of a never-observed voxel.
@@ -41,7 +47,7 @@ impl RewardParams {
             c1: config.c1,
             c2: config.c2,
             c3: config.c3,
-            tau_s: config.tau_s,
+            near_steps: config.near_steps,
             tau_c: config.tau_c,
             max_age: config.max_age,
         }
@@ -49,7 +55,7 @@ impl RewardParams {
 
     /// The paper's 2D values (Sec. V-A): c1 = 1e6, c2 = 1e3, c3 = 1, τs = 3, τc = 3.
     pub fn paper_2d() -> Self {
-        Self { c1: 1e6, c2: 1e3, c3: 1.0, tau_s: 3, tau_c: 3, max_age: GazeConfig::default().max_age }
+        Self { c1: 1e6, c2: 1e3, c3: 1.0, near_steps: 3, tau_c: 3, max_age: GazeConfig::default().max_age }
     }
 
     /// `t_i` of a voxel with this stamp.
@@ -66,20 +72,22 @@ impl RewardParams {
     pub fn reward(&self, t: u32, v: u16) -> f64 {
         let v = u32::from(v);
         if v > 0 && t >= self.tau_c {
-            if v <= self.tau_s { self.c1 } else { self.c2 }
+            if v <= self.near_steps { self.c1 } else { self.c2 }
         } else {
             (self.c3 * t as f64).max(1.0)
         }
     }
 
-    pub(crate) fn validate(&self) -> Result<(), String> {
+    /// Positive rewards of at most [`MAX_REWARD`], and `tau_c ≤ max_age`.
+    pub fn validate(&self) -> Result<(), FieldError> {
         for (name, c) in [("c1", self.c1), ("c2", self.c2), ("c3", self.c3)] {
-            if !(c.is_finite() && c > 0.0) {
-                return Err(format!("{name} = {c} must be positive and finite"));
-            }
+            field::positive_at_most(name, c, MAX_REWARD)?;
         }
         if self.tau_c > self.max_age {
-            return Err(format!("tau_c = {} exceeds max_age = {}", self.tau_c, self.max_age));
+            return Err(FieldError::new(
+                "tau_c",
+                format!("must be at most max_age = {}, got {}", self.max_age, self.tau_c),
+            ));
         }
         Ok(())
     }
@@ -228,7 +236,7 @@ mod tests {
     use super::*;
 
     fn params() -> RewardParams {
-        RewardParams { c1: 1e6, c2: 1e3, c3: 2.0, tau_s: 15, tau_c: 150, max_age: 1000 }
+        RewardParams { c1: 1e6, c2: 1e3, c3: 2.0, near_steps: 15, tau_c: 150, max_age: 1000 }
     }
 
     #[test]

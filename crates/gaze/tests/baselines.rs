@@ -4,8 +4,8 @@ mod common;
 
 use common::{context, room_workspace, straight_plan};
 use nalgebra::{Point3, Vector3};
-use sightline_core::scene::GazeConfig;
 use sightline_core::{BasePose, JointState, RobotModel};
+use sightline_gaze::GazeConfig;
 use sightline_gaze::{
     CameraPlacement, Constant, GazeController, HeadTarget, LookAhead, Observations, PANNING_FLOOR_ANGLE,
     Panning,

@@ -6,8 +6,9 @@ mod common;
 use common::{camera_pose, context};
 use nalgebra::Point3;
 use proptest::prelude::*;
-use sightline_core::scene::{GazeConfig, Workspace};
+use sightline_core::world::Workspace;
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
+use sightline_gaze::GazeConfig;
 use sightline_gaze::{
     GazeController, HeadTarget, Observations, Optimised, OptimisedConfig, RewardMap, RewardParams,
     score_frustum, score_frustum_reference,
@@ -25,11 +26,11 @@ fn grid_strategy() -> impl Strategy<Value = GridGeometry> {
 /// Integer reward parameters (so that every sum is exact).
 fn params_strategy() -> impl Strategy<Value = RewardParams> {
     (1u32..2_000_000, 1u32..2_000, 1u32..5, 0u32..8, 0u32..12, 12u32..40).prop_map(
-        |(c1, c2, c3, tau_s, tau_c, max_age)| RewardParams {
+        |(c1, c2, c3, near_steps, tau_c, max_age)| RewardParams {
             c1: c1 as f64,
             c2: c2 as f64,
             c3: c3 as f64,
-            tau_s,
+            near_steps,
             tau_c,
             max_age,
         },

@@ -4,8 +4,8 @@ mod common;
 
 use common::{context, room_workspace, straight_plan, sweep_like_the_controller};
 use nalgebra::Point3;
-use sightline_core::scene::GazeConfig;
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
+use sightline_gaze::GazeConfig;
 use sightline_gaze::{
     GazeContext, GazeController, GazeDecision, HeadTarget, Observations, Optimised, OptimisedConfig,
     score_frustum_reference,
@@ -94,9 +94,9 @@ fn with_the_near_sweep_recently_observed_it_looks_at_the_far_part() {
     let ctx = context(Observations::new(grid, &fresh, NOW), &robot, &plan, 0, joints);
     let swept = sweep_like_the_controller(&ctx, &grid, 2);
     let cfg = config();
-    let (tau_s, tau_c) = (cfg.reward.tau_s as u16, cfg.reward.tau_c);
-    let near = 1..=tau_s;
-    let far = tau_s + 1..=u16::MAX;
+    let (near_steps, tau_c) = (cfg.reward.near_steps as u16, cfg.reward.tau_c);
+    let near = 1..=near_steps;
+    let far = near_steps + 1..=u16::MAX;
 
     // Everything unobserved along the plan: the near part (reward c1) wins.
     let unobserved = stamps_around_the_sweep(&swept, |_| 0);
@@ -108,7 +108,7 @@ fn with_the_near_sweep_recently_observed_it_looks_at_the_far_part() {
     assert_eq!(near_b[n_b], *near_b.iter().max().unwrap(), "sees the most of the near part");
 
     // The near part observed τc − 1 updates ago (still recent), the far part never.
-    let stamps = stamps_around_the_sweep(&swept, |v| if v <= tau_s { NOW - (tau_c - 1) } else { 0 });
+    let stamps = stamps_around_the_sweep(&swept, |v| if v <= near_steps { NOW - (tau_c - 1) } else { 0 });
     let ctx_a = context(Observations::new(grid, &stamps, NOW), &robot, &plan, 0, joints);
     let decision = gaze.decide(&ctx_a);
     let n_a = decision.chosen.unwrap();
@@ -121,7 +121,7 @@ fn with_the_near_sweep_recently_observed_it_looks_at_the_far_part() {
     assert_ne!(chosen(&decision), chosen(&all));
 
     // One update older, the near part is no longer recent and wins again.
-    let stale = stamps_around_the_sweep(&swept, |v| if v <= tau_s { NOW - tau_c } else { 0 });
+    let stale = stamps_around_the_sweep(&swept, |v| if v <= near_steps { NOW - tau_c } else { 0 });
     let ctx_c = context(Observations::new(grid, &stale, NOW), &robot, &plan, 0, joints);
     assert_eq!(gaze.decide(&ctx_c).target, all.target);
 }
@@ -198,7 +198,7 @@ fn swept_time_indices_count_plan_steps_from_the_sweep_start() {
 
 #[test]
 fn the_2d_configuration_picks_among_17_absolute_pans() {
-    use sightline_core::scene::Workspace;
+    use sightline_core::world::Workspace;
     let ws = Workspace { nx: 120, ny: 120, nz: 1, voxel_size: 0.05, origin: None };
     let grid = GridGeometry::new(&ws);
     let robot = RobotModel::builtin_hsr();

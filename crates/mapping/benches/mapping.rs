@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Isometry3, Point3, Vector3};
-use sightline_core::scene::Workspace;
+use sightline_core::world::Workspace;
 use sightline_core::{BasePose, DepthFrame, DepthImage, JointState, PinholeCamera, RobotModel};
 use sightline_mapping::{DistanceField, Frustum, HeightBand, SweptVolume, VoxelMap};
 

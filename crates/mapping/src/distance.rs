@@ -409,7 +409,7 @@ mod tests {
     use crate::map::tests::{Aabb, render};
     use proptest::prelude::*;
     use sightline_core::PinholeCamera;
-    use sightline_core::scene::Workspace;
+    use sightline_core::world::Workspace;
 
     /// A map whose voxels are set directly: `occupied` cells get hits, `free` misses.
     fn map_with(ws: &Workspace, occupied: &[[u32; 3]], seen_free: &[[u32; 3]]) -> VoxelMap {

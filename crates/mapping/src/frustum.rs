@@ -329,7 +329,7 @@ pub(crate) mod tests {
     use super::*;
     use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion};
     use proptest::prelude::*;
-    use sightline_core::scene::Workspace;
+    use sightline_core::world::Workspace;
 
     /// A camera at `eye` whose optical axis has heading `yaw` and elevation
     /// `pitch` (positive up), rolled by `roll` about the axis.

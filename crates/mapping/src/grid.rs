@@ -3,7 +3,7 @@
 //! the swept volume, the distance field's cells) shares this one definition.
 
 use nalgebra::{Point3, Vector3};
-use sightline_core::scene::Workspace;
+use sightline_core::world::Workspace;
 
 /// The geometry of an `nx × ny × nz` grid of cubic voxels.
 ///

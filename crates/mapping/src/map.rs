@@ -4,7 +4,7 @@
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 use sightline_core::DepthFrame;
-use sightline_core::scene::Workspace;
+use sightline_core::world::Workspace;
 
 use crate::MappingError;
 use crate::frustum::{Frustum, RowSpan};

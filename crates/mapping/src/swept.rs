@@ -3,7 +3,7 @@
 
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
-use sightline_core::scene::Workspace;
+use sightline_core::world::Workspace;
 use sightline_core::{BasePose, CollisionShape, JointState, RobotModel};
 
 use crate::MappingError;

@@ -12,7 +12,7 @@ use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use sightline_core::BasePose;
-use sightline_core::scene::PlannerConfig;
+use sightline_planner::PlannerConfig;
 use sightline_planner::{
     BaseState, BoxField, BoxFootprint, DistanceQuery, PlanRequest, Planner, SampledField,
 };

@@ -1,7 +1,7 @@
 //! Following a plan: the goal test and the base's tracking controller.
 
 use nalgebra::Vector3;
-use sightline_core::scene::BaseLimits;
+use sightline_core::world::BaseLimits;
 use sightline_core::{BasePose, wrap_angle};
 
 use crate::trajectory::Trajectory;

@@ -1,7 +1,8 @@
 //! `sightline-planner`: the GPMP2-style receding-horizon trajectory optimiser
 //! for the holonomic base.
 //!
-//! It owns the trajectory problem (support states of pose and world-frame
+//! It owns its section of the scene ([`PlannerConfig`], checked by
+//! [`PlannerConfig::validate`]), the trajectory problem (support states of pose and world-frame
 //! velocity every `support_dt`, a constant-velocity GP prior, start and goal
 //! priors, hinge costs on the body spheres' distance at support and
 //! GP-interpolated states, and velocity-limit hinges), its Levenberg–Marquardt
@@ -15,6 +16,7 @@
 //! are map-free fields for tests, benches and scripted scenes.
 
 mod banded;
+mod config;
 mod control;
 mod field;
 mod gp;
@@ -24,6 +26,10 @@ mod receding;
 mod solver;
 mod trajectory;
 
+pub use config::{
+    BodySphere, MAX_BODY_EXTENT, MAX_BODY_SPHERES, MAX_HORIZON_INTERVALS, MAX_INTERPOLATION, MAX_ITERATIONS,
+    PlannerConfig, SUPPORT_DT_RANGE,
+};
 pub use control::{BodyVelocity, TrackingGains, goal_reached, track};
 pub use field::{BoxField, BoxFootprint, DistanceQuery, SampledField};
 pub use planner::{Clearance, Plan, PlanError, PlanRequest, Planner, PlannerOptions};

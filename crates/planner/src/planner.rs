@@ -4,8 +4,10 @@
 use std::f64::consts::TAU;
 
 use nalgebra::{Point3, Vector6};
-use sightline_core::scene::{BaseLimits, PlannerConfig};
-use sightline_core::{BasePose, wrap_angle};
+use sightline_core::world::BaseLimits;
+use sightline_core::{BasePose, FieldError, wrap_angle};
+
+use crate::config::{MAX_HORIZON_INTERVALS, PlannerConfig};
 
 use crate::field::DistanceQuery;
 use crate::problem::{Problem, Weights};
@@ -71,10 +73,12 @@ impl Default for PlannerOptions {
 /// Why planning failed; the episode stops, waits and retries.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanError {
-    #[error("invalid planner configuration: {0}")]
-    InvalidConfig(String),
+    #[error("invalid planner configuration")]
+    InvalidConfig(#[from] FieldError),
     #[error("invalid planning request: {0}")]
     InvalidRequest(String),
+    #[error("the horizon of {intervals} support intervals is longer than {MAX_HORIZON_INTERVALS}")]
+    HorizonTooLong { intervals: usize },
     #[error("the start pose is in collision (clearance {clearance:.3} m)")]
     StartInCollision { clearance: f64 },
     #[error("the goal pose is in collision (clearance {clearance:.3} m)")]
@@ -144,37 +148,24 @@ impl Planner {
         Self::with_options(config, PlannerOptions::default())
     }
 
+    /// Checks the configuration ([`PlannerConfig::validate_with`]) and the
+    /// options (errors name them `options.fix_sigma`, ...).
     pub fn with_options(config: PlannerConfig, options: PlannerOptions) -> Result<Self, PlanError> {
+        config.validate_with(&options)?;
         let positive = [
-            ("support_dt", config.support_dt),
-            ("horizon_speed", config.horizon_speed),
-            ("qc", config.qc),
-            ("sigma_obstacle", config.sigma_obstacle),
-            ("max_velocity.x", config.max_velocity.x),
-            ("max_velocity.y", config.max_velocity.y),
-            ("max_velocity.theta", config.max_velocity.theta),
-            ("initial_lambda", config.initial_lambda),
             ("fix_sigma", options.fix_sigma),
             ("velocity_limit_sigma", options.velocity_limit_sigma),
             ("collision_check_dt", options.collision_check_dt),
         ];
         for (name, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(PlanError::InvalidConfig(format!("{name} must be positive, is {value}")));
-            }
+            sightline_core::field::positive(name, value).map_err(|e| e.within("options"))?;
         }
         if options.lambda_factor.is_nan() || options.lambda_factor <= 1.0 {
-            return Err(PlanError::InvalidConfig("lambda_factor must exceed 1".into()));
-        }
-        if config.max_iterations == 0 {
-            return Err(PlanError::InvalidConfig("max_iterations must be at least 1".into()));
-        }
-        if config.body_spheres.is_empty() {
-            return Err(PlanError::InvalidConfig("the body model needs at least one sphere".into()));
-        }
-        let limits = [config.max_velocity.x, config.max_velocity.y, config.max_velocity.theta];
-        if limits.iter().any(|&l| l <= options.velocity_limit_margin) {
-            return Err(PlanError::InvalidConfig("velocity_limit_margin must be below every limit".into()));
+            return Err(FieldError::new(
+                "options.lambda_factor",
+                format!("must exceed 1, got {}", options.lambda_factor),
+            )
+            .into());
         }
         Ok(Self { config, options })
     }
@@ -187,14 +178,9 @@ impl Planner {
         &self.options
     }
 
-    /// The reference's horizon: distance to goal at the horizon speed, in
-    /// whole support steps; at least one step, and enough to turn to the goal
-    /// heading within the turn-rate limit.
+    /// The reference's horizon ([`PlannerConfig::horizon_intervals`]).
     pub fn horizon_intervals(&self, start: &BasePose, goal: &BasePose) -> usize {
-        let c = &self.config;
-        let by_distance = start.distance_to(goal) / c.horizon_speed / c.support_dt;
-        let by_turn = wrap_angle(goal.theta - start.theta).abs() / c.max_velocity.theta / c.support_dt;
-        (by_distance.max(by_turn).ceil() as usize).max(1)
+        self.config.horizon_intervals(start, goal)
     }
 
     /// Whether `pose` is within the goal tolerance of `goal`.
@@ -338,6 +324,9 @@ impl Planner {
         }
 
         let intervals = request.intervals.unwrap_or_else(|| self.horizon_intervals(&start_pose, &goal_pose));
+        if intervals > MAX_HORIZON_INTERVALS {
+            return Err(PlanError::HorizonTooLong { intervals });
+        }
         let dt = self.config.support_dt;
         let start = request.start.to_vector();
         let goal = BaseState::at_rest(goal_pose).to_vector();

@@ -14,8 +14,8 @@
 //! the rows feeds the cost, the normal equations and (in tests) a dense
 //! Jacobian, so they cannot disagree.
 
+use crate::BodySphere;
 use nalgebra::{Matrix2, Point3, Vector3, Vector6};
-use sightline_core::scene::BodySphere;
 
 use crate::banded::NormalEquations;
 use crate::field::DistanceQuery;
@@ -298,10 +298,10 @@ fn chain(j: &Vector6<f64>, m: &Matrix2<f64>) -> Vector6<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::PlannerConfig;
     use crate::field::{BoxField, BoxFootprint};
     use nalgebra::{DMatrix, DVector};
     use proptest::prelude::*;
-    use sightline_core::scene::PlannerConfig;
 
     /// Stacks the rows into a dense residual vector and Jacobian.
     struct DenseRows {

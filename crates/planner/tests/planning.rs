@@ -4,7 +4,7 @@ mod common;
 
 use common::{cluttered_room, first_collision, max_body_speeds, room_walls};
 use sightline_core::BasePose;
-use sightline_core::scene::PlannerConfig;
+use sightline_planner::PlannerConfig;
 use sightline_planner::{
     BaseState, BoxField, BoxFootprint, DistanceQuery, PlanError, PlanRequest, Planner, SampledField,
 };
@@ -199,7 +199,7 @@ fn the_exact_field_and_the_independent_overlap_test_agree() {
 
 #[test]
 fn plans_on_the_voxel_maps_distance_field() {
-    use sightline_core::scene::Workspace;
+    use sightline_core::world::Workspace;
     use sightline_mapping::{DistanceField, GridGeometry, HeightBand, VoxelMap};
     let workspace = Workspace::default();
     let map = VoxelMap::new(&workspace);

@@ -5,7 +5,7 @@ mod common;
 use common::{cluttered_room, first_collision, room_walls};
 use nalgebra::{Point3, Vector3};
 use sightline_core::BasePose;
-use sightline_core::scene::PlannerConfig;
+use sightline_planner::PlannerConfig;
 use sightline_planner::{
     BaseState, BoxField, BoxFootprint, PlanError, Planner, PlannerOptions, RecedingHorizon, ReplanReason,
     TrackingGains, Trajectory, Update, track,

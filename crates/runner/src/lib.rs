@@ -18,12 +18,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use serde::Serialize;
-use sightline_core::scene::{Driver, GazeMethod, LoadedScene};
+use sightline_core::world::Driver;
 use sightline_core::{BasePose, wrap_angle};
-use sightline_gaze::{GazeContext, GazeController, HeadTarget, Observations};
+use sightline_gaze::{GazeContext, GazeController, GazeError, GazeMethod, HeadTarget, Observations};
 use sightline_mapping::{DistanceField, Frustum, HeightBand, VoxelBox, VoxelMap};
-use sightline_planner::{BaseState, Planner, RecedingHorizon, TrackingGains, Update, track};
-use sightline_sensor::DepthCamera;
+use sightline_planner::{BaseState, PlanError, Planner, RecedingHorizon, TrackingGains, Update, track};
+use sightline_scene::{LoadedScene, Scene};
+use sightline_sensor::{DepthCamera, SensorError};
 use sightline_sim::{BaseVelocity, Command, HeadCommand, StraightLineDriver, World};
 use sightline_viz::{Recorder, VizError};
 
@@ -97,14 +98,18 @@ pub struct RunOptions {
 pub enum RunError {
     #[error(transparent)]
     Recording(#[from] VizError),
-    #[error("{0}")]
-    Config(String),
+    #[error(transparent)]
+    Sensor(#[from] SensorError),
+    #[error(transparent)]
+    Planner(#[from] PlanError),
+    #[error(transparent)]
+    Gaze(#[from] GazeError),
     #[error("map update failed: {0}")]
     Mapping(String),
 }
 
 /// Whether the base is at the goal within the planner's tolerance.
-pub fn at_goal(scene: &sightline_core::Scene, base: &BasePose) -> bool {
+pub fn at_goal(scene: &Scene, base: &BasePose) -> bool {
     sightline_planner::goal_reached(base, &scene.robot.goal, &scene.planner.goal_tolerance)
 }
 
@@ -142,11 +147,10 @@ pub fn run_episode(
     let started = Instant::now();
     let mut timings = Timings::default();
 
-    let mut world = World::new(&scene, robot);
-    let camera = DepthCamera::new(&scene.sensor, scene.seed);
+    let mut world = World::new(robot, &scene.robot, scene.all_obstacles(), scene.dt());
+    let camera = DepthCamera::new(&scene.sensor, scene.seed)?;
     let mut map = VoxelMap::new(&scene.workspace);
-    let planner =
-        Planner::new(scene.planner.clone()).map_err(|err| RunError::Config(format!("planner: {err}")))?;
+    let planner = Planner::new(scene.planner.clone())?;
     // Truncated where the planner stops telling distances apart: updates stay local.
     let mut field = DistanceField::new(map.grid(), HeightBand::HSR)
         .with_max_distance(planner.distance_range() + 2.0 * map.grid().voxel_size);
@@ -154,11 +158,14 @@ pub fn run_episode(
     let mut horizon = RecedingHorizon::new(planner, goal);
     let initial_joints = world.joints();
     let mut gaze: Box<dyn GazeController> =
-        sightline_gaze::controller_from_config(&scene.gaze, camera.model(), robot, &initial_joints)
-            .map_err(|err| RunError::Config(err.to_string()))?;
+        sightline_gaze::controller_from_config(&scene.gaze, camera.model(), robot, &initial_joints)?;
     let straight_line = match scene.driver {
         Driver::Planner => None,
-        Driver::StraightLine { .. } => Some(StraightLineDriver::from_scene(&scene)),
+        Driver::StraightLine { .. } => Some(StraightLineDriver::new(
+            &scene.driver,
+            scene.planner.max_velocity.x,
+            scene.robot.max_velocity.theta,
+        )),
     };
 
     let tick_hz = scene.tick_hz;
@@ -419,7 +426,7 @@ fn base_state(world: &World) -> BaseState {
 
 /// The straight-line driver's plan, as support states for the gaze: the line to
 /// the goal sampled at the planner's step and horizon speed.
-fn straight_plan(base: &BasePose, goal: &BasePose, scene: &sightline_core::Scene) -> Vec<BasePose> {
+fn straight_plan(base: &BasePose, goal: &BasePose, scene: &Scene) -> Vec<BasePose> {
     let dt = scene.planner.support_dt;
     let steps = ((base.distance_to(goal) / scene.planner.horizon_speed / dt).ceil() as usize).max(1);
     (0..=steps)

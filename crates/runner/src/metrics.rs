@@ -6,7 +6,7 @@ use std::time::Instant;
 use serde::Serialize;
 use sightline_core::BasePose;
 use sightline_core::robot::{JointState, RobotModel};
-use sightline_core::scene::Workspace;
+use sightline_core::world::Workspace;
 use sightline_mapping::{MappingError, SweptVolume, VoxelMap};
 
 /// Ages at occupancy are clipped here (sensor updates), as in the paper's Fig. 7.

@@ -1,9 +1,10 @@
 //! What the episode logs beyond the recorder's basics: plain data handed to `viz`.
 
+use sightline_core::BasePose;
 use sightline_core::robot::{JointState, RobotModel};
-use sightline_core::{BasePose, Scene};
 use sightline_gaze::GazeDecision;
 use sightline_mapping::{Occupancy, SweptVolume, VoxelMap};
+use sightline_scene::Scene;
 use sightline_sim::World;
 use sightline_viz::{GazeArrow, Recorder, VizError};
 

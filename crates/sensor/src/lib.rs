@@ -1,7 +1,8 @@
 //! `sightline-sensor`: the robot's raycast depth camera.
 //!
-//! It owns the simulated depth sensor on the head: a pinhole model built from
-//! the scene's field of view and resolution ([`DepthCamera::model`]), the
+//! It owns the simulated depth sensor on the head: its section of the scene
+//! ([`SensorConfig`], checked by [`SensorConfig::validate`]), a pinhole model
+//! built from its field of view and resolution ([`DepthCamera::model`]), the
 //! capture of one [`DepthFrame`] from the world's current state (one ray per
 //! pixel centre, cast into the simulator's obstacles), the valid range
 //! (`min_range ..= max_range`, on depth along the optical axis), the optional
@@ -27,13 +28,15 @@
 //! [`World::cast_ray`] ([`DepthCamera::capture_reference`]), which the tests check.
 
 mod cast;
+mod config;
 mod noise;
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
-use sightline_core::scene::{DepthNoise, SensorConfig};
 use sightline_core::{DepthFrame, DepthImage, PinholeCamera};
 use sightline_sim::World;
+
+pub use config::{DepthNoise, MAX_RESOLUTION, SensorConfig, SensorError};
 
 use crate::noise::PixelNoise;
 
@@ -47,17 +50,15 @@ pub struct DepthCamera {
 }
 
 impl DepthCamera {
-    /// A camera after the scene's sensor settings; `seed` (the scene's) drives the noise.
-    pub fn new(config: &SensorConfig, seed: u64) -> Self {
-        Self { model: PinholeCamera::from_config(config), rate_hz: config.rate_hz, noise: config.noise, seed }
+    /// A camera after the scene's sensor settings (checked here, as by
+    /// [`SensorConfig::validate`]); `seed` (the scene's) drives the noise.
+    pub fn new(config: &SensorConfig, seed: u64) -> Result<Self, SensorError> {
+        config.validate().map_err(SensorError::InvalidConfig)?;
+        Ok(Self { model: config.camera_model(), rate_hz: config.rate_hz, noise: config.noise, seed })
     }
 
     pub fn model(&self) -> &PinholeCamera {
         &self.model
-    }
-
-    pub fn noise(&self) -> Option<DepthNoise> {
-        self.noise
     }
 
     /// Whether a capture falls on `tick` of a loop running at `tick_hz`: every

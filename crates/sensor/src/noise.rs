@@ -5,9 +5,9 @@
 //! three numbers per pixel whether or not it has a return, so a frame depends on
 //! the seed and the tick only: not on the thread count, nor on which pixels hit.
 
+use crate::DepthNoise;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sightline_core::scene::DepthNoise;
 
 #[derive(Debug)]
 pub(crate) struct PixelNoise {

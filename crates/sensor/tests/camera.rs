@@ -5,9 +5,10 @@ use std::path::Path;
 
 use nalgebra::{Point3, Vector3};
 use proptest::prelude::*;
-use sightline_core::scene::{DepthNoise, SensorConfig};
-use sightline_core::{BasePose, DepthFrame, Scene};
+use sightline_core::{BasePose, DepthFrame};
+use sightline_scene::Scene;
 use sightline_sensor::{DepthCamera, points_in_world};
+use sightline_sensor::{DepthNoise, SensorConfig};
 use sightline_sim::{Command, World};
 
 /// A world with the robot at the origin facing +x, the given obstacles and head tilt.
@@ -16,10 +17,10 @@ fn world(obstacles: &str, head_tilt: f64) -> World {
         "(obstacles: [{obstacles}], robot: (start: (x: 0.0, y: 0.0, theta: 0.0), goal: (x: -2.0, y: 2.0, theta: 0.0), head_tilt: {head_tilt}))"
     );
     let loaded = Scene::load_str(&text, Path::new("test.ron")).unwrap();
-    World::new(&loaded.scene, &loaded.robot)
+    World::new(&loaded.robot, &loaded.scene.robot, loaded.scene.all_obstacles(), loaded.scene.dt())
 }
 
-fn scene_file(name: &str) -> sightline_core::scene::LoadedScene {
+fn scene_file(name: &str) -> sightline_scene::LoadedScene {
     Scene::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes").join(name)).unwrap()
 }
 
@@ -40,7 +41,7 @@ fn pixels(frame: &DepthFrame) -> impl Iterator<Item = (u32, u32, f32)> + '_ {
 }
 
 fn camera_with(config: SensorConfig) -> DepthCamera {
-    DepthCamera::new(&config, 7)
+    DepthCamera::new(&config, 7).expect("a valid sensor")
 }
 
 fn in_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
@@ -51,7 +52,7 @@ fn in_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
 fn an_angled_wall_has_the_analytic_depth_at_every_pixel() {
     let (yaw, centre, half_thickness) = (0.3_f64, Vector3::new(2.5, 0.2, 1.0), 0.05);
     let world = world(&boxed("wall", [half_thickness, 6.0, 3.0], centre.into(), yaw), 0.0);
-    let camera = DepthCamera::new(&SensorConfig::default(), 1);
+    let camera = DepthCamera::new(&SensorConfig::default(), 1).expect("a valid sensor");
     let frame = camera.capture(&world);
     assert_eq!(bits(&frame), bits(&camera.capture_reference(&world)));
 
@@ -79,7 +80,7 @@ fn an_angled_wall_has_the_analytic_depth_at_every_pixel() {
 #[test]
 fn pixels_outside_every_obstacle_have_no_return() {
     let world = world(&boxed("post", [0.2, 0.2, 0.2], [3.0, 0.0, 0.97], 0.0), 0.0);
-    let camera = DepthCamera::new(&SensorConfig::default(), 1);
+    let camera = DepthCamera::new(&SensorConfig::default(), 1).expect("a valid sensor");
     let frame = camera.capture(&world);
     let (w, h) = (camera.model().width, camera.model().height);
     let centre = frame.image.get(w / 2, h / 2);
@@ -117,7 +118,7 @@ fn a_return_below_min_range_hides_what_lies_behind_it() {
     ]
     .join(",");
     let world = world(&scene, 0.0);
-    let camera = DepthCamera::new(&SensorConfig::default(), 1);
+    let camera = DepthCamera::new(&SensorConfig::default(), 1).expect("a valid sensor");
     let frame = camera.capture(&world);
     assert_eq!(bits(&frame), bits(&camera.capture_reference(&world)));
     assert!(frame.image.get(80, 60).is_nan(), "the near box hides the wall");
@@ -126,7 +127,7 @@ fn a_return_below_min_range_hides_what_lies_behind_it() {
 
 #[test]
 fn a_box_to_the_left_is_in_the_left_half_and_one_above_in_the_upper_half() {
-    let camera = DepthCamera::new(&SensorConfig::default(), 1);
+    let camera = DepthCamera::new(&SensorConfig::default(), 1).expect("a valid sensor");
     let (w, h) = (camera.model().width, camera.model().height);
     // The robot faces +x: +y is to its left.
     let left = camera.capture(&world(&boxed("left", [0.2, 0.2, 0.2], [3.0, 1.0, 0.97], 0.0), 0.0));
@@ -183,7 +184,7 @@ fn noise_has_the_configured_spread_and_dropout_rate() {
     assert!(truth.image.depth.iter().all(|d| (*d as f64 - depth).abs() < 1e-5));
 
     let (k, dropout) = (0.01, 0.1);
-    let frame = DepthCamera::new(&noisy(k, dropout), 3).capture(&world);
+    let frame = DepthCamera::new(&noisy(k, dropout), 3).expect("a valid sensor").capture(&world);
     let n = frame.image.depth.len() as f64;
     let kept: Vec<f64> = frame.image.depth.iter().filter(|d| d.is_finite()).map(|d| *d as f64).collect();
     let dropped = 1.0 - kept.len() as f64 / n;
@@ -197,16 +198,25 @@ fn noise_has_the_configured_spread_and_dropout_rate() {
 #[test]
 fn noise_is_deterministic_per_seed_and_tick_and_independent_of_threads() {
     let loaded = scene_file("clutter.ron");
-    let mut world = World::new(&loaded.scene, &loaded.robot);
+    let mut world =
+        World::new(&loaded.robot, &loaded.scene.robot, loaded.scene.all_obstacles(), loaded.scene.dt());
     let config = noisy(0.005, 0.05);
-    let camera = DepthCamera::new(&config, 11);
+    let camera = DepthCamera::new(&config, 11).expect("a valid sensor");
     let one = in_threads(1, || camera.capture(&world));
     let two = in_threads(2, || camera.capture(&world));
     assert!(one.image.valid_count() > 1000);
     assert_eq!(bits(&one), bits(&two));
     assert_eq!(bits(&one), bits(&in_threads(2, || camera.capture_reference(&world))));
-    assert_eq!(bits(&one), bits(&DepthCamera::new(&config, 11).capture(&world)), "same seed");
-    assert_ne!(bits(&one), bits(&DepthCamera::new(&config, 12).capture(&world)), "another seed");
+    assert_eq!(
+        bits(&one),
+        bits(&DepthCamera::new(&config, 11).expect("a valid sensor").capture(&world)),
+        "same seed"
+    );
+    assert_ne!(
+        bits(&one),
+        bits(&DepthCamera::new(&config, 12).expect("a valid sensor").capture(&world)),
+        "another seed"
+    );
     assert_ne!(bits(&one), bits(&camera_with(SensorConfig::default()).capture(&world)), "noise is on");
     world.step(&Command::default());
     let moved = world.world_from_camera().inverse() * one.world_from_camera;
@@ -223,7 +233,8 @@ fn noise_is_deterministic_per_seed_and_tick_and_independent_of_threads() {
 fn the_fast_caster_equals_the_reference_on_the_paper_scenes() {
     for name in ["free.ron", "one_obstacle.ron", "occluded.ron", "clutter.ron", "dynamic.ron"] {
         let loaded = scene_file(name);
-        let mut world = World::new(&loaded.scene, &loaded.robot);
+        let mut world =
+            World::new(&loaded.robot, &loaded.scene.robot, loaded.scene.all_obstacles(), loaded.scene.dt());
         for (width, height) in [(160, 120), (320, 240)] {
             let camera = camera_with(SensorConfig { width, height, ..loaded.scene.sensor });
             // A few seconds in, moving obstacles have moved.
@@ -258,7 +269,7 @@ proptest! {
         let robot = &mut loaded.scene.robot;
         robot.start = BasePose::new(x, y, theta);
         (robot.head_pan, robot.head_tilt) = (pan, tilt);
-        let world = World::new(&loaded.scene, &loaded.robot);
+        let world = World::new(&loaded.robot, &loaded.scene.robot, loaded.scene.all_obstacles(), loaded.scene.dt());
         let camera = camera_with(SensorConfig { min_range: 0.3, ..loaded.scene.sensor });
         let fast = camera.capture(&world);
         prop_assert_eq!(bits(&fast), bits(&camera.capture_reference(&world)));
@@ -282,7 +293,7 @@ fn the_sensor_rate_picks_its_ticks() {
 #[test]
 fn points_in_world_are_the_pixels_back_projected() {
     let world = world(&boxed("post", [0.3, 0.3, 0.3], [2.5, -0.3, 0.8], 0.5), -0.2);
-    let frame = DepthCamera::new(&SensorConfig::default(), 1).capture(&world);
+    let frame = DepthCamera::new(&SensorConfig::default(), 1).expect("a valid sensor").capture(&world);
     let points = points_in_world(&frame);
     assert_eq!(points.len(), frame.image.valid_count());
     let origin = Point3::from(frame.world_from_camera.translation.vector);

@@ -5,10 +5,11 @@
 use std::path::Path;
 
 use nalgebra::{Point3, Vector3};
-use sightline_core::Scene;
-use sightline_core::scene::{Obstacle, SensorConfig, Shape};
+use sightline_core::world::{Obstacle, Shape};
 use sightline_mapping::{Occupancy, VoxelMap};
+use sightline_scene::Scene;
 use sightline_sensor::DepthCamera;
+use sightline_sensor::SensorConfig;
 use sightline_sim::World;
 
 /// Distance from `p` to a (static, boxed) obstacle; 0 inside.
@@ -26,7 +27,8 @@ fn distance_to_box(obstacle: &Obstacle, p: &Point3<f64>) -> f64 {
 fn one_look_at_the_box_maps_it_occupied_with_free_space_in_front_and_unknown_behind() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenes/one_obstacle.ron");
     let loaded = Scene::load(&path).unwrap();
-    let world = World::new(&loaded.scene, &loaded.robot);
+    let world =
+        World::new(&loaded.robot, &loaded.scene.robot, loaded.scene.all_obstacles(), loaded.scene.dt());
     let obstacles = world.obstacles();
     let the_box = obstacles.iter().find(|o| o.name == "short_box").unwrap();
     let voxel = loaded.scene.workspace.voxel_size;
@@ -34,7 +36,7 @@ fn one_look_at_the_box_maps_it_occupied_with_free_space_in_front_and_unknown_beh
     for (width, height) in [(160, 120), (640, 480)] {
         // Noise-free: the test is about where things land in the map.
         let config = SensorConfig { width, height, noise: None, ..loaded.scene.sensor };
-        let frame = DepthCamera::new(&config, loaded.scene.seed).capture(&world);
+        let frame = DepthCamera::new(&config, loaded.scene.seed).expect("a valid sensor").capture(&world);
         let mut map = VoxelMap::new(&loaded.scene.workspace);
         map.integrate(&frame).unwrap();
         let at = |x: f64, y: f64, z: f64| map.occupancy_at(&Point3::new(x, y, z)).unwrap();

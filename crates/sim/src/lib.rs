@@ -21,7 +21,7 @@ use rapier3d::{glamx, math};
 use sightline_core::BasePose;
 use sightline_core::pose::wrap_angle;
 use sightline_core::robot::{CollisionShape, JointState, RobotModel};
-use sightline_core::scene::{BaseLimits, Driver, Obstacle, Scene, Shape};
+use sightline_core::world::{BaseLimits, Driver, Obstacle, RobotConfig, Shape};
 
 const ROBOT_GROUP: Group = Group::GROUP_1;
 const OBSTACLE_GROUP: Group = Group::GROUP_2;
@@ -105,8 +105,11 @@ impl std::fmt::Debug for World {
 }
 
 impl World {
-    /// Builds the world of a (validated) scene at tick 0.
-    pub fn new(scene: &Scene, robot: &RobotModel) -> Self {
+    /// Builds the world at tick 0: the robot model at the configured start,
+    /// joints and base limits (as validated by [`RobotConfig::validate`]), and
+    /// the obstacles (their indices are the ids of contacts and ray hits),
+    /// stepped every `dt` seconds.
+    pub fn new(robot: &RobotModel, config: &RobotConfig, obstacles: Vec<Obstacle>, dt: f64) -> Self {
         let mut physics = PhysicsWorld::new();
         let robot_groups = InteractionGroups::new(ROBOT_GROUP, OBSTACLE_GROUP, InteractionTestMode::And);
         let obstacle_groups = InteractionGroups::new(OBSTACLE_GROUP, ROBOT_GROUP, InteractionTestMode::And);
@@ -125,7 +128,6 @@ impl World {
             })
             .collect();
 
-        let obstacles = scene.all_obstacles();
         let obstacle_colliders = obstacles
             .iter()
             .enumerate()
@@ -144,13 +146,13 @@ impl World {
             robot_colliders,
             obstacles,
             obstacle_colliders,
-            max_velocity: scene.robot.max_velocity,
-            max_acceleration: scene.robot.max_acceleration,
-            dt: scene.dt(),
+            max_velocity: config.max_velocity,
+            max_acceleration: config.max_acceleration,
+            dt,
             tick: 0,
-            base: scene.robot.start,
+            base: config.start,
             base_velocity: BaseVelocity::default(),
-            joints: robot.clamp_joints(&scene.robot.initial_joints()),
+            joints: robot.clamp_joints(&config.initial_joints()),
             contacts: Vec::new(),
         };
         world.place_colliders();
@@ -265,11 +267,6 @@ impl World {
         self.physics.query_pipeline_with_filter(QueryFilter::default().exclude_sensors())
     }
 
-    /// Maps a rapier collider to the index of its obstacle.
-    pub fn obstacle_of(&self, handle: ColliderHandle) -> usize {
-        self.physics.colliders[handle].user_data as usize
-    }
-
     pub fn tick(&self) -> u64 {
         self.tick
     }
@@ -332,13 +329,15 @@ impl StraightLineDriver {
     /// Distance (m) over which the driver slows down before the goal.
     const SLOWDOWN: f64 = 0.3;
 
-    /// The scene's straight-line driver, or one at the planner's speed limit when the scene uses the planner.
-    pub fn from_scene(scene: &Scene) -> Self {
-        let speed = match scene.driver {
+    /// The scene's straight-line driver, or one at the planner's speed limit
+    /// (`planner_speed`) when the scene uses the planner; it turns at up to the
+    /// base's limit `max_omega`.
+    pub fn new(driver: &Driver, planner_speed: f64, max_omega: f64) -> Self {
+        let speed = match *driver {
             Driver::StraightLine { speed } => speed,
-            Driver::Planner => scene.planner.max_velocity.x,
+            Driver::Planner => planner_speed,
         };
-        Self { speed, max_omega: scene.robot.max_velocity.theta }
+        Self { speed, max_omega }
     }
 
     pub fn command(&self, base: &BasePose, goal: &BasePose) -> BaseVelocity {
@@ -415,24 +414,36 @@ fn to_rapier(pose: &Isometry3<f64>) -> math::Pose {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use sightline_core::scene::{Obstacle, Scene};
-    use std::path::Path;
+    use sightline_core::world::{Motion, Waypoint};
 
-    fn scene(obstacles: &str) -> (Scene, RobotModel) {
-        let text = format!(
-            "(obstacles: [{obstacles}], robot: (start: (x: 0.0, y: 0.0, theta: 0.0), goal: (x: 3.0, y: 0.0, theta: 0.0)))"
-        );
-        let loaded = Scene::load_str(&text, Path::new("test.ron")).unwrap();
-        (loaded.scene, loaded.robot)
+    /// The built-in robot at the origin, with the scene defaults, among `obstacles`, at 30 Hz.
+    fn world(obstacles: Vec<Obstacle>) -> World {
+        let config = RobotConfig {
+            urdf: None,
+            start: BasePose::new(0.0, 0.0, 0.0),
+            goal: BasePose::new(3.0, 0.0, 0.0),
+            head_pan: 0.0,
+            head_tilt: 0.0,
+            torso_lift: 0.0,
+            max_velocity: BaseLimits { x: 0.2, y: 0.2, theta: 1.0 },
+            max_acceleration: BaseLimits { x: 0.5, y: 0.5, theta: 1.5 },
+        };
+        World::new(&RobotModel::builtin_hsr(), &config, obstacles, 1.0 / 30.0)
     }
 
-    const WALL: &str =
-        r#"(name: "wall", shape: Box(half_extents: (0.05, 2.0, 1.0)), centre: (2.0, 0.0, 1.0))"#;
+    fn obstacle(name: &str, shape: Shape, centre: [f64; 3], waypoint: Option<(f64, [f64; 3])>) -> Obstacle {
+        let motion = waypoint
+            .map(|(t, centre)| Motion { waypoints: vec![Waypoint { t, centre, yaw: 0.0 }], looping: false });
+        Obstacle { name: name.into(), shape, centre, yaw: 0.0, motion }
+    }
+
+    fn wall() -> Obstacle {
+        obstacle("wall", Shape::Box { half_extents: [0.05, 2.0, 1.0] }, [2.0, 0.0, 1.0], None)
+    }
 
     #[test]
     fn driving_into_a_wall_is_detected() {
-        let (scene, robot) = scene(WALL);
-        let mut world = World::new(&scene, &robot);
+        let mut world = world(vec![wall()]);
         assert!(world.contacts().is_empty());
         let command = Command { base: BaseVelocity { vx: 0.2, ..Default::default() }, head: None };
         let mut first = None;
@@ -452,11 +463,8 @@ mod tests {
 
     #[test]
     fn a_moving_box_hitting_a_standing_robot_is_detected() {
-        let (scene, robot) = scene(
-            r#"(name: "mover", shape: Box(half_extents: (0.2, 0.2, 0.3)), centre: (1.5, 0.0, 0.3),
-                motion: (waypoints: [(t: 5.0, centre: (0.0, 0.0, 0.3))]))"#,
-        );
-        let mut world = World::new(&scene, &robot);
+        let mover = Shape::Box { half_extents: [0.2, 0.2, 0.3] };
+        let mut world = world(vec![obstacle("mover", mover, [1.5, 0.0, 0.3], Some((5.0, [0.0, 0.0, 0.3])))]);
         let hit = (0..200).find_map(|_| world.step(&Command::default()).first().cloned());
         let hit = hit.expect("the box reaches the robot");
         // The box's near face reaches the base's front (x = 0.225) when its centre is at 0.425: t ≈ 3.58 s.
@@ -465,8 +473,7 @@ mod tests {
 
     #[test]
     fn velocity_and_acceleration_limits_hold() {
-        let (scene, robot) = scene("");
-        let mut world = World::new(&scene, &robot);
+        let mut world = world(Vec::new());
         let command = Command { base: BaseVelocity { vx: 5.0, vy: 0.0, omega: 10.0 }, head: None };
         world.step(&command);
         let v = world.base_velocity();
@@ -480,8 +487,7 @@ mod tests {
 
     #[test]
     fn head_follows_targets_within_limits_and_speed() {
-        let (scene, robot) = scene("");
-        let mut world = World::new(&scene, &robot);
+        let mut world = world(Vec::new());
         let head = HeadCommand { pan: 5.0, tilt: -3.0, pan_speed: 10.0, tilt_speed: 0.5 };
         world.step(&Command { head: Some(head), ..Default::default() });
         let joints = world.joints();
@@ -490,14 +496,13 @@ mod tests {
         for _ in 0..300 {
             world.step(&Command { head: Some(head), ..Default::default() });
         }
-        assert_eq!(world.joints().head_pan, robot.head_pan_limits().upper);
-        assert_eq!(world.joints().head_tilt, robot.head_tilt_limits().lower);
+        assert_eq!(world.joints().head_pan, world.robot().head_pan_limits().upper);
+        assert_eq!(world.joints().head_tilt, world.robot().head_tilt_limits().lower);
     }
 
     #[test]
     fn rays_hit_obstacles_but_never_the_robot() {
-        let (scene, robot) = scene(WALL);
-        let world = World::new(&scene, &robot);
+        let world = world(vec![wall()]);
         // From inside the robot's base, looking forward: the wall, not the base.
         let hit = world.cast_ray(&Point3::new(0.0, 0.0, 0.1), &Vector3::x(), 10.0).unwrap();
         assert!((hit.distance - 1.95).abs() < 1e-4, "{hit:?}");
@@ -509,11 +514,8 @@ mod tests {
 
     #[test]
     fn rays_see_moving_obstacles_where_they_are_now() {
-        let (scene, robot) = scene(
-            r#"(name: "mover", shape: Box(half_extents: (0.1, 0.1, 0.5)), centre: (2.0, 0.0, 0.5),
-                motion: (waypoints: [(t: 1.0, centre: (3.0, 0.0, 0.5))]))"#,
-        );
-        let mut world = World::new(&scene, &robot);
+        let mover = Shape::Box { half_extents: [0.1, 0.1, 0.5] };
+        let mut world = world(vec![obstacle("mover", mover, [2.0, 0.0, 0.5], Some((1.0, [3.0, 0.0, 0.5])))]);
         let origin = Point3::new(0.0, 0.0, 0.5);
         assert!((world.cast_ray(&origin, &Vector3::x(), 10.0).unwrap().distance - 1.9).abs() < 1e-4);
         for _ in 0..30 {
@@ -524,18 +526,15 @@ mod tests {
 
     #[test]
     fn cylinder_obstacles_stand_upright() {
-        let (scene, robot) = scene(
-            r#"(name: "post", shape: Cylinder(radius: 0.1, half_height: 0.25), centre: (1.0, 0.0, 0.25))"#,
-        );
-        let world = World::new(&scene, &robot);
+        let post = Shape::Cylinder { radius: 0.1, half_height: 0.25 };
+        let world = world(vec![obstacle("post", post, [1.0, 0.0, 0.25], None)]);
         assert!(world.cast_ray(&Point3::new(0.0, 0.0, 0.45), &Vector3::x(), 10.0).is_some());
         assert!(world.cast_ray(&Point3::new(0.0, 0.0, 0.55), &Vector3::x(), 10.0).is_none());
     }
 
     #[test]
     fn straight_line_driver_reaches_the_goal() {
-        let (scene, robot) = scene("");
-        let mut world = World::new(&scene, &robot);
+        let mut world = world(Vec::new());
         let goal = BasePose::new(1.0, 0.5, 1.0);
         let driver = StraightLineDriver { speed: 0.15, max_omega: 0.5 };
         for _ in 0..(30 * 30) {
@@ -544,14 +543,5 @@ mod tests {
         }
         let pose = world.base_pose();
         assert!(pose.distance_to(&goal) < 0.01 && (pose.theta - 1.0).abs() < 0.01, "{pose:?}");
-    }
-
-    #[test]
-    fn obstacles_are_listed_walls_first() {
-        let text = "(room: (min: (-1, -1), max: (4, 1)), obstacles: [(name: \"b\", shape: Box(half_extents: (0.1, 0.1, 0.1)), centre: (2, 0.5, 0.1))], robot: (start: (x: 0.0, y: 0.0, theta: 0.0), goal: (x: 3.0, y: 0.0, theta: 0.0)))";
-        let loaded = Scene::load_str(text, Path::new("t.ron")).unwrap();
-        let world = World::new(&loaded.scene, &loaded.robot);
-        let names: Vec<&str> = world.obstacles().iter().map(|o: &Obstacle| o.name.as_str()).collect();
-        assert_eq!(names, ["wall_north", "wall_south", "wall_east", "wall_west", "b"]);
     }
 }

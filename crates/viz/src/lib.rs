@@ -33,7 +33,7 @@ use rerun::sink::{FileSink, GrpcSink, LogSink};
 use sightline_core::BasePose;
 use sightline_core::camera::{DepthImage, PinholeCamera};
 use sightline_core::robot::{CollisionShape, RobotModel};
-use sightline_core::scene::{Obstacle, Shape};
+use sightline_core::world::{Obstacle, Shape};
 
 mod serve;
 mod viewer_sink;

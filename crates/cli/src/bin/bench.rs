@@ -7,9 +7,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::{Args, Parser, Subcommand};
 use sightline_bench::{BenchError, Execution, Params2d, Row, RunConfig, RunSettings, Shard, TaskSpec};
-use sightline_core::Scene;
-use sightline_core::scene::{GazeMethod, LoadedScene};
+use sightline_gaze::GazeMethod;
 use sightline_runner::{Outcome, RunOptions, Summary, run_episode};
+use sightline_scene::LoadedScene;
+use sightline_scene::Scene;
 
 /// The 3D benchmark's scenes (paper Sec. V-B), in `scenes/`.
 const SCENES_3D: [&str; 5] = ["free", "one_obstacle", "occluded", "clutter", "dynamic"];
@@ -220,7 +221,8 @@ fn run_scenes(
     let mut scenes: Vec<LoadedScene> = Vec::new();
     let mut texts = Vec::new();
     for path in &paths {
-        let loaded = Scene::load(path).map_err(|err| BenchError::Invalid(err.to_string()))?;
+        let loaded =
+            Scene::load(path).map_err(|err| BenchError::Invalid(format!("{:#}", anyhow::Error::new(err))))?;
         if scenes.iter().any(|s| s.scene.name == loaded.scene.name) {
             return Err(BenchError::Invalid(format!("two scenes are named `{}`", loaded.scene.name)));
         }

@@ -16,8 +16,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::Context;
 use clap::Parser;
-use sightline_core::scene::{GazeMethod, Scene};
+use sightline_gaze::GazeMethod;
 use sightline_runner::{Outcome, RunOptions, run_episode};
+use sightline_scene::{Scene, SceneError};
 use sightline_viz::{Recorder, ServeWebOptions, Sinks};
 
 /// Runs a Sightline scene: the robot drives to its goal in a simulated room
@@ -128,7 +129,7 @@ struct Args {
     quiet: bool,
 }
 
-/// Bad input: reported without a backtrace, exit status 2.
+/// Bad input other than a scene's: reported without a backtrace, exit status 2.
 #[derive(Debug)]
 struct UsageError(String);
 
@@ -150,7 +151,9 @@ fn main() -> ExitCode {
         Ok(code) => code,
         Err(err) => {
             eprintln!("error: {err:#}");
-            if err.downcast_ref::<UsageError>().is_some() { ExitCode::from(2) } else { ExitCode::FAILURE }
+            let bad_input = err.downcast_ref::<UsageError>().is_some()
+                || err.downcast_ref::<SceneError>().is_some_and(SceneError::is_bad_input);
+            if bad_input { ExitCode::from(2) } else { ExitCode::FAILURE }
         }
     }
 }
@@ -176,7 +179,7 @@ fn wait_for_interrupt(interrupt: &AtomicBool) {
 
 fn run(args: Args) -> anyhow::Result<ExitCode> {
     let scene = args.scene.as_deref().ok_or_else(|| usage("no scene file given"))?;
-    let loaded = Scene::load(scene).map_err(|err| usage(err.to_string()))?;
+    let loaded = Scene::load(scene)?;
     let name = loaded.scene.name.clone();
 
     let rrd = if args.no_record {

@@ -2,7 +2,7 @@
 #![allow(dead_code, unreachable_pub)]
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
-use sightline_core::scene::Workspace;
+use sightline_core::world::Workspace;
 use sightline_core::{BasePose, JointState, RobotModel};
 use sightline_gaze::{GazeContext, Observations};
 use sightline_mapping::{GridGeometry, SweptVolume};

@@ -3,7 +3,7 @@
 #![allow(dead_code, unreachable_pub)]
 
 use sightline_core::BasePose;
-use sightline_core::scene::PlannerConfig;
+use sightline_planner::PlannerConfig;
 use sightline_planner::{BoxField, BoxFootprint, Trajectory};
 
 /// The reference's room interior (FACTS.md): x −3.46…4.78, y −3.94…4.29, walls 0.055 m thick.

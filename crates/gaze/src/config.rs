@@ -1,0 +1,210 @@
+//! The gaze section of a scene: which controller and its parameters, and their validation.
+
+use serde::{Deserialize, Serialize};
+use sightline_core::field::{self, FieldError};
+
+use crate::LookAhead;
+use crate::reward::RewardParams;
+
+/// Longest time between gaze decisions, and longest head latency (s).
+pub const MAX_PERIOD_S: f64 = 60.0;
+
+/// Most candidate head poses per decision (pan offsets × tilt offsets): each
+/// costs a frustum's worth of row sums.
+pub const MAX_CANDIDATES: usize = 1024;
+
+/// Fastest Panning rate (rad/s), two orders of magnitude above any pan joint.
+pub const MAX_PANNING_RATE: f64 = 100.0;
+
+/// Largest candidate offset (rad) from the measured head: one full turn.
+pub const MAX_CANDIDATE_OFFSET: f64 = std::f64::consts::TAU;
+
+/// Which gaze controller drives the head.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GazeMethod {
+    Constant,
+    Panning,
+    LookAhead,
+    #[default]
+    Optimised,
+}
+
+impl GazeMethod {
+    pub const ALL: [GazeMethod; 4] =
+        [GazeMethod::Constant, GazeMethod::Panning, GazeMethod::LookAhead, GazeMethod::Optimised];
+
+    /// The name used on the command line and in results.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            GazeMethod::Constant => "constant",
+            GazeMethod::Panning => "panning",
+            GazeMethod::LookAhead => "look-ahead",
+            GazeMethod::Optimised => "optimised",
+        }
+    }
+}
+
+impl std::fmt::Display for GazeMethod {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for GazeMethod {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        GazeMethod::ALL
+            .into_iter()
+            .find(|m| m.as_str() == s || (s == "look_ahead" && *m == GazeMethod::LookAhead))
+            .ok_or_else(|| format!("unknown gaze method `{s}` (constant, panning, look-ahead, optimised)"))
+    }
+}
+
+/// Gaze controller parameters; defaults are the paper's 3D values and the reference code's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GazeConfig {
+    pub method: GazeMethod,
+    /// Seconds between gaze decisions (the paper: one per plan step).
+    pub period_s: f64,
+    /// The chosen head target is to be reached this long after the decision (reference: 0.5 s).
+    pub head_latency_s: f64,
+    /// Reward of an unobserved swept voxel in the near part of the trajectory (Eq. 2).
+    pub c1: f64,
+    /// Reward of an unobserved swept voxel in the far part.
+    pub c2: f64,
+    /// Exploration reward per sensor update since a voxel was last observed.
+    pub c3: f64,
+    /// τs of Eq. (2), a count of plan steps: the last swept step (counted from
+    /// the sweep start) that is "near" (3D: 15 steps = 7.5 s).
+    pub near_steps: u32,
+    /// A voxel observed fewer than this many sensor updates ago counts as recently observed.
+    pub tau_c: u32,
+    /// Ages (sensor updates) are clipped at this value before the exploration reward.
+    pub max_age: u32,
+    /// Range of the gaze's field-of-view frustum (m).
+    pub view_range_m: f64,
+    /// The sweep and the scored camera pose start this many plan steps ahead of the current one.
+    pub sweep_offset: u32,
+    /// Candidate pan offsets from the measured head pan (rad).
+    pub pan_deltas: Vec<f64>,
+    /// Candidate tilt offsets from the measured head tilt (rad).
+    pub tilt_deltas: Vec<f64>,
+    /// Candidates outside these pan / tilt ranges score −∞.
+    pub candidate_pan_range: [f64; 2],
+    pub candidate_tilt_range: [f64; 2],
+    /// Look Ahead: how far ahead along the plan to look (s).
+    pub look_ahead_s: f64,
+    /// Panning: pan speed (rad/s) and the pan interval it sweeps.
+    pub panning_rate: f64,
+    pub panning_range: [f64; 2],
+}
+
+impl Default for GazeConfig {
+    #[allow(clippy::approx_constant)]
+    fn default() -> Self {
+        Self {
+            method: GazeMethod::Optimised,
+            period_s: 0.5,
+            head_latency_s: 0.5,
+            c1: 1e6,
+            c2: 1e3,
+            c3: 1.0,
+            near_steps: 15,
+            tau_c: 150,
+            max_age: 1000,
+            view_range_m: 3.5,
+            sweep_offset: 2,
+            // The reference code's 16 pan × 9 tilt primitives (its ±3.14 are literal values, not π).
+            pan_deltas: vec![
+                -3.14, -2.0, -1.5, -1.25, -1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.14,
+            ],
+            tilt_deltas: vec![-1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5, 0.75, 1.0],
+            candidate_pan_range: [-3.0, 1.7],
+            candidate_tilt_range: [-1.2, 0.1],
+            look_ahead_s: 2.0,
+            panning_rate: 1.1,
+            panning_range: [-3.5, 1.6],
+        }
+    }
+}
+
+impl GazeConfig {
+    /// Every parameter, whatever the method: positive periods of at most
+    /// [`MAX_PERIOD_S`], the reward parameters of Eq. (2) ([`RewardParams::validate`]),
+    /// a finite view range ≥ 0, finite candidate offsets of at most
+    /// [`MAX_CANDIDATE_OFFSET`] with at most [`MAX_CANDIDATES`] candidates,
+    /// ordered finite ranges, a finite look-ahead ≥ 0, and a positive panning
+    /// rate of at most [`MAX_PANNING_RATE`].
+    pub fn validate(&self) -> Result<(), FieldError> {
+        field::positive_at_most("period_s", self.period_s, MAX_PERIOD_S)?;
+        field::non_negative("head_latency_s", self.head_latency_s)?;
+        if self.head_latency_s > MAX_PERIOD_S {
+            return Err(FieldError::new(
+                "head_latency_s",
+                format!("must be at most {MAX_PERIOD_S}, got {}", self.head_latency_s),
+            ));
+        }
+        RewardParams::from_config(self).validate()?;
+        field::non_negative("view_range_m", self.view_range_m)?;
+        for (deltas, name) in [(&self.pan_deltas, "pan_deltas"), (&self.tilt_deltas, "tilt_deltas")] {
+            if deltas.is_empty() {
+                return Err(FieldError::new(name, "must hold at least one offset"));
+            }
+            for (i, &delta) in deltas.iter().enumerate() {
+                field::within(&format!("{name}[{i}]"), delta, -MAX_CANDIDATE_OFFSET, MAX_CANDIDATE_OFFSET)?;
+            }
+        }
+        let candidates = self.pan_deltas.len().saturating_mul(self.tilt_deltas.len());
+        if candidates > MAX_CANDIDATES {
+            return Err(FieldError::new(
+                "pan_deltas",
+                format!(
+                    "× tilt_deltas make {} × {} = {candidates} candidates, more than {MAX_CANDIDATES}",
+                    self.pan_deltas.len(),
+                    self.tilt_deltas.len()
+                ),
+            ));
+        }
+        field::interval("candidate_pan_range", self.candidate_pan_range, false)?;
+        field::interval("candidate_tilt_range", self.candidate_tilt_range, false)?;
+        LookAhead::check(self.look_ahead_s)?;
+        field::positive_at_most("panning_rate", self.panning_rate, MAX_PANNING_RATE)?;
+        field::interval("panning_range", self.panning_range, true)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field_of(config: GazeConfig) -> String {
+        config.validate().expect_err("a bad value").field
+    }
+
+    #[test]
+    fn the_default_is_valid_and_every_bad_value_is_named_whatever_the_method() {
+        let d = GazeConfig { method: GazeMethod::Constant, ..GazeConfig::default() };
+        assert_eq!(d.validate(), Ok(()));
+        let with = |f: &dyn Fn(&mut GazeConfig)| {
+            let mut c = d.clone();
+            f(&mut c);
+            field_of(c)
+        };
+        assert_eq!(with(&|c| c.view_range_m = -1.0), "view_range_m");
+        assert_eq!(with(&|c| c.period_s = 1e12), "period_s");
+        assert_eq!(with(&|c| c.head_latency_s = f64::NAN), "head_latency_s");
+        assert_eq!(with(&|c| c.c2 = f64::INFINITY), "c2");
+        assert_eq!(with(&|c| c.c1 = 1e12), "c1");
+        assert_eq!(with(&|c| c.tau_c = 5000), "tau_c");
+        assert_eq!(with(&|c| c.tilt_deltas[3] = f64::NAN), "tilt_deltas[3]");
+        assert_eq!(with(&|c| c.pan_deltas.clear()), "pan_deltas");
+        assert_eq!(with(&|c| c.pan_deltas = vec![0.0; 200]), "pan_deltas");
+        assert_eq!(with(&|c| c.candidate_tilt_range = [0.5, -0.5]), "candidate_tilt_range");
+        assert_eq!(with(&|c| c.look_ahead_s = f64::NEG_INFINITY), "look_ahead_s");
+        assert_eq!(with(&|c| c.panning_rate = 1e12), "panning_rate");
+        assert_eq!(with(&|c| c.panning_range = [1.0, 1.0]), "panning_range");
+    }
+}

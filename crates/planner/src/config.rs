@@ -1,0 +1,204 @@
+//! The planner's section of a scene and its validation.
+
+use serde::{Deserialize, Serialize};
+use sightline_core::field::{self, FieldError};
+use sightline_core::world::BaseLimits;
+
+use sightline_core::{BasePose, wrap_angle};
+
+use crate::PlannerOptions;
+
+/// Shortest and longest time between support states (s).
+pub const SUPPORT_DT_RANGE: [f64; 2] = [0.01, 10.0];
+
+/// Most collision checks between two support states.
+pub const MAX_INTERPOLATION: u32 = 100;
+
+/// Most Levenberg–Marquardt iterations per solve.
+pub const MAX_ITERATIONS: u32 = 10_000;
+
+/// Most spheres in the body model.
+pub const MAX_BODY_SPHERES: usize = 64;
+
+/// Largest body sphere radius, centre offset from the base and obstacle margin ε (m).
+pub const MAX_BODY_EXTENT: f64 = 10.0;
+
+/// Most support intervals in one plan: the horizon is allocated and solved as one banded system.
+pub const MAX_HORIZON_INTERVALS: usize = 2000;
+
+/// A sphere of the planner's body model, in the base frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodySphere {
+    pub centre: [f64; 3],
+    pub radius: f64,
+}
+
+/// GPMP2 planner parameters; defaults are the reference code's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    /// Time between support states (s).
+    pub support_dt: f64,
+    /// Horizon = distance to goal / this speed (m/s), rounded to whole support steps.
+    pub horizon_speed: f64,
+    /// Constant-velocity GP prior's power spectral density (Qc = qc·I).
+    pub qc: f64,
+    /// Obstacle hinge loss safety margin ε (m) and its σ.
+    pub epsilon: f64,
+    pub sigma_obstacle: f64,
+    /// Collision checks interpolated between support states.
+    pub interpolation: u32,
+    /// Velocity limits (m/s, rad/s) enforced by a cost.
+    pub max_velocity: BaseLimits,
+    /// Levenberg–Marquardt initial damping and relative-decrease stopping threshold.
+    pub initial_lambda: f64,
+    pub relative_threshold: f64,
+    pub max_iterations: u32,
+    /// How often the current plan is checked (Hz).
+    pub replan_hz: f64,
+    /// Goal tolerance: |x|, |y| (m) and |θ| (rad).
+    pub goal_tolerance: BaseLimits,
+    /// The body model for obstacle costs (base frame).
+    pub body_spheres: Vec<BodySphere>,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        let s = |x: f64, y: f64, z: f64, radius: f64| BodySphere { centre: [x, y, z], radius };
+        Self {
+            support_dt: 0.5,
+            horizon_speed: 0.12,
+            qc: 0.1,
+            epsilon: 0.5,
+            sigma_obstacle: 0.05,
+            interpolation: 4,
+            max_velocity: BaseLimits { x: 0.15, y: 0.15, theta: 0.5 },
+            initial_lambda: 100.0,
+            relative_threshold: 1e-2,
+            max_iterations: 100,
+            replan_hz: 10.0,
+            goal_tolerance: BaseLimits { x: 0.05, y: 0.05, theta: 0.1 },
+            // The reference code's HSR sphere model (FACTS.md).
+            body_spheres: vec![
+                s(0.14, 0.0, 0.13, 0.22),
+                s(-0.14, 0.0, 0.13, 0.22),
+                s(0.0, 0.14, 0.13, 0.22),
+                s(0.0, -0.14, 0.13, 0.22),
+                s(-0.07, 0.07, 0.35, 0.27),
+                s(-0.07, -0.07, 0.35, 0.27),
+                s(-0.07, 0.07, 0.62, 0.27),
+                s(-0.07, -0.07, 0.62, 0.27),
+                s(0.0, 0.0, 0.87, 0.27),
+            ],
+        }
+    }
+}
+
+impl PlannerConfig {
+    /// Every parameter: `support_dt` in [`SUPPORT_DT_RANGE`], positive finite
+    /// speeds, σs, λ and rates, a margin `0 ≤ ε ≤` [`MAX_BODY_EXTENT`],
+    /// `interpolation ≤` [`MAX_INTERPOLATION`], velocity limits above the
+    /// default options' margin, `1 ≤ max_iterations ≤` [`MAX_ITERATIONS`], a
+    /// positive goal tolerance, and 1 to [`MAX_BODY_SPHERES`] spheres of positive
+    /// radius within [`MAX_BODY_EXTENT`] of the base.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        self.validate_with(&PlannerOptions::default())
+    }
+
+    /// The reference's horizon: distance to goal at the horizon speed, in
+    /// whole support steps; at least one step, and enough to turn to the goal
+    /// heading within the turn-rate limit.
+    pub fn horizon_intervals(&self, start: &BasePose, goal: &BasePose) -> usize {
+        let by_distance = start.distance_to(goal) / self.horizon_speed / self.support_dt;
+        let by_turn = wrap_angle(goal.theta - start.theta).abs() / self.max_velocity.theta / self.support_dt;
+        (by_distance.max(by_turn).ceil() as usize).max(1)
+    }
+
+    /// As [`PlannerConfig::validate`], with the velocity-limit margin of `options`.
+    pub fn validate_with(&self, options: &PlannerOptions) -> Result<(), FieldError> {
+        let [lo, hi] = SUPPORT_DT_RANGE;
+        field::within("support_dt", self.support_dt, lo, hi)?;
+        field::positive("horizon_speed", self.horizon_speed)?;
+        field::positive("qc", self.qc)?;
+        field::within("epsilon", self.epsilon, 0.0, MAX_BODY_EXTENT)?;
+        field::positive("sigma_obstacle", self.sigma_obstacle)?;
+        if self.interpolation > MAX_INTERPOLATION {
+            return Err(FieldError::new(
+                "interpolation",
+                format!("must be at most {MAX_INTERPOLATION}, got {}", self.interpolation),
+            ));
+        }
+        self.max_velocity.validate_positive().map_err(|e| e.within("max_velocity"))?;
+        for (limit, axis) in
+            [(self.max_velocity.x, "x"), (self.max_velocity.y, "y"), (self.max_velocity.theta, "theta")]
+        {
+            if limit <= options.velocity_limit_margin {
+                return Err(FieldError::new(
+                    format!("max_velocity.{axis}"),
+                    format!(
+                        "must exceed the velocity-limit margin {}, got {limit}",
+                        options.velocity_limit_margin
+                    ),
+                ));
+            }
+        }
+        field::positive("initial_lambda", self.initial_lambda)?;
+        field::non_negative("relative_threshold", self.relative_threshold)?;
+        if !(1..=MAX_ITERATIONS).contains(&self.max_iterations) {
+            return Err(FieldError::new(
+                "max_iterations",
+                format!("must be between 1 and {MAX_ITERATIONS}, got {}", self.max_iterations),
+            ));
+        }
+        field::positive("replan_hz", self.replan_hz)?;
+        self.goal_tolerance.validate_positive().map_err(|e| e.within("goal_tolerance"))?;
+        if !(1..=MAX_BODY_SPHERES).contains(&self.body_spheres.len()) {
+            return Err(FieldError::new(
+                "body_spheres",
+                format!("must hold 1 to {MAX_BODY_SPHERES} spheres, got {}", self.body_spheres.len()),
+            ));
+        }
+        for (i, sphere) in self.body_spheres.iter().enumerate() {
+            let within = |e: FieldError| e.within(format!("body_spheres[{i}]"));
+            for (k, &c) in sphere.centre.iter().enumerate() {
+                field::within(&format!("centre[{k}]"), c, -MAX_BODY_EXTENT, MAX_BODY_EXTENT)
+                    .map_err(within)?;
+            }
+            field::positive_at_most("radius", sphere.radius, MAX_BODY_EXTENT).map_err(within)?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field_of(config: PlannerConfig) -> String {
+        config.validate().expect_err("a bad value").field
+    }
+
+    #[test]
+    fn the_default_is_valid_and_every_bad_value_is_named() {
+        let d = PlannerConfig::default();
+        assert_eq!(d.validate(), Ok(()));
+        let with = |f: &dyn Fn(&mut PlannerConfig)| {
+            let mut c = d.clone();
+            f(&mut c);
+            field_of(c)
+        };
+        assert_eq!(with(&|c| c.support_dt = 1e-6), "support_dt");
+        assert_eq!(with(&|c| c.support_dt = 1e12), "support_dt");
+        assert_eq!(with(&|c| c.horizon_speed = 0.0), "horizon_speed");
+        assert_eq!(with(&|c| c.epsilon = f64::NAN), "epsilon");
+        assert_eq!(with(&|c| c.interpolation = 4_000_000), "interpolation");
+        assert_eq!(with(&|c| c.max_velocity.theta = 0.005), "max_velocity.theta");
+        assert_eq!(with(&|c| c.relative_threshold = f64::NAN), "relative_threshold");
+        assert_eq!(with(&|c| c.max_iterations = 0), "max_iterations");
+        assert_eq!(with(&|c| c.goal_tolerance.y = -1.0), "goal_tolerance.y");
+        assert_eq!(with(&|c| c.body_spheres.clear()), "body_spheres");
+        assert_eq!(with(&|c| c.body_spheres[2].radius = -1.0), "body_spheres[2].radius");
+        assert_eq!(with(&|c| c.body_spheres[8].centre[1] = f64::INFINITY), "body_spheres[8].centre[1]");
+    }
+}
