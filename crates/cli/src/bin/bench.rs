@@ -9,8 +9,7 @@ use clap::{Args, Parser, Subcommand};
 use sightline_bench::{BenchError, Execution, Params2d, Row, RunConfig, RunSettings, Shard, TaskSpec};
 use sightline_gaze::GazeMethod;
 use sightline_runner::{Outcome, RunOptions, Summary, run_episode};
-use sightline_scene::LoadedScene;
-use sightline_scene::Scene;
+use sightline_scene::{LoadedScene, Scene};
 
 /// The 3D benchmark's scenes (paper Sec. V-B), in `scenes/`.
 const SCENES_3D: [&str; 5] = ["free", "one_obstacle", "occluded", "clutter", "dynamic"];
