@@ -5,9 +5,8 @@
 
 use std::sync::atomic::AtomicBool;
 
-use sightline_core::Scene;
-use sightline_core::scene::GazeMethod;
-use sightline_gaze::GazeDecision;
+use sightline_scene::Scene;
+use sightline_gaze::GazeMethod;
 use sightline_runner::observer::{End, Frame, Gaze, Plan, Poses, Setup};
 use sightline_runner::{Observer, ObserverError, Outcome, RunOptions, run_episode};
 use sightline_tests::scene_path;

@@ -16,9 +16,10 @@ pub mod two_d;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 
-use sightline_core::scene::{GazeMethod, LoadedScene};
-use sightline_core::{RobotModel, Scene};
+use sightline_core::RobotModel;
+use sightline_gaze::GazeMethod;
 use sightline_runner::{NoObserver, RunOptions, run_episode};
+use sightline_scene::{LoadedScene, Scene};
 
 pub use results::{BenchError, Key, ResultStore, Row, RunConfig, Shard, merge, read_config, read_rows};
 pub use tasks::{Execution, TaskSpec, execute};

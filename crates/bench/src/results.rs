@@ -13,9 +13,9 @@ use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
-use sightline_core::SceneError;
-use sightline_core::scene::GazeMethod;
+use sightline_gaze::GazeMethod;
 use sightline_runner::{Outcome, RunError, StageTiming, Summary};
+use sightline_scene::SceneError;
 
 use crate::tasks::TaskSpec;
 

@@ -42,18 +42,17 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use sightline_core::scene::{
-    BaseLimits, BodySphere, Driver, GazeConfig, GazeMethod, Obstacle, PlannerConfig, RobotConfig, Scene,
-    SensorConfig, Shape, Workspace,
-};
+use sightline_core::world::{BaseLimits, Driver, Obstacle, RobotConfig, Shape, Workspace};
 use sightline_core::{
     BasePose, DepthFrame, DepthImage, JointLimits, JointState, PinholeCamera, RobotModel, wrap_angle,
 };
-use sightline_gaze::CameraPlacement;
+use sightline_gaze::{CameraPlacement, GazeConfig, GazeMethod};
 use sightline_mapping::GridGeometry;
-use sightline_planner::BaseState;
+use sightline_planner::{BaseState, BodySphere, PlannerConfig};
 use sightline_runner::observer::{self, Observer, ObserverError};
 use sightline_runner::{Act, BaseAct, CollisionRecord, Episode, Plant, Sensor};
+use sightline_scene::Scene;
+use sightline_sensor::SensorConfig;
 
 use crate::results::{BenchError, Row};
 use crate::tasks::TaskSpec;

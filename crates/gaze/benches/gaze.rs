@@ -12,8 +12,9 @@ use std::f64::consts::FRAC_PI_2;
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use sightline_core::scene::{GazeConfig, Workspace};
+use sightline_core::world::Workspace;
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
+use sightline_gaze::GazeConfig;
 use sightline_gaze::{
     CameraPlacement, GazeContext, GazeController, Observations, Optimised, OptimisedConfig, RewardMap,
     score_frustum,

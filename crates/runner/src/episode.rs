@@ -4,7 +4,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use sightline_core::robot::RobotModel;
-use sightline_core::scene::{Driver, GazeMethod, Scene};
+use sightline_core::world::Driver;
+use sightline_gaze::GazeMethod;
+use sightline_scene::Scene;
 use sightline_core::{BasePose, wrap_angle};
 use sightline_gaze::{GazeContext, GazeController, HeadTarget, Observations, Rig};
 use sightline_mapping::{DistanceField, Frustum, HeightBand, VoxelBox, VoxelMap};

@@ -24,7 +24,8 @@ use std::sync::atomic::AtomicBool;
 
 use serde::{Deserialize, Serialize};
 use sightline_core::BasePose;
-use sightline_core::scene::{GazeMethod, LoadedScene};
+use sightline_gaze::GazeMethod;
+use sightline_scene::{LoadedScene, Scene};
 use sightline_sensor::DepthCamera;
 use sightline_sim::{StraightLineDriver, World};
 
@@ -118,6 +119,8 @@ pub struct RunOptions {
 /// Why an episode could not run to its end.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
+    #[error("the sensor's configuration")]
+    Sensor(#[source] sightline_sensor::SensorError),
     #[error("the planner's configuration")]
     Planner(#[source] sightline_planner::PlanError),
     #[error("the gaze configuration")]
@@ -129,7 +132,7 @@ pub enum RunError {
 }
 
 /// Whether the base is at the goal within the planner's tolerance.
-pub fn at_goal(scene: &sightline_core::Scene, base: &BasePose) -> bool {
+pub fn at_goal(scene: &Scene, base: &BasePose) -> bool {
     sightline_planner::goal_reached(base, &scene.robot.goal, &scene.planner.goal_tolerance)
 }
 
@@ -151,12 +154,12 @@ pub fn run_episode(
         scene.gaze.method = method;
     }
     let plant = SimPlant {
-        world: World::new(&scene, &loaded.robot),
+        world: World::new(&loaded.robot, &scene.robot, scene.all_obstacles(), scene.dt()),
         gains: sightline_planner::TrackingGains::default(),
         limits: scene.robot.max_velocity,
-        driver: StraightLineDriver::from_scene(&scene),
+        driver: StraightLineDriver::new(&scene.driver, scene.planner.max_velocity.x, scene.robot.max_velocity.theta),
     };
-    let camera = DepthCamera::new(&scene.sensor, scene.seed);
+    let camera = DepthCamera::new(&scene.sensor, scene.seed).map_err(RunError::Sensor)?;
     run(Episode::new(&scene, &loaded.robot, plant, camera)?, observer, interrupt, progress)
 }
 

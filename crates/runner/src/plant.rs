@@ -9,7 +9,7 @@
 
 use nalgebra::Vector3;
 use sightline_core::robot::{JointLimits, JointState};
-use sightline_core::scene::{BaseLimits, Obstacle};
+use sightline_core::world::{BaseLimits, Obstacle};
 use sightline_core::{BasePose, DepthFrame, PinholeCamera};
 use sightline_gaze::CameraPlacement;
 use sightline_planner::{BaseState, TrackingGains, track_state};

@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::{Args, Parser, Subcommand};
 use sightline_bench::{BenchError, Execution, Params2d, RunSettings, SCENES_3D, Shard};
-use sightline_core::scene::GazeMethod;
+use sightline_gaze::GazeMethod;
 
 #[derive(Debug, Parser)]
 #[command(name = "bench", about = "Sightline's benchmarks: the paper's 2D and 3D experiments")]
@@ -98,11 +98,14 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(code) => code,
         Err(err) => {
-            eprintln!("bench: {err}");
-            match err {
-                BenchError::Io { .. } => ExitCode::FAILURE,
-                _ => ExitCode::from(2),
-            }
+            let bad_input = match &err {
+                BenchError::Io { .. } | BenchError::Run { .. } => false,
+                BenchError::Scene(err) => err.is_bad_input(),
+                _ => true,
+            };
+            // The whole chain: a scene error names the file, its source the field.
+            eprintln!("bench: {:#}", anyhow::Error::new(err));
+            if bad_input { ExitCode::from(2) } else { ExitCode::FAILURE }
         }
     }
 }
