@@ -5,10 +5,10 @@
 
 use std::sync::atomic::AtomicBool;
 
-use sightline_scene::Scene;
-use sightline_gaze::GazeMethod;
+use sightline_gaze::{GazeDecision, GazeMethod};
 use sightline_runner::observer::{End, Frame, Gaze, Plan, Poses, Setup};
 use sightline_runner::{Observer, ObserverError, Outcome, RunOptions, run_episode};
+use sightline_scene::Scene;
 use sightline_tests::scene_path;
 
 #[derive(Debug, Default)]

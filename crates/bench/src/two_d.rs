@@ -29,7 +29,7 @@
 //! The sensor is an exact 2D ray cast against the ground-truth rectangles:
 //! a one-row depth image of [`PIXELS`] pixels over the π/2 field of view (one
 //! pixel per 0.6 cells of arc at the 200-cell range), integrated by the same
-//! [`VoxelMap::integrate`] as in 3D, and the same FOV stamp (range 200 cells).
+//! [`VoxelMap::integrate`](sightline_mapping::VoxelMap::integrate) as in 3D, and the same FOV stamp (range 200 cells).
 //! Ground-truth collision is the robot's footprint circle against the
 //! rectangles, checked every cell of travel. Before the first step the
 //! camera looks towards the goal (pan clamped to the range) and takes one

@@ -2,7 +2,6 @@
 
 use nalgebra::Point3;
 use sightline_core::field::{self, FieldError};
-use sightline_core::{JointState, RobotModel};
 
 use crate::view::{CameraPlacement, aim_at, tilt_for_elevation};
 use crate::{

@@ -5,12 +5,12 @@ use std::time::Instant;
 
 use sightline_core::robot::RobotModel;
 use sightline_core::world::Driver;
-use sightline_gaze::GazeMethod;
-use sightline_scene::Scene;
 use sightline_core::{BasePose, wrap_angle};
+use sightline_gaze::GazeMethod;
 use sightline_gaze::{GazeContext, GazeController, HeadTarget, Observations, Rig};
 use sightline_mapping::{DistanceField, Frustum, HeightBand, VoxelBox, VoxelMap};
 use sightline_planner::{Planner, RecedingHorizon, Update};
+use sightline_scene::Scene;
 use sightline_sim::HeadCommand;
 
 use crate::metrics::{AgeHistogram, BodyVoxels, Timings};

@@ -157,7 +157,11 @@ pub fn run_episode(
         world: World::new(&loaded.robot, &scene.robot, scene.all_obstacles(), scene.dt()),
         gains: sightline_planner::TrackingGains::default(),
         limits: scene.robot.max_velocity,
-        driver: StraightLineDriver::new(&scene.driver, scene.planner.max_velocity.x, scene.robot.max_velocity.theta),
+        driver: StraightLineDriver::new(
+            &scene.driver,
+            scene.planner.max_velocity.x,
+            scene.robot.max_velocity.theta,
+        ),
     };
     let camera = DepthCamera::new(&scene.sensor, scene.seed).map_err(RunError::Sensor)?;
     run(Episode::new(&scene, &loaded.robot, plant, camera)?, observer, interrupt, progress)

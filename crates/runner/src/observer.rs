@@ -5,9 +5,9 @@
 use nalgebra::Vector3;
 use sightline_core::robot::{JointState, RobotModel};
 use sightline_core::world::Obstacle;
-use sightline_gaze::GazeMethod;
 use sightline_core::{BasePose, DepthFrame};
 use sightline_gaze::GazeDecision;
+use sightline_gaze::GazeMethod;
 use sightline_mapping::{SweptVolume, VoxelMap};
 use sightline_planner::{PlanError, ReplanReason};
 
