@@ -170,3 +170,22 @@ fn tiny_3d_scene_runs_and_resumes() {
     assert!(stderr(&out).contains("ran 0 episodes, skipped 1"), "{}", stderr(&out));
     assert_eq!(lines(&out_dir), rows);
 }
+
+#[test]
+fn a_bad_scene_in_a_folder_is_exit_2_naming_the_file_and_the_field() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scenes = tmp.path().join("scenes");
+    std::fs::create_dir_all(&scenes).unwrap();
+    std::fs::write(
+        scenes.join("bad.ron"),
+        "(gaze: (method: constant, view_range_m: -1.0), \
+         robot: (start: (x: -2.0, y: 0.0, theta: 0.0), goal: (x: -1.5, y: 0.0, theta: 0.0)))",
+    )
+    .unwrap();
+    let out_dir = tmp.path().join("out");
+    let out = bench(&["scenes", scenes.to_str().unwrap(), "--reps", "1", "--out", out_dir.to_str().unwrap()]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("bad.ron") && err.contains("gaze.view_range_m"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}

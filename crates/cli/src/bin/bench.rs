@@ -98,19 +98,20 @@ fn main() -> ExitCode {
     match run(cli) {
         Ok(code) => code,
         Err(err) => {
-            let bad_input = match &err {
-                BenchError::Io { .. } | BenchError::Run { .. } => false,
-                BenchError::Scene(err) => err.is_bad_input(),
-                _ => true,
+            // Bad input is exit 2; what the machine failed at (I/O, the Ctrl-C handler) is 1.
+            let bad_input = match err.downcast_ref::<BenchError>() {
+                Some(BenchError::Io { .. } | BenchError::Run { .. }) | None => false,
+                Some(BenchError::Scene(err)) => err.is_bad_input(),
+                Some(_) => true,
             };
             // The whole chain: a scene error names the file, its source the field.
-            eprintln!("bench: {:#}", anyhow::Error::new(err));
+            eprintln!("bench: {err:#}");
             if bad_input { ExitCode::from(2) } else { ExitCode::FAILURE }
         }
     }
 }
 
-fn run(cli: Cli) -> Result<ExitCode, BenchError> {
+fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
         Command::TwoD { envs, pairs, seed, run } => {
             let out = run.out.clone().unwrap_or_else(|| PathBuf::from("bench-results/2d"));
@@ -118,7 +119,7 @@ fn run(cli: Cli) -> Result<ExitCode, BenchError> {
             let settings = settings(&run, &out, &methods)?;
             install_interrupt()?;
             let done = sightline_bench::run_2d(&Params2d { envs, pairs, seed }, &settings, &INTERRUPTED)?;
-            finish(&out, &done)
+            Ok(finish(&out, &done))
         }
         Command::ThreeD { scenes_dir, reps, run } => {
             let paths = SCENES_3D.iter().map(|s| scenes_dir.join(format!("{s}.ron"))).collect();
@@ -132,7 +133,7 @@ fn run(cli: Cli) -> Result<ExitCode, BenchError> {
                 .collect();
             paths.sort();
             if paths.is_empty() {
-                return Err(BenchError::Invalid(format!("{}: no .ron scenes", dir.display())));
+                return Err(BenchError::Invalid(format!("{}: no .ron scenes", dir.display())).into());
             }
             run_scenes("scenes", paths, &reps, &run, "bench-results/scenes")
         }
@@ -181,12 +182,12 @@ fn settings<'a>(
     Ok(RunSettings { out, methods, shard: run.shard, jobs, progress: !run.no_progress })
 }
 
-fn install_interrupt() -> Result<(), BenchError> {
-    ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst))
-        .map_err(|err| BenchError::Invalid(format!("cannot install the Ctrl-C handler: {err}")))
+fn install_interrupt() -> anyhow::Result<()> {
+    use anyhow::Context;
+    ctrlc::set_handler(|| INTERRUPTED.store(true, Ordering::SeqCst)).context("installing the Ctrl-C handler")
 }
 
-fn finish(out: &Path, done: &Execution) -> Result<ExitCode, BenchError> {
+fn finish(out: &Path, done: &Execution) -> ExitCode {
     eprintln!(
         "ran {} episodes, skipped {} already in {}, in {:.1} s",
         done.ran,
@@ -196,10 +197,10 @@ fn finish(out: &Path, done: &Execution) -> Result<ExitCode, BenchError> {
     );
     if done.interrupted {
         eprintln!("interrupted: finished rows are kept; rerun the same command to resume");
-        return Ok(ExitCode::from(130));
+        return ExitCode::from(130);
     }
     eprintln!("tables and plots: bench report {}", out.display());
-    Ok(ExitCode::SUCCESS)
+    ExitCode::SUCCESS
 }
 
 fn run_scenes(
@@ -208,11 +209,11 @@ fn run_scenes(
     reps: &Reps,
     run: &RunArgs,
     default_out: &str,
-) -> Result<ExitCode, BenchError> {
+) -> anyhow::Result<ExitCode> {
     let out = run.out.clone().unwrap_or_else(|| PathBuf::from(default_out));
     let methods = methods(&run.methods)?;
     let settings = settings(run, &out, &methods)?;
     install_interrupt()?;
     let done = sightline_bench::run_scenes(benchmark, &paths, reps.reps, reps.seed, &settings, &INTERRUPTED)?;
-    finish(&out, &done)
+    Ok(finish(&out, &done))
 }
