@@ -67,6 +67,7 @@ pub struct Episode<'a, P, S> {
     /// The region the frames changed since the field's last update.
     dirty: VoxelBox,
     next_gaze_tick: u64,
+    /// Whether the last replan failed (the observer hears of the first failure only).
     plan_failed: bool,
     replan_every: u64,
     gaze_every: u64,
@@ -242,23 +243,22 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
         let update = timings.time("planner", || self.horizon.update(time, &state, &self.field));
         let stats = &mut self.metrics.planner;
         stats.checks += 1;
-        let event = match &update {
+        match &update {
             Update::Replanned { reason, iterations, .. } => {
                 stats.replans += 1;
                 self.plan_failed = false;
                 let poses = plan_poses(&self.horizon);
                 let event = observer::Plan::Replanned { reason, iterations: *iterations, poses: &poses };
-                return observer.plan(&event).map_err(RunError::Observer);
+                observer.plan(&event).map_err(RunError::Observer)
             }
             Update::Failed { reason, error } => {
                 stats.failures += 1;
                 let first = !self.plan_failed;
                 self.plan_failed = true;
-                observer::Plan::Failed { reason, error, first }
+                observer.plan(&observer::Plan::Failed { reason, error, first }).map_err(RunError::Observer)
             }
-            Update::Kept | Update::GoalReached => return Ok(()),
-        };
-        observer.plan(&event).map_err(RunError::Observer)
+            Update::Kept | Update::GoalReached => Ok(()),
+        }
     }
 
     /// Look (once per gaze period, while there is a plan): the controller
@@ -321,7 +321,8 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
         let base = match (self.phase, self.drives_straight(), self.horizon.trajectory()) {
             (Phase::LookAtGoal(_), _, _) => BaseAct::Stop,
             (Phase::Run, true, _) => BaseAct::StraightTo(self.scene.robot.goal),
-            (Phase::Run, false, Some(trajectory)) if !self.plan_failed => {
+            // A failed replan drops the plan: the base stops until the next success.
+            (Phase::Run, false, Some(trajectory)) => {
                 BaseAct::Follow(trajectory.state_at(time + self.scene.dt()))
             }
             (Phase::Run, false, _) => BaseAct::Stop,
