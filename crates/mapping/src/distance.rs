@@ -136,6 +136,11 @@ impl DistanceField {
         self.band
     }
 
+    /// The map grid the field covers (its xy cells).
+    pub fn grid(&self) -> &GridGeometry {
+        &self.grid
+    }
+
     /// The map layers `k` whose occupied voxels count.
     pub fn layers(&self) -> std::ops::Range<u32> {
         self.layers.clone()

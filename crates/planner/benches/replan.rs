@@ -87,6 +87,32 @@ fn bench(c: &mut Criterion) {
     group.bench_function("cold_sampled", |b| b.iter(|| planner.plan(black_box(&sampled), black_box(&cold))));
     group.bench_function("warm_sampled", |b| b.iter(|| planner.plan(black_box(&sampled), black_box(&warm))));
     group.finish();
+
+    // The guide across the whole 12.8 m map (128 × 128 cells of 0.1 m), corner
+    // to corner of the room round its boxes; and a goal walled off in a ring,
+    // where the search fails only after visiting every cell it can reach.
+    let (start, goal) = (BasePose::new(-3.0, -3.4, 0.0), BasePose::new(4.2, 3.7, 0.0));
+    let guide = planner.find_guide(&sampled, &start, &goal, 0).expect("the room has a route");
+    eprintln!("guide: {} vertices, {:.2} m", guide.points().len(), guide.length());
+    let mut ring = room_boxes();
+    ring.extend([
+        BoxFootprint::axis_aligned([3.0, 3.0], [1.0, 0.05]),
+        BoxFootprint::axis_aligned([3.0, 1.0], [1.0, 0.05]),
+        BoxFootprint::axis_aligned([2.0, 2.0], [0.05, 1.0]),
+        BoxFootprint::axis_aligned([4.0, 2.0], [0.05, 1.0]),
+    ]);
+    let ring = SampledField::sample(&BoxField::new(ring), [-6.4, -6.4], 0.05, 257, 257, 3.0);
+    let walled_off = BasePose::new(3.0, 2.0, 0.0);
+    assert!(planner.find_guide(&ring, &start, &walled_off, 0).is_none());
+    let mut group = c.benchmark_group("guide_128x128");
+    group.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3)).sample_size(30);
+    group.bench_function("across_the_room", |b| {
+        b.iter(|| planner.find_guide(black_box(&sampled), black_box(&start), black_box(&goal), 0))
+    });
+    group.bench_function("walled_off", |b| {
+        b.iter(|| planner.find_guide(black_box(&ring), black_box(&start), black_box(&walled_off), 0))
+    });
+    group.finish();
 }
 
 criterion_group!(benches, bench);

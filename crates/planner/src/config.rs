@@ -61,6 +61,62 @@ pub struct PlannerConfig {
     pub goal_tolerance: BaseLimits,
     /// The body model for obstacle costs (base frame).
     pub body_spheres: Vec<BodySphere>,
+    /// The global guide that GPMP2 starts from, and when the robot counts as stuck.
+    pub guide: GuideConfig,
+}
+
+/// The global guide ([`crate::find_guide`]) and the receding horizon's rules
+/// for being stuck and for a goal that cannot be reached.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuideConfig {
+    /// Cell edge of the grid search (m).
+    pub cell_m: f64,
+    /// For a field without bounds: the searched area is the start–goal box grown by this (m).
+    pub search_margin_m: f64,
+    /// Checks in a row without `progress_m` of progress along the guide before
+    /// the robot counts as stuck: a fresh guide from where it is, on a wider
+    /// area, and a replan from it rather than from the old plan.
+    pub stuck_checks: u32,
+    pub progress_m: f64,
+    /// The episode ends `unreachable` once no route to the goal has existed in
+    /// the known map for this long (s).
+    pub unreachable_patience_s: f64,
+}
+
+impl Default for GuideConfig {
+    fn default() -> Self {
+        Self {
+            cell_m: 0.1,
+            search_margin_m: 3.0,
+            // 5 s at the reference's 10 Hz: time to move 0.6 m at the horizon speed.
+            stuck_checks: 50,
+            progress_m: 0.1,
+            unreachable_patience_s: 10.0,
+        }
+    }
+}
+
+/// Most checks of the stuck rule, and longest patience (s, a day).
+pub const MAX_STUCK_CHECKS: u32 = 100_000;
+pub const MAX_PATIENCE_S: f64 = 86_400.0;
+
+impl GuideConfig {
+    /// `cell_m` in [0.01, 1] m, a positive margin and progress within
+    /// [`MAX_BODY_EXTENT`], `1 ≤ stuck_checks ≤` [`MAX_STUCK_CHECKS`], and
+    /// `0 ≤ unreachable_patience_s ≤` [`MAX_PATIENCE_S`].
+    pub fn validate(&self) -> Result<(), FieldError> {
+        field::within("cell_m", self.cell_m, 0.01, 1.0)?;
+        field::positive_at_most("search_margin_m", self.search_margin_m, MAX_BODY_EXTENT)?;
+        field::positive_at_most("progress_m", self.progress_m, MAX_BODY_EXTENT)?;
+        if !(1..=MAX_STUCK_CHECKS).contains(&self.stuck_checks) {
+            return Err(FieldError::new(
+                "stuck_checks",
+                format!("must be between 1 and {MAX_STUCK_CHECKS}, got {}", self.stuck_checks),
+            ));
+        }
+        field::within("unreachable_patience_s", self.unreachable_patience_s, 0.0, MAX_PATIENCE_S)
+    }
 }
 
 impl Default for PlannerConfig {
@@ -91,6 +147,7 @@ impl Default for PlannerConfig {
                 s(-0.07, -0.07, 0.62, 0.27),
                 s(0.0, 0.0, 0.87, 0.27),
             ],
+            guide: GuideConfig::default(),
         }
     }
 }
@@ -167,7 +224,7 @@ impl PlannerConfig {
             }
             field::positive_at_most("radius", sphere.radius, MAX_BODY_EXTENT).map_err(within)?;
         }
-        Ok(())
+        self.guide.validate().map_err(|e| e.within("guide"))
     }
 }
 
@@ -200,5 +257,9 @@ mod tests {
         assert_eq!(with(&|c| c.body_spheres.clear()), "body_spheres");
         assert_eq!(with(&|c| c.body_spheres[2].radius = -1.0), "body_spheres[2].radius");
         assert_eq!(with(&|c| c.body_spheres[8].centre[1] = f64::INFINITY), "body_spheres[8].centre[1]");
+        assert_eq!(with(&|c| c.guide.cell_m = 0.0), "guide.cell_m");
+        assert_eq!(with(&|c| c.guide.stuck_checks = 0), "guide.stuck_checks");
+        assert_eq!(with(&|c| c.guide.unreachable_patience_s = -1.0), "guide.unreachable_patience_s");
+        assert_eq!(with(&|c| c.guide.search_margin_m = f64::NAN), "guide.search_margin_m");
     }
 }

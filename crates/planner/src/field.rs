@@ -15,6 +15,12 @@ pub trait DistanceQuery {
     fn distance(&self, p: &Point3<f64>) -> f64 {
         self.distance_and_gradient(p).0
     }
+
+    /// The xy rectangle `(min, max)` the field covers, where it has one: the
+    /// guide searches it. `None` for a field defined everywhere.
+    fn xy_bounds(&self) -> Option<([f64; 2], [f64; 2])> {
+        None
+    }
 }
 
 impl<T: DistanceQuery + ?Sized> DistanceQuery for &T {
@@ -24,6 +30,10 @@ impl<T: DistanceQuery + ?Sized> DistanceQuery for &T {
 
     fn distance(&self, p: &Point3<f64>) -> f64 {
         (**self).distance(p)
+    }
+
+    fn xy_bounds(&self) -> Option<([f64; 2], [f64; 2])> {
+        (**self).xy_bounds()
     }
 }
 
@@ -35,6 +45,12 @@ impl DistanceQuery for sightline_mapping::DistanceField {
 
     fn distance(&self, p: &Point3<f64>) -> f64 {
         sightline_mapping::DistanceField::distance(self, p)
+    }
+
+    fn xy_bounds(&self) -> Option<([f64; 2], [f64; 2])> {
+        let grid = self.grid();
+        let (min, max) = (grid.min_corner(), grid.max_corner());
+        Some(([min.x, min.y], [max.x, max.y]))
     }
 }
 
@@ -180,6 +196,12 @@ impl DistanceQuery for SampledField {
         let (i, j, fu, fv) = self.locate(p);
         let [d00, d10, d01, d11] = self.corners(i, j);
         d00 * (1.0 - fu) * (1.0 - fv) + d10 * fu * (1.0 - fv) + d01 * (1.0 - fu) * fv + d11 * fu * fv
+    }
+
+    /// The sampled nodes' rectangle.
+    fn xy_bounds(&self) -> Option<([f64; 2], [f64; 2])> {
+        let span = |n: usize| (n - 1) as f64 * self.resolution;
+        Some((self.origin, [self.origin[0] + span(self.nx), self.origin[1] + span(self.ny)]))
     }
 }
 

@@ -20,6 +20,7 @@ mod config;
 mod control;
 mod field;
 mod gp;
+mod guide;
 mod planner;
 mod problem;
 mod receding;
@@ -27,11 +28,12 @@ mod solver;
 mod trajectory;
 
 pub use config::{
-    BodySphere, MAX_BODY_EXTENT, MAX_BODY_SPHERES, MAX_HORIZON_INTERVALS, MAX_INTERPOLATION, MAX_ITERATIONS,
-    PlannerConfig, SUPPORT_DT_RANGE,
+    BodySphere, GuideConfig, MAX_BODY_EXTENT, MAX_BODY_SPHERES, MAX_HORIZON_INTERVALS, MAX_INTERPOLATION,
+    MAX_ITERATIONS, MAX_PATIENCE_S, MAX_STUCK_CHECKS, PlannerConfig, SUPPORT_DT_RANGE,
 };
 pub use control::{BodyVelocity, TrackingGains, goal_reached, track, track_state};
 pub use field::{BoxField, BoxFootprint, DistanceQuery, SampledField};
-pub use planner::{Clearance, Plan, PlanError, PlanRequest, Planner, PlannerOptions};
+pub use guide::{Guide, GuideSearch, MAX_GUIDE_CELLS, find_guide};
+pub use planner::{Clearance, InitialPath, Plan, PlanError, PlanRequest, Planner, PlannerOptions};
 pub use receding::{RecedingHorizon, ReplanReason, Update};
 pub use trajectory::{BaseState, Trajectory};

@@ -10,6 +10,7 @@ use sightline_core::{BasePose, FieldError, wrap_angle};
 use crate::config::{MAX_HORIZON_INTERVALS, PlannerConfig};
 
 use crate::field::DistanceQuery;
+use crate::guide::{Guide, GuideSearch};
 use crate::problem::{Problem, Weights};
 use crate::solver::{LmSettings, Stop, levenberg_marquardt};
 use crate::trajectory::{BaseState, Trajectory};
@@ -87,6 +88,8 @@ pub enum PlanError {
     NotConverged { iterations: u32, cost: f64 },
     #[error("the optimised trajectory collides at t = {time:.2} s (clearance {clearance:.3} m)")]
     NoCollisionFreePlan { time: f64, clearance: f64 },
+    #[error("no route to the goal in the known map")]
+    NoRoute,
 }
 
 /// What to plan: from `start` at `time` to `goal` at rest.
@@ -97,14 +100,35 @@ pub struct PlanRequest<'a> {
     pub goal: BasePose,
     /// Support intervals; by default distance / horizon speed in support steps.
     pub intervals: Option<usize>,
-    /// A previous plan to start the optimisation from; a straight line otherwise.
+    /// A previous plan to start the optimisation from first.
     pub warm_start: Option<&'a Trajectory>,
+    /// A path from the start's position to the goal's (a [`crate::Guide`]):
+    /// the optimisation starts from it when the reference's starts (the warm
+    /// start, or a straight line, then the detours bowed off the line) fail,
+    /// and it is the plan as it is when every optimisation fails.
+    pub guide: Option<&'a [[f64; 2]]>,
+    /// Skip the reference's starts and begin from the guide: the old plan's
+    /// way is known to be wrong (the robot got stuck on it).
+    pub guide_first: bool,
 }
 
 impl PlanRequest<'_> {
     pub fn new(time: f64, start: BaseState, goal: BasePose) -> Self {
-        Self { time, start, goal, intervals: None, warm_start: None }
+        Self { time, start, goal, intervals: None, warm_start: None, guide: None, guide_first: false }
     }
+}
+
+/// What the optimisation that produced a plan started from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum InitialPath {
+    WarmStart,
+    Guide,
+    StraightLine,
+    /// A path bowed sideways off the straight line or the guide.
+    Detour,
+    /// No optimisation succeeded: the plan is the guide itself, at the horizon
+    /// speed, checked collision-free like any plan.
+    GuideAsIs,
 }
 
 /// An optimised, collision-checked plan.
@@ -118,6 +142,7 @@ pub struct Plan {
     pub cost: f64,
     /// The smallest clearance of the body spheres along the plan (m).
     pub clearance: f64,
+    pub initial: InitialPath,
     obstacle_cost_by_interval: Vec<f64>,
 }
 
@@ -196,6 +221,56 @@ impl Planner {
     pub fn distance_range(&self) -> f64 {
         let widest = self.config.body_spheres.iter().map(|s| s.radius).fold(0.0, f64::max);
         widest + self.config.epsilon.max(self.options.min_clearance).max(0.0)
+    }
+
+    /// The radius of the base's footprint: the largest horizontal reach of a
+    /// body sphere from the base centre. Where the field at the base centre is
+    /// at least this, every sphere is clear, whatever the heading.
+    pub fn footprint_radius(&self) -> f64 {
+        self.config.body_spheres.iter().map(|s| s.centre[0].hypot(s.centre[1]) + s.radius).fold(0.0, f64::max)
+    }
+
+    /// The guide search from `start` to `goal` on `field`: over the field's
+    /// bounds, or the start–goal box grown by the configured margin times
+    /// `2^widen` for a field without bounds. Each step of `widen` (after a
+    /// stuck event) also asks for ε/2 more clearance, so that the new guide
+    /// prefers a roomier route to the one the robot could not get along.
+    pub fn guide_search(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        start: &BasePose,
+        goal: &BasePose,
+        widen: u32,
+    ) -> GuideSearch {
+        let g = &self.config.guide;
+        let (min, max) = field.xy_bounds().unwrap_or_else(|| {
+            let margin = g.search_margin_m * f64::from(1u32 << widen.min(8));
+            (
+                [start.x.min(goal.x) - margin, start.y.min(goal.y) - margin],
+                [start.x.max(goal.x) + margin, start.y.max(goal.y) + margin],
+            )
+        });
+        let radius = self.footprint_radius() + f64::from(widen) * 0.5 * self.config.epsilon;
+        GuideSearch { min, max, cell: g.cell_m, radius, band: self.config.epsilon }
+    }
+
+    /// The guide from `start` to `goal` on `field` ([`crate::find_guide`]).
+    pub fn find_guide(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        start: &BasePose,
+        goal: &BasePose,
+        widen: u32,
+    ) -> Option<Guide> {
+        let search = self.guide_search(field, start, goal, widen);
+        crate::guide::find_guide(field, &search, [start.x, start.y], [goal.x, goal.y])
+    }
+
+    /// The support intervals of a plan along `path_length` metres at the
+    /// horizon speed (at least the straight line's [`Self::horizon_intervals`]).
+    pub fn intervals_along(&self, path_length: f64, start: &BasePose, goal: &BasePose) -> usize {
+        let by_path = (path_length / self.config.horizon_speed / self.config.support_dt).ceil() as usize;
+        by_path.max(self.horizon_intervals(start, goal))
     }
 
     /// The smallest distance from a body sphere's surface to an obstacle at `pose`.
@@ -323,33 +398,66 @@ impl Planner {
             return Err(PlanError::GoalInCollision { clearance });
         }
 
+        // The reference's horizon for its own starts; the guide's length for the guide's.
         let intervals = request.intervals.unwrap_or_else(|| self.horizon_intervals(&start_pose, &goal_pose));
-        if intervals > MAX_HORIZON_INTERVALS {
-            return Err(PlanError::HorizonTooLong { intervals });
+        let guide = request.guide.filter(|path| path.len() >= 2);
+        let guide_intervals = match guide {
+            Some(path) => request.intervals.unwrap_or_else(|| {
+                let length = path.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
+                self.intervals_along(length, &start_pose, &goal_pose)
+            }),
+            None => intervals,
+        };
+        for intervals in [intervals, guide_intervals] {
+            if intervals > MAX_HORIZON_INTERVALS {
+                return Err(PlanError::HorizonTooLong { intervals });
+            }
         }
         let dt = self.config.support_dt;
         let start = request.start.to_vector();
         let goal = BaseState::at_rest(goal_pose).to_vector();
-        let initial = match request.warm_start {
-            Some(old) if old.end_time() > request.time => {
-                warm_start(old, request.time, &start, intervals, dt)
+        let guided = guide.map(|path| along_path(path, &start, &goal, guide_intervals, dt));
+        // The reference's start: the warm start, or a straight line without one.
+        let reference = match request.warm_start.filter(|old| old.end_time() > request.time) {
+            Some(old) => (InitialPath::WarmStart, warm_start(old, request.time, &start, intervals, dt)),
+            None => (InitialPath::StraightLine, straight_line(&start, &goal, intervals, dt)),
+        };
+        let reference = (!(request.guide_first && guided.is_some())).then_some(reference);
+        let mut error = None;
+        let mut attempt = |initial: InitialPath, x: Vec<Vector6<f64>>, intervals: usize| match self
+            .solve(field, request, dt, intervals, &start, &goal, x, initial)
+        {
+            Ok(plan) => Some(Ok(plan)),
+            Err(e @ (PlanError::NoCollisionFreePlan { .. } | PlanError::NotConverged { .. })) => {
+                error.get_or_insert(e);
+                None
             }
-            _ => straight_line(&start, &goal, intervals, dt),
+            Err(e) => Some(Err(e)),
         };
-        let first = self.solve(field, request, dt, intervals, &start, &goal, initial);
-        let Err(error @ (PlanError::NoCollisionFreePlan { .. } | PlanError::NotConverged { .. })) = first
-        else {
-            return first;
-        };
-        // A straight or warm start can sit on a symmetric saddle (an obstacle dead
-        // ahead pushes neither left nor right): retry from paths bowed to either side.
-        for offset in DETOUR_OFFSETS {
-            let initial = bowed(&straight_line(&start, &goal, intervals, dt), offset, intervals, dt);
-            if let Ok(plan) = self.solve(field, request, dt, intervals, &start, &goal, initial) {
-                return Ok(plan);
+        if let Some((initial, x)) = reference {
+            if let Some(result) = attempt(initial, x, intervals) {
+                return result;
+            }
+            // A start can sit on a symmetric saddle (an obstacle dead ahead
+            // pushes neither left nor right): retry from paths bowed to either side.
+            for offset in DETOUR_OFFSETS {
+                let x = bowed(&straight_line(&start, &goal, intervals, dt), offset, intervals, dt);
+                if let Some(result) = attempt(InitialPath::Detour, x, intervals) {
+                    return result;
+                }
             }
         }
-        Err(error)
+        if let Some(x) = &guided
+            && let Some(result) = attempt(InitialPath::Guide, x.clone(), guide_intervals)
+        {
+            return result;
+        }
+        if let Some(x) = guided
+            && let Ok(plan) = self.accept(field, request, dt, &start, &goal, x, None, InitialPath::GuideAsIs)
+        {
+            return Ok(plan);
+        }
+        Err(error.expect("at least one optimisation ran"))
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -361,7 +469,8 @@ impl Planner {
         intervals: usize,
         start: &Vector6<f64>,
         goal: &Vector6<f64>,
-        initial: Vec<Vector6<f64>>,
+        x: Vec<Vector6<f64>>,
+        initial: InitialPath,
     ) -> Result<Plan, PlanError> {
         let problem = self.problem(field, dt, intervals + 1, *start, *goal);
         let collision_free = |x: &[Vector6<f64>]| {
@@ -370,12 +479,36 @@ impl Planner {
                 self.clearance(field, &Trajectory::new(request.time, dt, states), request.time).clearance,
             )
         };
-        let outcome = levenberg_marquardt(&problem, initial, &self.settings(), collision_free);
+        let outcome = levenberg_marquardt(&problem, x, &self.settings(), collision_free);
         if matches!(outcome.stop, Stop::MaxIterations | Stop::NonFinite) || !outcome.cost.is_finite() {
             return Err(PlanError::NotConverged { iterations: outcome.iterations, cost: outcome.cost });
         }
-        let obstacle_cost_by_interval = problem.obstacle_cost_by_interval(&outcome.x);
-        let states = outcome.x.iter().map(BaseState::from_vector).collect();
+        let optimised = Some((outcome.iterations, outcome.initial_cost, outcome.cost));
+        self.accept(field, request, dt, start, goal, outcome.x, optimised, initial)
+    }
+
+    /// The plan of support states `x` if it is collision-free; `optimised`
+    /// holds the optimisation's iterations and initial and final costs, else
+    /// they are `x`'s own cost and no iteration.
+    #[allow(clippy::too_many_arguments)]
+    fn accept(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        request: &PlanRequest<'_>,
+        dt: f64,
+        start: &Vector6<f64>,
+        goal: &Vector6<f64>,
+        x: Vec<Vector6<f64>>,
+        optimised: Option<(u32, f64, f64)>,
+        initial: InitialPath,
+    ) -> Result<Plan, PlanError> {
+        let problem = self.problem(field, dt, x.len(), *start, *goal);
+        let (iterations, initial_cost, cost) = optimised.unwrap_or_else(|| {
+            let cost = problem.cost(&x);
+            (0, cost, cost)
+        });
+        let obstacle_cost_by_interval = problem.obstacle_cost_by_interval(&x);
+        let states = x.iter().map(BaseState::from_vector).collect();
         let trajectory = Trajectory::new(request.time, dt, states);
         let worst = self.clearance(field, &trajectory, request.time);
         if self.collides(worst.clearance) {
@@ -384,10 +517,11 @@ impl Planner {
         Ok(Plan {
             trajectory,
             goal: request.goal,
-            iterations: outcome.iterations,
-            initial_cost: outcome.initial_cost,
-            cost: outcome.cost,
+            iterations,
+            initial_cost,
+            cost,
             clearance: worst.clearance,
+            initial,
             obstacle_cost_by_interval,
         })
     }
@@ -414,6 +548,43 @@ fn bowed(path: &[Vector6<f64>], offset: f64, intervals: usize, dt: f64) -> Vec<V
         state[3] += normal.x * rate;
         state[4] += normal.y * rate;
     }
+    x
+}
+
+/// The support states along `path` (from the start's position to the goal's)
+/// at constant speed, the heading turning at a constant rate from the start's
+/// to the goal's; velocities by central differences. The end states are the
+/// start and the goal themselves.
+fn along_path(
+    path: &[[f64; 2]],
+    start: &Vector6<f64>,
+    goal: &Vector6<f64>,
+    intervals: usize,
+    dt: f64,
+) -> Vec<Vector6<f64>> {
+    let guide = Guide::through(path.to_vec());
+    let pose = |k: usize| {
+        let s = k as f64 / intervals as f64;
+        let [x, y] = guide.point_at(s * guide.length());
+        [x, y, start[2] + s * (goal[2] - start[2])]
+    };
+    let mut x: Vec<_> = (0..=intervals)
+        .map(|k| {
+            let (before, after) = (pose(k.saturating_sub(1)), pose((k + 1).min(intervals)));
+            let span = ((k + 1).min(intervals) - k.saturating_sub(1)) as f64 * dt;
+            let [px, py, pt] = pose(k);
+            Vector6::new(
+                px,
+                py,
+                pt,
+                (after[0] - before[0]) / span,
+                (after[1] - before[1]) / span,
+                (after[2] - before[2]) / span,
+            )
+        })
+        .collect();
+    x[0] = *start;
+    x[intervals] = *goal;
     x
 }
 

@@ -2,11 +2,23 @@
 //! keeps the current plan while it is on time, its remaining cost has not
 //! risen and it is collision-free on the updated field; otherwise it replans
 //! from the current state, warm-started from what is left of the old plan.
+//!
+//! Beside the plan it keeps a global [`Guide`] to the goal, recomputed only
+//! when the map blocks it. A replan tries the reference's starts first (the
+//! warm start, or a straight line without one, then detours bowed off the
+//! line), so that every plan the reference would find is found unchanged;
+//! then GPMP2 from the guide; then the guide as it is. After a stuck event it
+//! starts from the guide: the old plan's way is what kept the robot there. Without a guide (the known map walls the
+//! goal off) it does not optimise at all: the check fails at once with
+//! [`PlanError::NoRoute`]. And it watches the progress along the guide: no
+//! progress for `guide.stuck_checks` checks is a stuck event, answered with a
+//! fresh guide on a wider search and a replan that ignores the old plan.
 
 use sightline_core::BasePose;
 use sightline_core::wrap_angle;
 
 use crate::field::DistanceQuery;
+use crate::guide::Guide;
 use crate::planner::{Clearance, Plan, PlanError, PlanRequest, Planner};
 use crate::trajectory::{BaseState, Trajectory};
 
@@ -23,6 +35,9 @@ pub enum ReplanReason {
     CostRose { planned: f64, now: f64 },
     /// The remaining plan collides on the updated field.
     Collision(Clearance),
+    /// No progress along the guide for `guide.stuck_checks` checks: a fresh
+    /// guide, and a plan from it rather than from the old plan.
+    Stuck,
 }
 
 /// What one check did, for the episode to act on and record.
@@ -44,17 +59,66 @@ pub enum Update {
     },
 }
 
+/// What the guide did so far, for the episode's summary.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct GuideEvents {
+    /// Guides computed (the first, and each after the old one was blocked or the robot stuck).
+    pub guides: u64,
+    /// Stuck events: `guide.stuck_checks` checks in a row without progress along the guide.
+    pub stuck: u64,
+    /// Plans that are the guide as it is, every optimisation having failed.
+    pub guide_as_is: u64,
+}
+
+/// How far along the guide the robot has come.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Progress {
+    /// The least remaining guide length seen since the last progress.
+    best_remaining: f64,
+    checks_without: u32,
+    /// Stuck events since the last progress: how much wider the next search is.
+    widen: u32,
+}
+
+impl Default for Progress {
+    fn default() -> Self {
+        Self { best_remaining: f64::INFINITY, checks_without: 0, widen: 0 }
+    }
+}
+
+/// Most widening steps of the guide search after stuck events.
+const MAX_WIDEN: u32 = 2;
+
 /// The planner run in receding horizon towards one goal.
 #[derive(Debug, Clone)]
 pub struct RecedingHorizon {
     planner: Planner,
     goal: BasePose,
     plan: Option<Plan>,
+    guide: Option<Guide>,
+    progress: Progress,
+    events: GuideEvents,
 }
 
 impl RecedingHorizon {
     pub fn new(planner: Planner, goal: BasePose) -> Self {
-        Self { planner, goal, plan: None }
+        Self {
+            planner,
+            goal,
+            plan: None,
+            guide: None,
+            progress: Progress::default(),
+            events: GuideEvents::default(),
+        }
+    }
+
+    /// The current guide to the goal, if the known map has a route.
+    pub fn guide(&self) -> Option<&Guide> {
+        self.guide.as_ref()
+    }
+
+    pub fn events(&self) -> GuideEvents {
+        self.events
     }
 
     pub fn planner(&self) -> &Planner {
@@ -65,10 +129,12 @@ impl RecedingHorizon {
         self.goal
     }
 
-    /// A new goal drops the current plan; the next check plans afresh.
+    /// A new goal drops the current plan and guide; the next check plans afresh.
     pub fn set_goal(&mut self, goal: BasePose) {
         self.goal = goal;
         self.plan = None;
+        self.guide = None;
+        self.progress = Progress::default();
     }
 
     pub fn plan(&self) -> Option<&Plan> {
@@ -85,20 +151,41 @@ impl RecedingHorizon {
         if self.planner.goal_reached(&state.pose, &self.goal) {
             return Update::GoalReached;
         }
+        let here = [state.pose.x, state.pose.y];
+        let stuck = self.stuck(here);
+        if stuck {
+            // The old plan (and the warm start it gives) is what kept the robot here.
+            self.events.stuck += 1;
+            self.progress.widen = (self.progress.widen + 1).min(MAX_WIDEN);
+            self.guide = None;
+            self.plan = None;
+        }
+        self.maintain_guide(field, &state.pose);
         let reason = match &self.plan {
+            None if stuck => ReplanReason::Stuck,
             None => ReplanReason::NoPlan,
             Some(plan) => match self.invalidated(plan, time, &state.pose, field) {
                 None => return Update::Kept,
                 Some(reason) => reason,
             },
         };
+        let Some(guide) = &self.guide else {
+            self.plan = None;
+            return Update::Failed { reason, error: PlanError::NoRoute };
+        };
+        let path = guide.from(here);
         let request = PlanRequest {
             warm_start: self.plan.as_ref().map(|p| &p.trajectory),
+            guide: Some(&path),
+            guide_first: stuck,
             ..PlanRequest::new(time, *state, self.goal)
         };
         match self.planner.plan(field, &request) {
             Ok(plan) => {
                 let update = Update::Replanned { reason, iterations: plan.iterations, cost: plan.cost };
+                if plan.initial == crate::InitialPath::GuideAsIs {
+                    self.events.guide_as_is += 1;
+                }
                 self.plan = Some(plan);
                 update
             }
@@ -106,6 +193,52 @@ impl RecedingHorizon {
                 self.plan = None;
                 Update::Failed { reason, error }
             }
+        }
+    }
+
+    /// Counts a check without progress along the guide; true when they reach
+    /// `guide.stuck_checks` (the count restarts).
+    fn stuck(&mut self, here: [f64; 2]) -> bool {
+        let Some(guide) = &self.guide else { return false };
+        let config = &self.planner.config().guide;
+        let remaining = guide.remaining(here);
+        let progress = &mut self.progress;
+        if remaining < progress.best_remaining - config.progress_m {
+            *progress = Progress { best_remaining: remaining, ..Progress::default() };
+            return false;
+        }
+        // The last turn on the spot at the goal is not a lack of progress.
+        if remaining <= config.progress_m {
+            return false;
+        }
+        progress.checks_without += 1;
+        if progress.checks_without < config.stuck_checks {
+            return false;
+        }
+        progress.checks_without = 0;
+        progress.best_remaining = f64::INFINITY;
+        true
+    }
+
+    /// Keeps the guide while it is clear on `field`; otherwise searches a new
+    /// one (at the widest search that finds one, down to the plain search).
+    fn maintain_guide(&mut self, field: &(impl DistanceQuery + ?Sized), start: &BasePose) {
+        let here = [start.x, start.y];
+        if let Some(guide) = &self.guide {
+            let search = self.planner.guide_search(field, start, &self.goal, 0);
+            if guide.is_clear(field, &search, here) {
+                return;
+            }
+        }
+        self.events.guides += 1;
+        self.guide = (0..=self.progress.widen)
+            .rev()
+            .find_map(|widen| self.planner.find_guide(field, start, &self.goal, widen));
+        if let Some(guide) = &self.guide {
+            // A new route has its own length: progress is measured along it from
+            // here (the count of checks without progress goes on, so that
+            // switching between routes without moving still ends in a stuck event).
+            self.progress.best_remaining = guide.remaining(here);
         }
     }
 

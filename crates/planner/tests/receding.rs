@@ -180,3 +180,52 @@ fn closed_loop_tracking_reaches_the_goal_without_collision() {
     assert!(reached < 60.0, "took {reached} s");
     assert!(replans <= 5, "{replans} replans for a static, known field");
 }
+
+/// A base that does not move along its plan (held in place) counts as stuck
+/// after `guide.stuck_checks` checks: a fresh guide and a replan that does not
+/// start from the old plan, reported as such, and counted.
+#[test]
+fn a_base_that_makes_no_progress_along_the_guide_is_stuck_and_replans_from_a_fresh_guide() {
+    let mut rh = receding();
+    let field = BoxField::new(room_walls());
+    let held = BaseState::at_rest(START);
+    let stuck_checks = rh.planner().config().guide.stuck_checks;
+    assert!(matches!(rh.update(0.0, &held, &field), Update::Replanned { reason: ReplanReason::NoPlan, .. }));
+    assert_eq!(rh.events().guides, 1);
+    let mut stuck_at = None;
+    for k in 1..=stuck_checks + 5 {
+        let update = rh.update(k as f64 * 0.1, &held, &field);
+        if matches!(update, Update::Replanned { reason: ReplanReason::Stuck, .. }) {
+            stuck_at = Some(k);
+            break;
+        }
+    }
+    // The first check set the guide's progress mark; `stuck_checks` more without progress.
+    assert_eq!(stuck_at, Some(stuck_checks));
+    assert_eq!(rh.events().stuck, 1);
+    assert_eq!(rh.events().guides, 2);
+    assert!(rh.guide().is_some() && rh.trajectory().is_some());
+}
+
+/// When the map blocks the guide, the next plan is made from the new guide:
+/// a wall across the straight route makes the guide go round it, and so does
+/// the plan, although a warm start from the old one was available.
+#[test]
+fn a_blocked_guide_is_recomputed_and_the_replan_follows_the_new_one() {
+    let mut rh = receding();
+    let free = BoxField::new(room_walls());
+    rh.update(0.0, &BaseState::at_rest(START), &free);
+    let old_guide = rh.guide().unwrap().clone();
+    assert_eq!(old_guide.points().len(), 2, "the free room's guide is the straight line");
+    let plan = rh.trajectory().unwrap().clone();
+    let mut boxes = room_walls();
+    boxes.push(BoxFootprint::axis_aligned([0.3, 0.2], [0.1, 1.2]));
+    let walled = BoxField::new(boxes);
+    let state = on_plan(&plan, 1.0);
+    let update = rh.update(1.0, &state, &walled);
+    assert!(matches!(update, Update::Replanned { .. }), "{update:?}");
+    assert_eq!(rh.events().guides, 2);
+    let guide = rh.guide().unwrap();
+    assert!(guide.length() > old_guide.length() + 0.5, "the new guide goes round the wall");
+    assert_eq!(first_collision(rh.trajectory().unwrap(), walled.boxes(), rh.planner().config()), None);
+}

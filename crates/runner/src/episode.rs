@@ -9,7 +9,7 @@ use sightline_core::{BasePose, wrap_angle};
 use sightline_gaze::GazeMethod;
 use sightline_gaze::{GazeContext, GazeController, HeadTarget, Observations, Rig};
 use sightline_mapping::{DistanceField, Frustum, HeightBand, VoxelBox, VoxelMap};
-use sightline_planner::{Planner, RecedingHorizon, Update};
+use sightline_planner::{PlanError, Planner, RecedingHorizon, Update};
 use sightline_scene::Scene;
 use sightline_sim::HeadCommand;
 
@@ -69,6 +69,8 @@ pub struct Episode<'a, P, S> {
     next_gaze_tick: u64,
     /// Whether the last replan failed (the observer hears of the first failure only).
     plan_failed: bool,
+    /// Since when (s) every check has found no route to the goal.
+    no_route_since: Option<f64>,
     replan_every: u64,
     gaze_every: u64,
     started: Instant,
@@ -131,6 +133,7 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
             dirty: VoxelBox { min: [0; 3], end: [0; 3] },
             next_gaze_tick: 0,
             plan_failed: false,
+            no_route_since: None,
             replan_every: every(1.0 / scene.planner.replan_hz, scene.tick_hz),
             gaze_every: every(scene.gaze.period_s, scene.tick_hz),
             started: Instant::now(),
@@ -205,11 +208,16 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
         metrics.timings.time("observe", || observer.frame(&event)).map_err(RunError::Observer)
     }
 
-    /// End? At the goal (once the method under test drives), at the time
+    /// End? At the goal (once the method under test drives), when the known
+    /// map has walled the goal off for the planner's patience, at the time
     /// limit, or on an interrupt.
     pub fn end(&self, interrupt: &AtomicBool) -> Option<Outcome> {
         if self.phase == Phase::Run && crate::at_goal(self.scene, &self.plant.base_pose()) {
             return Some(Outcome::Goal);
+        }
+        let patience = self.scene.planner.guide.unreachable_patience_s;
+        if self.no_route_since.is_some_and(|since| self.plant.time_s() - since >= patience) {
+            return Some(Outcome::Unreachable);
         }
         if self.plant.tick() >= self.scene.max_ticks() {
             return Some(Outcome::Timeout);
@@ -243,12 +251,26 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
         let update = timings.time("planner", || self.horizon.update(time, &state, &self.field));
         let stats = &mut self.metrics.planner;
         stats.checks += 1;
+        let events = self.horizon.events();
+        (stats.guides, stats.stuck_events, stats.guide_as_is) =
+            (events.guides, events.stuck, events.guide_as_is);
+        self.no_route_since = match &update {
+            Update::Failed { error: PlanError::NoRoute, .. } => self.no_route_since.or(Some(time)),
+            _ => None,
+        };
         match &update {
             Update::Replanned { reason, iterations, .. } => {
                 stats.replans += 1;
                 self.plan_failed = false;
                 let poses = plan_poses(&self.horizon);
-                let event = observer::Plan::Replanned { reason, iterations: *iterations, poses: &poses };
+                let here = [state.pose.x, state.pose.y];
+                let guide = self.horizon.guide().map(|g| g.from(here)).unwrap_or_default();
+                let event = observer::Plan::Replanned {
+                    reason,
+                    iterations: *iterations,
+                    poses: &poses,
+                    guide: &guide,
+                };
                 observer.plan(&event).map_err(RunError::Observer)
             }
             Update::Failed { reason, error } => {

@@ -43,6 +43,8 @@ pub enum Outcome {
     Goal,
     Collision,
     Timeout,
+    /// The known map walled the goal off for `planner.guide.unreachable_patience_s`.
+    Unreachable,
     Interrupted,
 }
 
@@ -53,6 +55,7 @@ impl Outcome {
             Outcome::Goal => "goal",
             Outcome::Collision => "collision",
             Outcome::Timeout => "timeout",
+            Outcome::Unreachable => "unreachable",
             Outcome::Interrupted => "interrupted",
         }
     }
@@ -78,6 +81,12 @@ pub struct PlannerStats {
     pub checks: u64,
     pub replans: u64,
     pub failures: u64,
+    /// Guides computed: the first, and each after the map blocked the last or the robot was stuck.
+    pub guides: u64,
+    /// Stuck events: no progress along the guide for `planner.guide.stuck_checks` checks.
+    pub stuck_events: u64,
+    /// Plans that are the guide as it is (every optimisation failed).
+    pub guide_as_is: u64,
 }
 
 /// What one episode did: the `--json` output.
@@ -202,6 +211,9 @@ impl Summary {
                 format!("collided with `{}` at t = {:.1} s", c.obstacle, c.time_s)
             }
             Outcome::Timeout => format!("timed out at t = {:.1} s", self.sim_time_s),
+            Outcome::Unreachable => {
+                format!("stopped at t = {:.1} s: no route to the goal in the known map", self.sim_time_s)
+            }
             Outcome::Interrupted => format!("interrupted at t = {:.1} s", self.sim_time_s),
         };
         let gaze =

@@ -78,9 +78,10 @@ impl Observer for EpisodeRecorder<'_> {
 
     fn plan(&mut self, plan: &Plan) -> Result<(), ObserverError> {
         match *plan {
-            Plan::Replanned { reason, iterations, poses } => {
+            Plan::Replanned { reason, iterations, poses, guide } => {
                 self.rec.log_text("DEBUG", &format!("replanned ({reason:?}) in {iterations} iterations"))?;
                 self.rec.log_plan(poses)?;
+                self.rec.log_guide(guide)?;
             }
             Plan::Failed { reason, error, first: true } => {
                 let text = format!("planning failed ({reason:?}): {error}; stopping to wait");

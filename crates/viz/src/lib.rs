@@ -305,6 +305,17 @@ impl Recorder {
             .map_err(stream_err)
     }
 
+    /// The planner's guide: the grid route to the goal it optimised from, on the floor.
+    pub fn log_guide(&self, points: &[[f64; 2]]) -> Result<(), VizError> {
+        let strip: Vec<[f32; 3]> = points.iter().map(|p| [p[0] as f32, p[1] as f32, 0.01]).collect();
+        self.stream
+            .log(
+                "world/guide",
+                &rerun::LineStrips3D::new([strip]).with_colors([[90, 140, 255, 255]]).with_radii([0.008]),
+            )
+            .map_err(stream_err)
+    }
+
     /// The swept volume: voxel centres coloured from near (red) to far (yellow) along the plan.
     pub fn log_swept_volume(
         &self,
