@@ -74,9 +74,10 @@ pub struct GuideConfig {
     pub cell_m: f64,
     /// For a field without bounds: the searched area is the start–goal box grown by this (m).
     pub search_margin_m: f64,
-    /// Checks in a row without `progress_m` of progress along the guide before
-    /// the robot counts as stuck: a fresh guide from where it is, on a wider
-    /// area, and a replan from it rather than from the old plan.
+    /// Checks in a row without `progress_m` of progress (along the guide, or
+    /// in straight distance to the goal) before the robot counts as stuck: a
+    /// fresh guide from where it is, asking for more clearance, and a replan
+    /// from it rather than from the old plan.
     pub stuck_checks: u32,
     pub progress_m: f64,
     /// The episode ends `unreachable` once no route to the goal has existed in

@@ -10,7 +10,7 @@
 //! then GPMP2 from the guide; then the guide as it is. After a stuck event it
 //! starts from the guide: the old plan's way is what kept the robot there. Without a guide (the known map walls the
 //! goal off) it does not optimise at all: the check fails at once with
-//! [`PlanError::NoRoute`]. And it watches the progress along the guide: no
+//! [`PlanError::NoRoute`]. And it watches the progress along the guide and towards the goal: no
 //! progress for `guide.stuck_checks` checks is a stuck event, answered with a
 //! fresh guide on a wider search and a replan that ignores the old plan.
 
@@ -35,7 +35,7 @@ pub enum ReplanReason {
     CostRose { planned: f64, now: f64 },
     /// The remaining plan collides on the updated field.
     Collision(Clearance),
-    /// No progress along the guide for `guide.stuck_checks` checks: a fresh
+    /// No progress (along the guide or towards the goal) for `guide.stuck_checks` checks: a fresh
     /// guide, and a plan from it rather than from the old plan.
     Stuck,
 }
@@ -64,17 +64,21 @@ pub enum Update {
 pub struct GuideEvents {
     /// Guides computed (the first, and each after the old one was blocked or the robot stuck).
     pub guides: u64,
-    /// Stuck events: `guide.stuck_checks` checks in a row without progress along the guide.
+    /// Stuck events: `guide.stuck_checks` checks in a row without progress (along the guide or towards the goal).
     pub stuck: u64,
     /// Plans that are the guide as it is, every optimisation having failed.
     pub guide_as_is: u64,
 }
 
-/// How far along the guide the robot has come.
+/// How far towards the goal the robot has come.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Progress {
     /// The least remaining guide length seen since the last progress.
     best_remaining: f64,
+    /// The least straight distance to the goal since the last progress: the
+    /// plan need not follow the guide (the reference's starts come first), and
+    /// a plan that closes in on the goal another way is progress too.
+    best_distance: f64,
     checks_without: u32,
     /// Stuck events since the last progress: how much wider the next search is.
     widen: u32,
@@ -82,7 +86,7 @@ struct Progress {
 
 impl Default for Progress {
     fn default() -> Self {
-        Self { best_remaining: f64::INFINITY, checks_without: 0, widen: 0 }
+        Self { best_remaining: f64::INFINITY, best_distance: f64::INFINITY, checks_without: 0, widen: 0 }
     }
 }
 
@@ -196,15 +200,20 @@ impl RecedingHorizon {
         }
     }
 
-    /// Counts a check without progress along the guide; true when they reach
+    /// Counts a check without progress (neither along the guide nor in
+    /// straight distance to the goal); true when they reach
     /// `guide.stuck_checks` (the count restarts).
     fn stuck(&mut self, here: [f64; 2]) -> bool {
         let Some(guide) = &self.guide else { return false };
         let config = &self.planner.config().guide;
         let remaining = guide.remaining(here);
+        let distance = (self.goal.x - here[0]).hypot(self.goal.y - here[1]);
         let progress = &mut self.progress;
-        if remaining < progress.best_remaining - config.progress_m {
-            *progress = Progress { best_remaining: remaining, ..Progress::default() };
+        if remaining < progress.best_remaining - config.progress_m
+            || distance < progress.best_distance - config.progress_m
+        {
+            *progress =
+                Progress { best_remaining: remaining, best_distance: distance, ..Progress::default() };
             return false;
         }
         // The last turn on the spot at the goal is not a lack of progress.
@@ -215,8 +224,7 @@ impl RecedingHorizon {
         if progress.checks_without < config.stuck_checks {
             return false;
         }
-        progress.checks_without = 0;
-        progress.best_remaining = f64::INFINITY;
+        *progress = Progress { widen: progress.widen, ..Progress::default() };
         true
     }
 
@@ -239,6 +247,8 @@ impl RecedingHorizon {
             // here (the count of checks without progress goes on, so that
             // switching between routes without moving still ends in a stuck event).
             self.progress.best_remaining = guide.remaining(here);
+            let distance = (self.goal.x - here[0]).hypot(self.goal.y - here[1]);
+            self.progress.best_distance = self.progress.best_distance.min(distance);
         }
     }
 

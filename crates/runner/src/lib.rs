@@ -83,7 +83,7 @@ pub struct PlannerStats {
     pub failures: u64,
     /// Guides computed: the first, and each after the map blocked the last or the robot was stuck.
     pub guides: u64,
-    /// Stuck events: no progress along the guide for `planner.guide.stuck_checks` checks.
+    /// Stuck events: no progress (along the guide or towards the goal) for `planner.guide.stuck_checks` checks.
     pub stuck_events: u64,
     /// Plans that are the guide as it is (every optimisation failed).
     pub guide_as_is: u64,
