@@ -99,11 +99,11 @@ impl Guide {
 
     /// The point at arc length `s` (clamped to the guide).
     pub fn point_at(&self, s: f64) -> [f64; 2] {
-        let s = s.clamp(0.0, self.length());
-        let k = self.along.partition_point(|&a| a < s).clamp(1, self.points.len().max(2) - 1);
         if self.points.len() < 2 {
             return self.points[0];
         }
+        let s = s.clamp(0.0, self.length());
+        let k = self.along.partition_point(|&a| a < s).clamp(1, self.points.len() - 1);
         let (a, b) = (self.points[k - 1], self.points[k]);
         let span = self.along[k] - self.along[k - 1];
         let t = if span > 0.0 { (s - self.along[k - 1]) / span } else { 0.0 };

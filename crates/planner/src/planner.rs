@@ -124,7 +124,7 @@ pub enum InitialPath {
     WarmStart,
     Guide,
     StraightLine,
-    /// A path bowed sideways off the straight line or the guide.
+    /// A path bowed sideways off the straight line.
     Detour,
     /// No optimisation succeeded: the plan is the guide itself, at the horizon
     /// speed, checked collision-free like any plan.
@@ -142,6 +142,7 @@ pub struct Plan {
     pub cost: f64,
     /// The smallest clearance of the body spheres along the plan (m).
     pub clearance: f64,
+    /// What the optimisation started from (or the guide as it is).
     pub initial: InitialPath,
     obstacle_cost_by_interval: Vec<f64>,
 }
@@ -264,13 +265,6 @@ impl Planner {
     ) -> Option<Guide> {
         let search = self.guide_search(field, start, goal, widen);
         crate::guide::find_guide(field, &search, [start.x, start.y], [goal.x, goal.y])
-    }
-
-    /// The support intervals of a plan along `path_length` metres at the
-    /// horizon speed (at least the straight line's [`Self::horizon_intervals`]).
-    pub fn intervals_along(&self, path_length: f64, start: &BasePose, goal: &BasePose) -> usize {
-        let by_path = (path_length / self.config.horizon_speed / self.config.support_dt).ceil() as usize;
-        by_path.max(self.horizon_intervals(start, goal))
     }
 
     /// The smallest distance from a body sphere's surface to an obstacle at `pose`.
@@ -398,13 +392,15 @@ impl Planner {
             return Err(PlanError::GoalInCollision { clearance });
         }
 
-        // The reference's horizon for its own starts; the guide's length for the guide's.
+        // The reference's horizon for its own starts; the guide's length at the
+        // horizon speed (at least that) for the guide's.
         let intervals = request.intervals.unwrap_or_else(|| self.horizon_intervals(&start_pose, &goal_pose));
-        let guide = request.guide.filter(|path| path.len() >= 2);
-        let guide_intervals = match guide {
-            Some(path) => request.intervals.unwrap_or_else(|| {
-                let length = path.windows(2).map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1])).sum();
-                self.intervals_along(length, &start_pose, &goal_pose)
+        let guide = request.guide.filter(|path| path.len() >= 2).map(|path| Guide::through(path.to_vec()));
+        let guide_intervals = match &guide {
+            Some(guide) => request.intervals.unwrap_or_else(|| {
+                let c = &self.config;
+                let by_length = (guide.length() / c.horizon_speed / c.support_dt).ceil() as usize;
+                by_length.max(intervals)
             }),
             None => intervals,
         };
@@ -416,7 +412,7 @@ impl Planner {
         let dt = self.config.support_dt;
         let start = request.start.to_vector();
         let goal = BaseState::at_rest(goal_pose).to_vector();
-        let guided = guide.map(|path| along_path(path, &start, &goal, guide_intervals, dt));
+        let guided = guide.map(|guide| along_path(&guide, &start, &goal, guide_intervals, dt));
         // The reference's start: the warm start, or a straight line without one.
         let reference = match request.warm_start.filter(|old| old.end_time() > request.time) {
             Some(old) => (InitialPath::WarmStart, warm_start(old, request.time, &start, intervals, dt)),
@@ -556,13 +552,12 @@ fn bowed(path: &[Vector6<f64>], offset: f64, intervals: usize, dt: f64) -> Vec<V
 /// to the goal's; velocities by central differences. The end states are the
 /// start and the goal themselves.
 fn along_path(
-    path: &[[f64; 2]],
+    guide: &Guide,
     start: &Vector6<f64>,
     goal: &Vector6<f64>,
     intervals: usize,
     dt: f64,
 ) -> Vec<Vector6<f64>> {
-    let guide = Guide::through(path.to_vec());
     let pose = |k: usize| {
         let s = k as f64 / intervals as f64;
         let [x, y] = guide.point_at(s * guide.length());
