@@ -6,8 +6,11 @@
 //! episode runs on a one-layer map), the 3D and any-folder scene runs
 //! ([`run_scenes`]), the task lists and their parallel, resumable, shardable
 //! execution ([`tasks`]), the results files and merging ([`results`]), and
-//! the paper's tables and plots ([`report`]). It does not record (no rerun).
+//! the paper's tables and plots ([`report`]), and the randomized dynamic
+//! benchmark ([`dynamic`]: generated scenes, run as scene files are). It does
+//! not record (no rerun).
 
+pub mod dynamic;
 pub mod report;
 pub mod results;
 pub mod tasks;
@@ -21,6 +24,7 @@ use sightline_gaze::GazeMethod;
 use sightline_runner::{NoObserver, RunOptions, run_episode};
 use sightline_scene::{LoadedScene, Scene};
 
+pub use dynamic::{ParamsDynamic, Span};
 pub use results::{BenchError, Key, ResultStore, Row, RunConfig, Shard, merge, read_config, read_rows};
 pub use tasks::{Execution, TaskSpec, execute};
 pub use two_d::Params2d;
@@ -121,9 +125,44 @@ pub fn run_scenes(
         }
     }
     execute(&tasks, settings.shard, &mut store, settings.jobs, interrupt, settings.progress, |task, stop| {
-        let options = RunOptions { seed: Some(task.seed), method: Some(task.method) };
-        let summary = run_episode(&scenes[task.env], &options, &mut NoObserver, stop, &mut |_| {})
-            .map_err(|err| BenchError::run(task, err))?;
-        Ok(Row::from_summary(task, summary, None))
+        run_scene(&scenes[task.env], task, stop)
     })
+}
+
+/// Runs (or resumes) the randomized dynamic benchmark into `settings.out`:
+/// every generated task × method, each task's scene run as `bench scenes`
+/// runs a file.
+pub fn run_dynamic(
+    params: &ParamsDynamic,
+    settings: &RunSettings,
+    interrupt: &AtomicBool,
+) -> Result<Execution, BenchError> {
+    params.validate()?;
+    let scenes = (0..params.tasks)
+        .map(|index| dynamic::task(params, index)?.load())
+        .collect::<Result<Vec<LoadedScene>, BenchError>>()?;
+    let config = RunConfig {
+        benchmark: "dynamic".into(),
+        methods: settings.methods.to_vec(),
+        params: params.config(),
+        shard: settings.shard,
+    };
+    let (mut store, _) = ResultStore::open(settings.out, &config)?;
+    let tasks = dynamic::tasks(params, settings.methods);
+    execute(&tasks, settings.shard, &mut store, settings.jobs, interrupt, settings.progress, |task, stop| {
+        run_scene(&scenes[task.env], task, stop)
+    })
+}
+
+/// One scene task through the runner's episode, with the task's seed and
+/// method; `None` when interrupted.
+pub fn run_scene(
+    loaded: &LoadedScene,
+    task: &TaskSpec,
+    interrupt: &AtomicBool,
+) -> Result<Option<Row>, BenchError> {
+    let options = RunOptions { seed: Some(task.seed), method: Some(task.method) };
+    let summary = run_episode(loaded, &options, &mut NoObserver, interrupt, &mut |_| {})
+        .map_err(|err| BenchError::run(task, err))?;
+    Ok(Row::from_summary(task, summary, None))
 }

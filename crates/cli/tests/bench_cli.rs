@@ -1,6 +1,8 @@
 //! End-to-end tests of the `bench` binary: a tiny 2D benchmark runs, resumes
 //! after a crash without rerunning finished episodes, its shards merge to the
-//! unsharded result, merge rejects overlaps; a tiny 3D scene runs and resumes.
+//! unsharded result, merge rejects overlaps; a tiny 3D scene runs and resumes;
+//! a tiny dynamic benchmark runs, resumes, shards, merges and replays an
+//! exported task, and refuses bad flags with exit 2.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -188,4 +190,105 @@ fn a_bad_scene_in_a_folder_is_exit_2_naming_the_file_and_the_field() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("bad.ron") && err.contains("gaze.view_range_m"), "{err}");
     assert!(!err.contains("panicked"), "{err}");
+}
+
+/// Two generated tasks, one method, a short time limit so that episodes are quick.
+const TINY_DYNAMIC: [&str; 9] =
+    ["dynamic", "--tasks", "2", "--seed", "3", "--methods", "look-ahead", "--time-limit", "12"];
+
+#[test]
+fn tiny_dynamic_benchmark_resumes_shards_merges_and_replays_an_export() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = |name: &str| tmp.path().join(name);
+    let path = |name: &str| dir(name).to_string_lossy().into_owned();
+    let run = |extra: &[&str]| {
+        let mut args: Vec<&str> = TINY_DYNAMIC.to_vec();
+        args.extend(extra);
+        bench(&args)
+    };
+
+    let whole = path("whole");
+    let out = run(&["--out", &whole, "--jobs", "2"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let rows = deterministic_rows(&dir("whole"));
+    assert_eq!(rows.len(), 2);
+    for (n, row) in rows.iter().enumerate() {
+        assert_eq!(row["task"], format!("dynamic_{n:04}"));
+        assert_eq!((row["scene"].as_str(), row["seed"].as_u64()), (Some("random_dynamic"), Some(3)));
+        assert_eq!(row["sim_time_s"].as_f64(), Some(12.0), "{row}");
+    }
+    let config: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir("whole").join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["benchmark"], "dynamic");
+    let params = &config["params"];
+    assert_eq!((params["tasks"].as_u64(), params["time_limit_s"].as_f64()), (Some(2), Some(12.0)));
+    assert_eq!(
+        (params["crossing_m"]["min"].as_f64(), params["crossing_m"]["max"].as_f64()),
+        (Some(1.5), Some(4.0))
+    );
+    assert_eq!(params["horizon_speed"].as_f64(), Some(0.12));
+
+    // A finished run reruns nothing; other ranges into the same directory are refused.
+    let out = run(&["--out", &whole]);
+    assert!(stderr(&out).contains("ran 0 episodes, skipped 2"), "{}", stderr(&out));
+    let out = run(&["--out", &whole, "--mover-speed", "0.05..0.1"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("holds another run"), "{}", stderr(&out));
+
+    // Two shards merge to the whole run.
+    for k in ["1/2", "2/2"] {
+        let out = run(&["--out", &path(&format!("shard{}", &k[..1])), "--shard", k]);
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    let out = bench(&["merge", &path("shard1"), &path("shard2"), "--out", &path("merged")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(deterministic_rows(&dir("merged")), rows);
+
+    // Task 1 exported is a scene file whose run is the benchmark's row.
+    let out = run(&["--export", "1", &path("export")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(dir("export").join("dynamic_0001.ron").is_file());
+    let out = bench(&[
+        "scenes",
+        &path("export"),
+        "--reps",
+        "1",
+        "--seed",
+        "3",
+        "--methods",
+        "look-ahead",
+        "--out",
+        &path("replay"),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let mut replayed = deterministic_rows(&dir("replay"));
+    assert_eq!(replayed.len(), 1);
+    assert_eq!(replayed[0]["scene"], "dynamic_0001");
+    replayed[0]["scene"] = rows[1]["scene"].clone();
+    assert_eq!(replayed[0], rows[1]);
+}
+
+#[test]
+fn bad_dynamic_flags_are_exit_2_without_a_panic() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out_dir = tmp.path().join("out");
+    let out_path = out_dir.to_string_lossy().into_owned();
+    for (flags, expected) in [
+        (&["--tasks", "0"][..], "--tasks"),
+        (&["--static-width", "0.8..0.2"][..], "above the maximum"),
+        (&["--statics", "4..2"][..], "above the maximum"),
+        (&["--stop-share", "2"][..], "--stop-share"),
+        (&["--crossing-angle", "0..90"][..], "--crossing-angle"),
+        (&["--min-start-goal", "20"][..], "no geometry"),
+        (&["--export", "x", "dir"][..], "--export"),
+    ] {
+        let mut args = vec!["dynamic", "--methods", "constant", "--out", &out_path];
+        args.extend(flags);
+        let out = bench(&args);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{flags:?}: {err}");
+        assert!(err.contains(expected) && !err.contains("panicked"), "{flags:?}: {err}");
+        assert!(err.lines().count() <= 3, "{flags:?}: {err}");
+    }
+    assert!(!out_dir.join("results.jsonl").exists(), "nothing ran");
 }

@@ -1,12 +1,13 @@
-//! `bench`: the paper's benchmarks (2D, 3D, any folder of scenes), their
-//! merging and their report. See the README's "Benchmarks" section.
+//! `bench`: the paper's benchmarks (2D, 3D, any folder of scenes), the
+//! randomized dynamic benchmark, their merging and their report. See the
+//! README's "Benchmarks" section.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::{Args, Parser, Subcommand};
-use sightline_bench::{BenchError, Execution, Params2d, RunSettings, SCENES_3D, Shard};
+use sightline_bench::{BenchError, Execution, Params2d, ParamsDynamic, RunSettings, SCENES_3D, Shard, Span};
 use sightline_gaze::GazeMethod;
 
 #[derive(Debug, Parser)]
@@ -44,6 +45,17 @@ enum Command {
         #[command(flatten)]
         run: RunArgs,
     },
+    /// Generated tasks in the reference room: static obstacles and movers crossing the route.
+    Dynamic {
+        // Boxed: the ranges make this variant much larger than the others.
+        #[command(flatten)]
+        params: Box<DynamicArgs>,
+        /// Write task K as DIR/<task name>.ron (a scene for `sim` and `bench scenes`) instead of running.
+        #[arg(long, num_args = 2, value_names = ["K", "DIR"])]
+        export: Option<Vec<String>>,
+        #[command(flatten)]
+        run: RunArgs,
+    },
     /// Every `*.ron` scene of DIR, run like the 3D benchmark.
     Scenes {
         dir: PathBuf,
@@ -61,6 +73,97 @@ enum Command {
     },
     /// The paper's tables (Markdown, also written as DIR/report.md) and plots (PNG, SVG).
     Report { dir: PathBuf },
+}
+
+/// The dynamic benchmark's tasks: their number, seed and the ranges they are
+/// drawn from (`MIN..MAX`, or one value), all written to config.json.
+#[derive(Debug, Args)]
+struct DynamicArgs {
+    /// Tasks, each a distinct geometry; fewer tasks are a prefix of more.
+    #[arg(long, default_value_t = D.tasks)]
+    tasks: usize,
+    /// The seed every task derives from.
+    #[arg(long, default_value_t = D.seed)]
+    seed: u64,
+    /// Shortest start-to-goal distance (m).
+    #[arg(long, value_name = "M", default_value_t = D.min_start_goal_m)]
+    min_start_goal: f64,
+    /// Static boxes and cylinders per task.
+    #[arg(long, value_name = "MIN..MAX", default_value_t = D.statics)]
+    statics: Span<usize>,
+    /// Their widths (each side of a box, a cylinder's diameter; m).
+    #[arg(long, value_name = "MIN..MAX", default_value_t = D.static_width_m)]
+    static_width: Span<f64>,
+    /// Their heights (m): the low ones are under a level head's view.
+    #[arg(long, value_name = "MIN..MAX", default_value_t = D.static_height_m)]
+    static_height: Span<f64>,
+    /// Moving obstacles per task (at least 1).
+    #[arg(long, value_name = "MIN..MAX", default_value_t = D.movers)]
+    movers: Span<usize>,
+    /// Their widths (m).
+    #[arg(long, value_name = "MIN..MAX", default_value_t = D.mover_width_m)]
+    mover_width: Span<f64>,
+    /// Their heights (m).
+    #[arg(long, value_name = "MIN..MAX", default_value_t = D.mover_height_m)]
+    mover_height: Span<f64>,
+    /// Where a mover crosses the straight start-to-goal line: metres from the start.
+    #[arg(long, value_name = "MIN..MAX", default_value_t = D.crossing_m)]
+    crossing: Span<f64>,
+    /// Mover speed (m/s).
+    #[arg(long, value_name = "MIN..MAX", default_value_t = D.mover_speed)]
+    mover_speed: Span<f64>,
+    /// Angle between a mover's crossing direction and the route (degrees; below 90: from behind).
+    #[arg(long, value_name = "MIN..MAX", default_value_t = D.crossing_angle_deg)]
+    crossing_angle: Span<f64>,
+    /// A mover's path length up to the crossing (m).
+    #[arg(long, value_name = "MIN..MAX", default_value_t = D.approach_m)]
+    approach: Span<f64>,
+    /// Share of movers whose approach has two segments.
+    #[arg(long, value_name = "SHARE", default_value_t = D.two_segment_share)]
+    two_segment_share: f64,
+    /// The turn between the two segments (degrees).
+    #[arg(long, value_name = "MIN..MAX", default_value_t = D.bend_deg)]
+    bend: Span<f64>,
+    /// A mover reaches the crossing within ± this many seconds of a robot at the planner's horizon speed.
+    #[arg(long, value_name = "S", default_value_t = D.timing_s)]
+    timing: f64,
+    /// Share of tasks whose first mover stops on the line.
+    #[arg(long, value_name = "SHARE", default_value_t = D.stop_share)]
+    stop_share: f64,
+    /// Obstacles keep the robot's footprint plus this off the start and goal (m).
+    #[arg(long, value_name = "M", default_value_t = D.clearance_m)]
+    clearance: f64,
+    /// Episode time limit (s).
+    #[arg(long, value_name = "S", default_value_t = D.time_limit_s)]
+    time_limit: f64,
+}
+
+const D: ParamsDynamic = ParamsDynamic::DEFAULT;
+
+impl DynamicArgs {
+    fn params(&self) -> ParamsDynamic {
+        ParamsDynamic {
+            tasks: self.tasks,
+            seed: self.seed,
+            min_start_goal_m: self.min_start_goal,
+            statics: self.statics,
+            static_width_m: self.static_width,
+            static_height_m: self.static_height,
+            movers: self.movers,
+            mover_width_m: self.mover_width,
+            mover_height_m: self.mover_height,
+            crossing_m: self.crossing,
+            mover_speed: self.mover_speed,
+            crossing_angle_deg: self.crossing_angle,
+            approach_m: self.approach,
+            two_segment_share: self.two_segment_share,
+            bend_deg: self.bend,
+            timing_s: self.timing,
+            stop_share: self.stop_share,
+            clearance_m: self.clearance,
+            time_limit_s: self.time_limit,
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -119,6 +222,24 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let settings = settings(&run, &out, &methods)?;
             install_interrupt()?;
             let done = sightline_bench::run_2d(&Params2d { envs, pairs, seed }, &settings, &INTERRUPTED)?;
+            Ok(finish(&out, &done))
+        }
+        Command::Dynamic { params, export, run } => {
+            let params = params.params();
+            if let Some(export) = export {
+                let [k, dir] = &export[..] else { unreachable!("clap takes exactly two values") };
+                let k: usize = k.parse().map_err(|_| {
+                    BenchError::Invalid(format!("--export: task index `{k}` is not a number"))
+                })?;
+                let path = sightline_bench::dynamic::export(&params, k, Path::new(dir))?;
+                eprintln!("wrote {}", path.display());
+                return Ok(ExitCode::SUCCESS);
+            }
+            let out = run.out.clone().unwrap_or_else(|| PathBuf::from("bench-results/dynamic"));
+            let methods = methods(&run.methods)?;
+            let settings = settings(&run, &out, &methods)?;
+            install_interrupt()?;
+            let done = sightline_bench::run_dynamic(&params, &settings, &INTERRUPTED)?;
             Ok(finish(&out, &done))
         }
         Command::ThreeD { scenes_dir, reps, run } => {
