@@ -12,7 +12,8 @@
 //! - moving obstacles (boxes or cylinders standing on the floor) whose
 //!   straight or two-segment paths cross the straight start-to-goal line once,
 //!   at a random point along it, at a random angle to the route from either
-//!   side (under 90°: from behind, moving the robot's way), at a constant
+//!   side (under 90°: from behind, moving the robot's way; a two-segment
+//!   path's first segment heads for the line within the same angles), at a constant
 //!   speed, arriving at the crossing within ± [`ParamsDynamic::timing_s`] of
 //!   a robot that drives the line at the planner's horizon speed (the speed
 //!   its plans are timed at). A mover waits at its first point until it has
@@ -322,7 +323,6 @@ pub struct MoverPlan {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Task {
     pub index: usize,
-    pub seed: u64,
     pub scene: Scene,
     pub movers: Vec<MoverPlan>,
 }
@@ -488,8 +488,14 @@ impl Generator<'_> {
             let second = approach * rng.random_range(0.3..=0.7);
             let bend = draw(rng, p.bend_deg);
             let turn = if rng.random_bool(0.5) { bend } else { -bend };
-            let bend_point = crossing - dir * second;
             let first_dir = Rotation2::new(turn.to_radians()) * dir;
+            // The first segment too heads for the line within the angle range: no
+            // mover runs along the route or away from it.
+            let first_angle = first_dir.dot(&route.along).clamp(-1.0, 1.0).acos().to_degrees();
+            if sign * first_dir.dot(&route.left) <= 0.0 || !p.crossing_angle_deg.contains(first_angle) {
+                return None;
+            }
+            let bend_point = crossing - dir * second;
             (vec![bend_point - first_dir * (approach - second), bend_point, crossing], Some(turn))
         } else {
             (vec![crossing - dir * approach, crossing], None)
@@ -660,7 +666,7 @@ pub fn task(params: &ParamsDynamic, index: usize) -> Result<Task, BenchError> {
         planner,
         driver: Default::default(),
     };
-    Ok(Task { index, seed: params.seed, scene, movers: plans })
+    Ok(Task { index, scene, movers: plans })
 }
 
 impl Task {
@@ -685,12 +691,12 @@ impl Task {
         let _ = writeln!(
             text,
             "// `bench dynamic` task {} of seed {} (bench dynamic --seed {} --export {} DIR, with the ranges below).",
-            self.index, self.seed, self.seed, self.index
+            self.index, self.scene.seed, self.scene.seed, self.index
         );
         let _ = writeln!(
             text,
             "// Replay: sim {}.ron; the benchmark's row: bench scenes DIR --reps 1 --seed {} --methods M.",
-            self.scene.name, self.seed
+            self.scene.name, self.scene.seed
         );
         let _ = writeln!(
             text,
@@ -893,6 +899,7 @@ mod tests {
                 let motion = o.motion.as_ref().unwrap();
                 assert!(!motion.looping);
                 let mut path = vec![(0.0, Vector2::new(o.centre[0], o.centre[1]))];
+                let mut headings = Vec::new();
                 for w in &motion.waypoints {
                     assert!(
                         w.yaw == o.yaw && w.centre[2] == o.centre[2],
@@ -918,6 +925,25 @@ mod tests {
                         o.name
                     );
                     assert!(inside(&room, o, p1, o.yaw), "task {index}: {} leaves the room", o.name);
+                    headings.push((p1 - p0) / moved);
+                }
+                // Every segment heads the same way across the line, within the angle range,
+                // and a bend turns within its range.
+                for (n, h) in headings.iter().enumerate() {
+                    let angle = h.dot(&along).clamp(-1.0, 1.0).acos().to_degrees();
+                    assert!(
+                        p.crossing_angle_deg.min - 1e-9 <= angle && angle <= p.crossing_angle_deg.max + 1e-9,
+                        "task {index}: {} segment {n} at {angle}° to the route",
+                        o.name
+                    );
+                    assert_eq!(h.dot(&left).signum(), headings[0].dot(&left).signum(), "task {index}");
+                }
+                if let Some(w) = headings.windows(2).find(|w| (w[0] - w[1]).norm() > 1e-9) {
+                    let turn = w[0].dot(&w[1]).clamp(-1.0, 1.0).acos().to_degrees();
+                    assert!(
+                        p.bend_deg.min - 1e-6 <= turn && turn <= p.bend_deg.max + 1e-6,
+                        "task {index}: turns {turn}°"
+                    );
                 }
                 corners.insert(path.len() - usize::from(path[0].1 == path[1].1));
                 let meetings = line_meetings(&path, a, left);
@@ -966,6 +992,25 @@ mod tests {
                 stopped.is_empty() || stopped == [0],
                 "task {index}: only the first mover stops: {stopped:?}"
             );
+            // Kinematic movers would pass through statics: their paths keep clear.
+            for m in &movers {
+                let radius = match m.shape {
+                    Shape::Box { half_extents: [x, y, _] } => x.hypot(y),
+                    Shape::Cylinder { radius, .. } => radius,
+                };
+                let end = m.motion.as_ref().unwrap().waypoints.last().unwrap().t;
+                for o in &statics {
+                    for n in 0..=(end * 4.0).ceil() as usize {
+                        let centre = m.pose_at(n as f64 / 4.0).0.xy();
+                        assert!(
+                            o.footprint_distance(centre, 0.0) >= radius,
+                            "task {index}: {} meets {}",
+                            m.name,
+                            o.name
+                        );
+                    }
+                }
+            }
             stop_tasks += stopped.len();
             let plans: Vec<bool> = t.movers.iter().map(|m| m.stops).collect();
             assert_eq!(plans.iter().filter(|&&s| s).count(), stopped.len());
