@@ -156,7 +156,7 @@ pub fn run_dynamic(
 
 /// One scene task through the runner's episode, with the task's seed and
 /// method; `None` when interrupted.
-pub fn run_scene(
+fn run_scene(
     loaded: &LoadedScene,
     task: &TaskSpec,
     interrupt: &AtomicBool,

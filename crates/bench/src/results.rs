@@ -55,9 +55,9 @@ impl BenchError {
 /// One finished episode.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Row {
-    /// The task: a 3D scene's name, or `env{e}/pair{p}` in 2D.
+    /// The task: a 3D scene's name, `env{e}/pair{p}` in 2D, `dynamic_{k}` (a generated scene's name).
     pub task: String,
-    /// The group the report tabulates by: the 3D scene, or `2d`.
+    /// The group the report tabulates by: the 3D scene, `2d`, or `random_dynamic`.
     pub scene: String,
     pub method: GazeMethod,
     pub seed: u64,
@@ -170,7 +170,7 @@ impl std::fmt::Display for Shard {
 /// rows, and the shard. Two directories can be merged when all but the shard agree.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunConfig {
-    /// `2d`, `3d` or `scenes`.
+    /// `2d`, `3d`, `scenes` or `dynamic`.
     pub benchmark: String,
     pub methods: Vec<GazeMethod>,
     /// The benchmark's own parameters (environment counts, seeds, scene contents, ...).
