@@ -76,20 +76,20 @@ impl Guide {
         let mut best = (f64::INFINITY, 0.0);
         for k in 1..self.points.len() {
             let (a, b) = (self.points[k - 1], self.points[k]);
-            let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-            let len2 = dx * dx + dy * dy;
-            let t = if len2 > 0.0 {
-                (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let q = [a[0] + t * dx, a[1] + t * dy];
+            let (q, t) = nearest_on_segment(p, a, b);
             let d = distance(&p, &q);
             if d < best.0 {
-                best = (d, self.along[k - 1] + t * len2.sqrt());
+                best = (d, self.along[k - 1] + t * distance(&a, &b));
             }
         }
         best.1
+    }
+
+    /// How far the guide strays from the segment `a`–`b`: the largest
+    /// distance of one of its vertices from it (the polyline's farthest point
+    /// is a vertex, as the distance to a segment is convex along a line).
+    pub fn max_offset(&self, a: [f64; 2], b: [f64; 2]) -> f64 {
+        self.points.iter().map(|&p| distance(&p, &nearest_on_segment(p, a, b).0)).fold(0.0, f64::max)
     }
 
     /// The guide's length left from the point nearest to `p`.
@@ -130,6 +130,14 @@ impl Guide {
         let path = self.from(start);
         path.windows(2).all(|w| limits.segment_clear(field, &w[0], &w[1], None))
     }
+}
+
+/// The point of segment `a`–`b` nearest to `p`, and its parameter in [0, 1].
+fn nearest_on_segment(p: [f64; 2], a: [f64; 2], b: [f64; 2]) -> ([f64; 2], f64) {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let len2 = dx * dx + dy * dy;
+    let t = if len2 > 0.0 { (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    ([a[0] + t * dx, a[1] + t * dy], t)
 }
 
 fn distance(a: &[f64; 2], b: &[f64; 2]) -> f64 {
@@ -428,6 +436,16 @@ mod tests {
         let guide = find_guide(&BoxField::default(), &search(0.3, 0.5), [-2.0, 0.1], [2.0, -0.3]).unwrap();
         assert_eq!(guide.points(), &[[-2.0, 0.1], [2.0, -0.3]]);
         assert!((guide.length() - 4.0f64.hypot(0.4)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn max_offset_is_the_farthest_vertex_from_the_segment() {
+        let guide = Guide::through(vec![[0.0, 0.0], [1.0, 2.0], [3.0, -0.5], [4.0, 0.0]]);
+        assert_eq!(guide.max_offset([0.0, 0.0], [4.0, 0.0]), 2.0);
+        // Beyond the segment's ends the distance is to the end point.
+        let guide = Guide::through(vec![[0.0, 0.0], [-3.0, 4.0], [4.0, 0.0]]);
+        assert_eq!(guide.max_offset([0.0, 0.0], [4.0, 0.0]), 5.0);
+        assert_eq!(Guide::through(vec![[1.0, 1.0]]).max_offset([1.0, 1.0], [1.0, 1.0]), 0.0);
     }
 
     #[test]

@@ -105,7 +105,9 @@ pub struct PlanRequest<'a> {
     /// A path from the start's position to the goal's (a [`crate::Guide`]):
     /// the optimisation starts from it when the reference's starts (the warm
     /// start, or a straight line, then the detours bowed off the line) fail,
-    /// and it is the plan as it is when every optimisation fails.
+    /// and it is the plan as it is when every optimisation fails. When the
+    /// guide strays farther from the straight line than the detours reach,
+    /// it is tried before the detours.
     pub guide: Option<&'a [[f64; 2]]>,
     /// Skip the reference's starts and begin from the guide: the old plan's
     /// way is known to be wrong (the robot got stuck on it).
@@ -412,6 +414,9 @@ impl Planner {
         let dt = self.config.support_dt;
         let start = request.start.to_vector();
         let goal = BaseState::at_rest(goal_pose).to_vector();
+        let guide_offset = guide
+            .as_ref()
+            .map_or(0.0, |g| g.max_offset([start_pose.x, start_pose.y], [goal_pose.x, goal_pose.y]));
         let guided = guide.map(|guide| along_path(&guide, &start, &goal, guide_intervals, dt));
         // The reference's start: the warm start, or a straight line without one.
         let reference = match request.warm_start.filter(|old| old.end_time() > request.time) {
@@ -430,21 +435,36 @@ impl Planner {
             }
             Err(e) => Some(Err(e)),
         };
+        // A detour reaches at most its largest offset from the straight line:
+        // when the guide strays farther (round a bend, out of a pocket) the
+        // detours cannot follow it, so the guide is tried before them.
+        let detour_reach = DETOUR_OFFSETS.iter().fold(0.0, |reach: f64, offset| reach.max(offset.abs()));
+        let guide_beyond_detours = guide_offset > detour_reach;
+        let tried_reference = reference.is_some();
+        let detours = |attempt: &mut dyn FnMut(InitialPath, Vec<Vector6<f64>>, usize) -> Option<_>| {
+            // A start can sit on a symmetric saddle (an obstacle dead ahead
+            // pushes neither left nor right): retry from paths bowed to either side.
+            DETOUR_OFFSETS.iter().find_map(|&offset| {
+                let x = bowed(&straight_line(&start, &goal, intervals, dt), offset, intervals, dt);
+                attempt(InitialPath::Detour, x, intervals)
+            })
+        };
         if let Some((initial, x)) = reference {
             if let Some(result) = attempt(initial, x, intervals) {
                 return result;
             }
-            // A start can sit on a symmetric saddle (an obstacle dead ahead
-            // pushes neither left nor right): retry from paths bowed to either side.
-            for offset in DETOUR_OFFSETS {
-                let x = bowed(&straight_line(&start, &goal, intervals, dt), offset, intervals, dt);
-                if let Some(result) = attempt(InitialPath::Detour, x, intervals) {
-                    return result;
-                }
+            if !guide_beyond_detours && let Some(result) = detours(&mut attempt) {
+                return result;
             }
         }
         if let Some(x) = &guided
             && let Some(result) = attempt(InitialPath::Guide, x.clone(), guide_intervals)
+        {
+            return result;
+        }
+        if tried_reference
+            && guide_beyond_detours
+            && let Some(result) = detours(&mut attempt)
         {
             return result;
         }

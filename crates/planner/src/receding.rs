@@ -6,8 +6,9 @@
 //! Beside the plan it keeps a global [`Guide`] to the goal, recomputed only
 //! when the map blocks it. A replan tries the reference's starts first (the
 //! warm start, or a straight line without one, then detours bowed off the
-//! line), so that every plan the reference would find is found unchanged;
-//! then GPMP2 from the guide; then the guide as it is. After a stuck event it
+//! line); then GPMP2 from the guide; then the guide as it is. A guide that
+//! strays farther from the straight line than the detours reach is tried
+//! before them (they could not follow it). After a stuck event it
 //! starts from the guide: the old plan's way is what kept the robot there. Without a guide (the known map walls the
 //! goal off) it does not optimise at all: the check fails at once with
 //! [`PlanError::NoRoute`]. And it watches the progress along the guide and towards the goal: no
