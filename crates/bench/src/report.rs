@@ -20,6 +20,8 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 use sightline_gaze::GazeMethod;
 
+use sightline_runner::Outcome;
+
 use crate::results::{BenchError, Row};
 
 /// The age histogram's clip (its last bin), as a bin count.
@@ -33,8 +35,13 @@ pub struct MethodStats {
     pub successes: usize,
     pub solvable_episodes: usize,
     pub solvable_successes: usize,
-    /// Mean coverage (%) over the instances where every method succeeded.
+    /// Mean coverage (%) over the instances where every method succeeded:
+    /// the paper's figure, then the room's interior stamped, then seen by a ray.
     pub mean_coverage_all_succeeded: Option<f64>,
+    pub mean_room_coverage_all_succeeded: Option<f64>,
+    pub mean_seen_coverage_all_succeeded: Option<f64>,
+    /// Why the other episodes ended.
+    pub failures: Failures,
     /// 2D: mean over the same instances of coverage ÷ the cells within camera
     /// range of the method's own path (how much of what its path allowed it saw).
     pub mean_share_of_bound: Option<f64>,
@@ -46,9 +53,25 @@ pub struct MethodStats {
     pub stage_median_ms: BTreeMap<String, f64>,
 }
 
+/// Failed episodes by how they ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Failures {
+    /// Collisions with a wall or a static obstacle.
+    pub collision_static: usize,
+    /// Collisions with a moving obstacle.
+    pub collision_moving: usize,
+    pub timeout: usize,
+    pub unreachable: usize,
+}
+
 impl MethodStats {
     pub fn success_rate(&self) -> Option<f64> {
         (self.episodes > 0).then(|| self.successes as f64 / self.episodes as f64)
+    }
+
+    /// The Wilson score 95 % interval of the success rate.
+    pub fn success_interval(&self) -> Option<(f64, f64)> {
+        wilson_interval(self.successes, self.episodes)
     }
 
     pub fn solvable_success_rate(&self) -> Option<f64> {
@@ -75,6 +98,66 @@ pub struct GroupStats {
     /// Solvable instances run with every method (the rank's denominator).
     pub ranked: usize,
     pub methods: Vec<MethodStats>,
+    /// `optimised` against each baseline, on the instances both ran.
+    pub paired: Vec<Paired>,
+    /// Rows of one task and method that are identical apart from the seed:
+    /// repetitions that were not distinct trials.
+    pub identical_repetitions: Vec<IdenticalRows>,
+}
+
+/// `optimised` and one baseline on the same instances: the discordant pairs
+/// and the exact McNemar test of "they succeed equally often".
+#[derive(Debug, Clone, PartialEq)]
+pub struct Paired {
+    pub baseline: GazeMethod,
+    /// Instances both methods ran.
+    pub instances: usize,
+    /// Optimised succeeded where the baseline failed.
+    pub optimised_only: usize,
+    /// The baseline succeeded where optimised failed.
+    pub baseline_only: usize,
+    /// Two-sided exact McNemar p-value (a binomial test on the discordant pairs).
+    pub p_value: f64,
+}
+
+/// Seeds whose rows of one task and method agree in everything but the seed
+/// (and the wall clock).
+#[derive(Debug, Clone, PartialEq)]
+pub struct IdenticalRows {
+    pub task: String,
+    pub method: GazeMethod,
+    pub seeds: Vec<u64>,
+}
+
+/// The Wilson score interval at 95 % (z = 1.96) for `successes` of `n`.
+pub fn wilson_interval(successes: usize, n: usize) -> Option<(f64, f64)> {
+    if n == 0 {
+        return None;
+    }
+    const Z: f64 = 1.959_963_984_540_054;
+    let (n, p) = (n as f64, successes as f64 / n as f64);
+    let z2 = Z * Z;
+    let centre = (p + z2 / (2.0 * n)) / (1.0 + z2 / n);
+    let half = Z / (1.0 + z2 / n) * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt();
+    Some(((centre - half).max(0.0), (centre + half).min(1.0)))
+}
+
+/// The two-sided exact McNemar p-value for `b` and `c` discordant pairs:
+/// twice the binomial(b + c, ½) tail at min(b, c), at most 1.
+pub fn mcnemar_exact(b: usize, c: usize) -> f64 {
+    let n = b + c;
+    let k = b.min(c);
+    // log C(n, i) − n log 2, summed in linear space from the log terms.
+    let ln_half_n = n as f64 * std::f64::consts::LN_2;
+    let mut ln_choose = 0.0; // ln C(n, 0)
+    let mut tail = 0.0;
+    for i in 0..=k {
+        if i > 0 {
+            ln_choose += ((n - i + 1) as f64).ln() - (i as f64).ln();
+        }
+        tail += (ln_choose - ln_half_n).exp();
+    }
+    (2.0 * tail).min(1.0)
 }
 
 fn median(values: &mut [f64]) -> Option<f64> {
@@ -117,6 +200,9 @@ fn group(scene: &str, rows: &[&Row]) -> GroupStats {
             solvable_episodes: 0,
             solvable_successes: 0,
             mean_coverage_all_succeeded: None,
+            mean_room_coverage_all_succeeded: None,
+            mean_seen_coverage_all_succeeded: None,
+            failures: Failures::default(),
             mean_share_of_bound: None,
             rank_first: None,
             ages: vec![0; AGE_CLIP + 1],
@@ -130,6 +216,13 @@ fn group(scene: &str, rows: &[&Row]) -> GroupStats {
             let s = &mut stats[m];
             s.episodes += 1;
             s.successes += row.success as usize;
+            match (row.outcome, &row.collision) {
+                (Outcome::Collision, Some(c)) if c.moving => s.failures.collision_moving += 1,
+                (Outcome::Collision, _) => s.failures.collision_static += 1,
+                (Outcome::Timeout, _) => s.failures.timeout += 1,
+                (Outcome::Unreachable, _) => s.failures.unreachable += 1,
+                _ => {}
+            }
             for (stage, t) in &row.timings_ms {
                 stage_samples[m].entry(stage.clone()).or_default().push(t.median);
             }
@@ -143,12 +236,14 @@ fn group(scene: &str, rows: &[&Row]) -> GroupStats {
         }
     }
     for (m, s) in stats.iter_mut().enumerate() {
-        if !all_succeeded.is_empty() {
-            s.mean_coverage_all_succeeded = Some(
-                all_succeeded.iter().map(|i| i[&m].coverage_percent).sum::<f64>()
-                    / all_succeeded.len() as f64,
-            );
-        }
+        // A mean over the all-succeeded instances, when every one of them has the figure.
+        let mean = |figure: &dyn Fn(&Row) -> Option<f64>| -> Option<f64> {
+            let values: Option<Vec<f64>> = all_succeeded.iter().map(|i| figure(i[&m])).collect();
+            values.filter(|v| !v.is_empty()).map(|v| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        s.mean_coverage_all_succeeded = mean(&|r| Some(r.coverage_percent));
+        s.mean_room_coverage_all_succeeded = mean(&|r| r.room_coverage_percent);
+        s.mean_seen_coverage_all_succeeded = mean(&|r| r.seen_coverage_percent);
         let shares: Option<Vec<f64>> = all_succeeded
             .iter()
             .map(|i| i[&m].coverage_bound_percent.filter(|&b| b > 0.0).map(|b| i[&m].coverage_percent / b))
@@ -177,6 +272,25 @@ fn group(scene: &str, rows: &[&Row]) -> GroupStats {
             s.rank_first = Some(n as f64 / ranked.len() as f64);
         }
     }
+    let paired = match methods.iter().position(|m| *m == GazeMethod::Optimised) {
+        None => Vec::new(),
+        Some(opt) => (0..methods.len())
+            .filter(|&b| b != opt)
+            .map(|b| {
+                let both: Vec<_> =
+                    instances.values().filter_map(|i| Some((i.get(&opt)?, i.get(&b)?))).collect();
+                let optimised_only = both.iter().filter(|(o, r)| o.success && !r.success).count();
+                let baseline_only = both.iter().filter(|(o, r)| !o.success && r.success).count();
+                Paired {
+                    baseline: methods[b],
+                    instances: both.len(),
+                    optimised_only,
+                    baseline_only,
+                    p_value: mcnemar_exact(optimised_only, baseline_only),
+                }
+            })
+            .collect(),
+    };
     GroupStats {
         scene: scene.to_owned(),
         instances: instances.len(),
@@ -184,7 +298,29 @@ fn group(scene: &str, rows: &[&Row]) -> GroupStats {
         all_succeeded: all_succeeded.len(),
         ranked: ranked.len(),
         methods: stats,
+        paired,
+        identical_repetitions: identical_repetitions(rows),
     }
+}
+
+/// Per task and method, the seeds whose rows agree apart from the seed and
+/// the wall clock (compared as their JSON).
+fn identical_repetitions(rows: &[&Row]) -> Vec<IdenticalRows> {
+    let mut by_content: BTreeMap<(&str, &str, String), (GazeMethod, Vec<u64>)> = BTreeMap::new();
+    for row in rows {
+        let content = serde_json::to_string(&Row { seed: 0, ..row.deterministic() }).unwrap_or_default();
+        let entry =
+            by_content.entry((&row.task, row.method.as_str(), content)).or_insert((row.method, Vec::new()));
+        entry.1.push(row.seed);
+    }
+    by_content
+        .into_iter()
+        .filter(|(_, (_, seeds))| seeds.len() > 1)
+        .map(|((task, _, _), (method, mut seeds))| {
+            seeds.sort_unstable();
+            IdenticalRows { task: task.to_owned(), method, seeds }
+        })
+        .collect()
 }
 
 /// One of the paper's qualitative results, checked on a run.
@@ -259,6 +395,16 @@ pub fn targets(groups: &[GroupStats]) -> Vec<TargetCheck> {
     checks
 }
 
+/// One coverage figure of a method's stats.
+type Figure = fn(&MethodStats) -> Option<f64>;
+
+/// Sets of identical rows listed by name in the report (the count is always given).
+const MAX_LISTED: usize = 20;
+
+fn p_value(p: f64) -> String {
+    if p < 0.001 { "< 0.001".into() } else { format!("{p:.3}") }
+}
+
 fn pct(x: Option<f64>) -> String {
     x.map_or("–".into(), |x| format!("{:.1} %", 100.0 * x))
 }
@@ -303,11 +449,41 @@ pub fn markdown(groups: &[GroupStats]) -> String {
         }
         md.push('\n');
     }
-    md.push_str("### Success rate (all tasks)\n\n");
+    md.push_str("### Success rate (all tasks), with its Wilson 95 % interval\n\n");
     header(&mut md, "scene (tasks)");
     for g in groups {
         let _ = write!(md, "| {} ({}) |", g.scene, g.instances);
-        cells(&mut md, g, &|s| format!("{} ({}/{})", pct(s.success_rate()), s.successes, s.episodes));
+        cells(&mut md, g, &|s| {
+            let interval = s
+                .success_interval()
+                .map_or(String::new(), |(lo, hi)| format!(" [{:.1}–{:.1}]", 100.0 * lo, 100.0 * hi));
+            format!("{} ({}/{}){interval}", pct(s.success_rate()), s.successes, s.episodes)
+        });
+    }
+    if groups.iter().any(|g| !g.paired.is_empty()) {
+        md.push_str(
+            "\n### Optimised against each baseline, paired by task: optimised-only / baseline-only successes, exact McNemar p\n\n",
+        );
+        header(&mut md, "scene (tasks)");
+        for g in groups.iter().filter(|g| !g.paired.is_empty()) {
+            let _ = write!(md, "| {} ({}) |", g.scene, g.instances);
+            cells(&mut md, g, &|s| {
+                g.paired.iter().find(|p| p.baseline == s.method).map_or("–".into(), |p| {
+                    format!("{} / {}, p = {}", p.optimised_only, p.baseline_only, p_value(p.p_value))
+                })
+            });
+        }
+    }
+    md.push_str(
+        "\n### Failures: collision with a static obstacle or wall / with a moving one / timeout / unreachable\n\n",
+    );
+    header(&mut md, "scene");
+    for g in groups {
+        let _ = write!(md, "| {} |", g.scene);
+        cells(&mut md, g, &|s| {
+            let f = &s.failures;
+            format!("{} / {} / {} / {}", f.collision_static, f.collision_moving, f.timeout, f.unreachable)
+        });
     }
     md.push_str("\n### Success rate (solvable tasks: at least one method succeeded)\n\n");
     header(&mut md, "scene (solvable)");
@@ -315,25 +491,36 @@ pub fn markdown(groups: &[GroupStats]) -> String {
         let _ = write!(md, "| {} ({}) |", g.scene, g.solvable);
         cells(&mut md, g, &|s| pct(s.solvable_success_rate()));
     }
-    md.push_str("\n### Mean coverage over tasks where every method succeeded\n\n");
-    header(&mut md, "scene (tasks)");
-    for g in groups {
-        let _ = write!(md, "| {} ({}) |", g.scene, g.all_succeeded);
-        cells(&mut md, g, &|s| s.mean_coverage_all_succeeded.map_or("–".into(), |c| format!("{c:.2} %")));
-    }
-    md.push_str("\n### Optimised coverage ÷ each baseline's (same tasks)\n\n");
-    header(&mut md, "scene");
-    for g in groups {
-        let _ = write!(md, "| {} |", g.scene);
-        let opt = g
-            .methods
-            .iter()
-            .find(|s| s.method == GazeMethod::Optimised)
-            .and_then(|s| s.mean_coverage_all_succeeded);
-        cells(&mut md, g, &|s| match (opt, s.mean_coverage_all_succeeded) {
-            (Some(o), Some(c)) if c > 0.0 => format!("{:.2}×", o / c),
-            _ => "–".into(),
-        });
+    let figures: [(&str, Figure); 3] = [
+        ("coverage (the paper's: FOV-stamped voxels / all map voxels)", |s| s.mean_coverage_all_succeeded),
+        ("room coverage (FOV-stamped voxels of the room's interior below the walls)", |s| {
+            s.mean_room_coverage_all_succeeded
+        }),
+        ("seen coverage (voxels of the room's interior a ray observed)", |s| {
+            s.mean_seen_coverage_all_succeeded
+        }),
+    ];
+    for (name, figure) in figures {
+        if !groups.iter().any(|g| g.methods.iter().any(|s| figure(s).is_some())) {
+            continue;
+        }
+        let _ = write!(md, "\n### Mean {name}, over tasks where every method succeeded\n\n");
+        header(&mut md, "scene (tasks)");
+        for g in groups {
+            let _ = write!(md, "| {} ({}) |", g.scene, g.all_succeeded);
+            cells(&mut md, g, &|s| figure(s).map_or("–".into(), |c| format!("{c:.2} %")));
+        }
+        let _ =
+            write!(md, "\n### Optimised ÷ each baseline: {}\n\n", name.split(" (").next().unwrap_or(name));
+        header(&mut md, "scene");
+        for g in groups {
+            let _ = write!(md, "| {} |", g.scene);
+            let opt = g.methods.iter().find(|s| s.method == GazeMethod::Optimised).and_then(figure);
+            cells(&mut md, g, &|s| match (opt, figure(s)) {
+                (Some(o), Some(c)) if c > 0.0 => format!("{:.2}×", o / c),
+                _ => "–".into(),
+            });
+        }
     }
     if groups.iter().any(|g| g.methods.iter().any(|s| s.mean_share_of_bound.is_some())) {
         md.push_str(
@@ -363,6 +550,23 @@ pub fn markdown(groups: &[GroupStats]) -> String {
                 None => "–".into(),
             }
         });
+    }
+    let identical: Vec<&IdenticalRows> = groups.iter().flat_map(|g| &g.identical_repetitions).collect();
+    md.push_str("\n### Repetitions identical apart from the seed\n\n");
+    if identical.is_empty() {
+        md.push_str("None: every repetition of a task and method is a distinct trial.\n");
+    } else {
+        let _ = writeln!(
+            md,
+            "{} sets of rows (same task and method) are identical apart from the seed: they are one trial, not several.\n",
+            identical.len()
+        );
+        for rows in identical.iter().take(MAX_LISTED) {
+            let _ = writeln!(md, "- {} / {}: seeds {:?}", rows.task, rows.method, rows.seeds);
+        }
+        if identical.len() > MAX_LISTED {
+            let _ = writeln!(md, "- … and {} more", identical.len() - MAX_LISTED);
+        }
     }
     md.push_str("\n### Compute: median per call (ms), median over episodes\n\n");
     header(&mut md, "scene: stage");
@@ -602,6 +806,9 @@ mod tests {
             outcome: if success { Outcome::Goal } else { Outcome::Collision },
             success,
             coverage_percent: coverage,
+            room_coverage_percent: Some(2.0 * coverage),
+            seen_coverage_percent: Some(coverage / 2.0),
+            collision: None,
             coverage_bound_percent: None,
             steps: 10,
             sim_time_s: 5.0,
@@ -654,6 +861,76 @@ mod tests {
         let md = markdown(&groups);
         assert!(md.contains("| s (1) | 10.00 % | 20.00 % | 40.00 % |"), "{md}");
         assert!(md.contains("| s | 4.00× | 2.00× | 1.00× |"), "{md}");
+    }
+
+    #[test]
+    fn wilson_intervals_and_exact_mcnemar_match_known_values() {
+        let (lo, hi) = wilson_interval(7, 10).unwrap();
+        assert!((lo - 0.3968).abs() < 1e-4 && (hi - 0.8922).abs() < 1e-4, "{lo} {hi}");
+        let (lo, hi) = wilson_interval(10, 10).unwrap();
+        assert!((lo - 0.7225).abs() < 1e-4 && (hi - 1.0).abs() < 1e-12, "{lo} {hi}");
+        assert_eq!(wilson_interval(0, 0), None);
+        assert_eq!(mcnemar_exact(0, 0), 1.0);
+        assert!((mcnemar_exact(5, 0) - 0.0625).abs() < 1e-12);
+        assert!((mcnemar_exact(2, 10) - 2.0 * 79.0 / 4096.0).abs() < 1e-12);
+        assert!((mcnemar_exact(10, 2) - mcnemar_exact(2, 10)).abs() < 1e-15);
+        assert_eq!(mcnemar_exact(3, 3), 1.0);
+        // Large counts stay finite and tiny.
+        assert!(mcnemar_exact(150, 0) < 1e-40 && mcnemar_exact(150, 0) > 0.0);
+    }
+
+    #[test]
+    fn paired_counts_failures_coverage_figures_and_identical_repetitions() {
+        use GazeMethod::*;
+        let seeded = |seed: u64, r: Row| Row { seed, ..r };
+        let hit = |moving: bool, r: Row| Row {
+            collision: Some(sightline_runner::CollisionRecord {
+                tick: 1,
+                time_s: 0.1,
+                obstacle: "box".into(),
+                moving,
+            }),
+            ..r
+        };
+        let timeout = |r: Row| Row { outcome: Outcome::Timeout, ..r };
+        let rows = vec![
+            // Seeds 0 and 1 of panning are the same trial; seed 2 differs in coverage.
+            seeded(0, hit(true, row("t", Panning, false, 5.0))),
+            seeded(1, hit(true, row("t", Panning, false, 5.0))),
+            seeded(2, hit(false, row("t", Panning, false, 6.0))),
+            seeded(3, row("t", Panning, true, 8.0)),
+            seeded(4, timeout(row("t", Panning, false, 7.0))),
+            seeded(5, row("t", Panning, true, 9.0)),
+            seeded(0, row("t", Optimised, true, 20.0)),
+            seeded(1, row("t", Optimised, true, 21.0)),
+            seeded(2, row("t", Optimised, true, 22.0)),
+            seeded(3, row("t", Optimised, true, 24.0)),
+            seeded(4, row("t", Optimised, true, 23.0)),
+            seeded(5, hit(false, row("t", Optimised, false, 25.0))),
+        ];
+        let groups = compute(&rows);
+        let g = &groups[0];
+        assert_eq!(g.paired.len(), 1);
+        let p = &g.paired[0];
+        assert_eq!((p.baseline, p.instances, p.optimised_only, p.baseline_only), (Panning, 6, 4, 1));
+        assert!((p.p_value - mcnemar_exact(4, 1)).abs() < 1e-15);
+        let by = |m: GazeMethod| g.methods.iter().find(|s| s.method == m).unwrap();
+        let f = by(Panning).failures;
+        assert_eq!((f.collision_static, f.collision_moving, f.timeout, f.unreachable), (1, 2, 1, 0));
+        assert_eq!(by(Optimised).failures.collision_static, 1);
+        // Only seed 3 has both succeeding.
+        assert_eq!(by(Optimised).mean_room_coverage_all_succeeded, Some(48.0));
+        assert_eq!(by(Panning).mean_seen_coverage_all_succeeded, Some(4.0));
+        assert_eq!(
+            g.identical_repetitions,
+            vec![IdenticalRows { task: "t".into(), method: Panning, seeds: vec![0, 1] }]
+        );
+        let md = markdown(&groups);
+        assert!(md.contains("| s (6) | 33.3 % (2/6) [9.7–70.0] | 83.3 % (5/6) [43.6–97.0] |"), "{md}");
+        assert!(md.contains("| s (6) | 4 / 1, p = 0.375 | – |"), "{md}");
+        assert!(md.contains("| s | 1 / 2 / 1 / 0 | 1 / 0 / 0 / 0 |"), "{md}");
+        assert!(md.contains("- t / panning: seeds [0, 1]"), "{md}");
+        assert_eq!(md.matches("| s | 3.00× | 1.00× |").count(), 3, "three coverage ratios: {md}");
     }
 
     #[test]

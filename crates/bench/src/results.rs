@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use sightline_gaze::GazeMethod;
-use sightline_runner::{Outcome, RunError, StageTiming, Summary};
+use sightline_runner::{CollisionRecord, Outcome, RunError, StageTiming, Summary};
 use sightline_scene::SceneError;
 
 use crate::tasks::TaskSpec;
@@ -63,8 +63,20 @@ pub struct Row {
     pub seed: u64,
     pub outcome: Outcome,
     pub success: bool,
-    /// Ever-observed cells/voxels over the whole workspace, in percent.
+    /// Ever-observed cells/voxels over the whole workspace, in percent (the
+    /// paper's figure: FOV-stamped, occlusion ignored).
     pub coverage_percent: f64,
+    /// FOV-stamped voxels of the room's interior below its walls' height (the
+    /// whole map without a room), in percent of that region. Absent in rows
+    /// written before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub room_coverage_percent: Option<f64>,
+    /// Voxels of the same region observed by a ray (free or occupied), in percent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seen_coverage_percent: Option<f64>,
+    /// The first contact of a collision outcome: the obstacle and whether it moves.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub collision: Option<CollisionRecord>,
     /// 2D only: the cells within camera range of the driven path, in percent
     /// of the workspace: no head could have covered more on that path.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -113,6 +125,9 @@ impl Row {
             outcome: s.outcome,
             success: s.success,
             coverage_percent: s.coverage_percent,
+            room_coverage_percent: Some(s.room_coverage_percent),
+            seen_coverage_percent: Some(s.seen_coverage_percent),
+            collision: s.collisions.first().cloned(),
             coverage_bound_percent,
             steps: s.ticks,
             sim_time_s: s.sim_time_s,

@@ -47,11 +47,11 @@ use sightline_core::{
     BasePose, DepthFrame, DepthImage, JointLimits, JointState, PinholeCamera, RobotModel, wrap_angle,
 };
 use sightline_gaze::{CameraPlacement, GazeConfig, GazeMethod};
-use sightline_mapping::GridGeometry;
+use sightline_mapping::{GridGeometry, OccupancyParams};
 use sightline_planner::{BaseState, BodySphere, PlannerConfig};
 use sightline_runner::observer::{self, Observer, ObserverError};
 use sightline_runner::{Act, BaseAct, CollisionRecord, Episode, Plant, Sensor};
-use sightline_scene::Scene;
+use sightline_scene::{Scene, TrialVariation};
 use sightline_sensor::SensorConfig;
 
 use crate::results::{BenchError, Row};
@@ -309,9 +309,12 @@ pub fn scene(
             noise: None,
             record_every: 1,
         },
+        mapping: OccupancyParams::default(),
         gaze: GazeConfig { method, ..GazeConfig::paper_2d(RANGE_CELLS * CELL_M) },
         planner: PlannerConfig { replan_hz: 1.0 / STEP_S, ..planner_config(robot_radius(robot), eye_height) },
         driver: Driver::Planner,
+        // Every 2D task is its own geometry and start.
+        trial: TrialVariation::NONE,
     })
 }
 
@@ -396,7 +399,12 @@ impl Plant for FlatPlant<'_> {
         });
         self.state = next;
         self.tick += 1;
-        hit.map(|n| CollisionRecord { tick: self.tick, time_s: self.time_s(), obstacle: rect_name(n) })
+        hit.map(|n| CollisionRecord {
+            tick: self.tick,
+            time_s: self.time_s(),
+            obstacle: rect_name(n),
+            moving: false,
+        })
     }
 
     fn obstacles(&self) -> &[Obstacle] {
@@ -444,7 +452,7 @@ impl<'e> Sensor<FlatPlant<'e>> for FlatCast<'_> {
                 match plant.env.cast(origin, dir) {
                     // The optical-axis depth of a hit `d` metres along the ray.
                     Some(d) if d <= camera.max_range => (d / ray_in_camera.norm()) as f32,
-                    _ => f32::NAN,
+                    _ => DepthImage::NOTHING_IN_RANGE,
                 }
             })
             .collect();
@@ -518,7 +526,7 @@ pub fn run_episode(
     robot: &RobotModel,
     interrupt: &AtomicBool,
 ) -> Result<Option<Row>, BenchError> {
-    let scene = scene(env, task.pair, task.method, task.seed, robot)?;
+    let scene = scene(env, task.pair, task.method, task.seed, robot)?.trial();
     let grid = GridGeometry::new(&scene.workspace);
     let placement = CameraPlacement::Planar { eye_height: grid.centre_z(0) };
     let plant = FlatPlant::new(env, scene.robot.start, &scene.robot.goal, robot_radius(robot));

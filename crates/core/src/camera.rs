@@ -48,8 +48,12 @@ impl PinholeCamera {
     }
 }
 
-/// One depth frame: metres along the optical axis (z), row-major from the top-left pixel;
-/// `NaN` means no return (nothing hit, or outside the camera's range).
+/// One depth frame: metres along the optical axis (z), row-major from the top-left pixel.
+/// A pixel without a depth is one of two kinds, which a map must not confuse:
+/// [`DepthImage::NOTHING_IN_RANGE`] (+∞: the ray met nothing up to the camera's
+/// `max_range`, so its whole ray is known free) and [`DepthImage::NO_RETURN`]
+/// (NaN: the first thing it met was too near to measure, or the pixel dropped
+/// out, so nothing is known along it, least of all behind what was too near).
 #[derive(Debug, Clone, PartialEq)]
 pub struct DepthImage {
     pub width: u32,
@@ -58,6 +62,11 @@ pub struct DepthImage {
 }
 
 impl DepthImage {
+    /// The ray met nothing within the camera's range.
+    pub const NOTHING_IN_RANGE: f32 = f32::INFINITY;
+    /// No measurement: too near (below `min_range`) or dropped out.
+    pub const NO_RETURN: f32 = f32::NAN;
+
     pub fn get(&self, u: u32, v: u32) -> f32 {
         self.depth[(v * self.width + u) as usize]
     }

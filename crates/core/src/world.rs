@@ -186,9 +186,9 @@ impl Shape {
 pub struct Obstacle {
     pub name: String,
     pub shape: Shape,
-    /// Centre at time 0.
+    /// Centre at time 0 (where a motion starts from).
     pub centre: [f64; 3],
-    /// Heading about z at time 0 (rad).
+    /// Heading about z at time 0 (rad, where a motion starts from).
     #[serde(default)]
     pub yaw: f64,
     #[serde(default)]
@@ -197,14 +197,22 @@ pub struct Obstacle {
 
 /// Piecewise-linear motion: from the obstacle's initial pose at t = 0 to each
 /// waypoint in turn, arriving at its time; it then stays at the last one, or
-/// with `looping` starts over from the initial pose.
+/// with `looping` starts over from the initial pose. `delay_s` shifts the
+/// whole timeline: the obstacle waits at its initial pose that long before
+/// it sets off (negative: it is already that far into its motion at t = 0).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Motion {
     pub waypoints: Vec<Waypoint>,
     #[serde(default)]
     pub looping: bool,
+    /// Seconds, at most [`MAX_MOTION_DELAY_S`] either way.
+    #[serde(default)]
+    pub delay_s: f64,
 }
+
+/// Largest `|delay_s|` of a [`Motion`] (s).
+pub const MAX_MOTION_DELAY_S: f64 = 3600.0;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -226,6 +234,10 @@ impl Obstacle {
         let start = (Vector3::from(self.centre), self.yaw);
         let Some(motion) = &self.motion else { return start };
         let Some(last) = motion.waypoints.last() else { return start };
+        let t = t - motion.delay_s;
+        if t <= 0.0 {
+            return start;
+        }
         let t = if motion.looping && last.t > 0.0 { t.rem_euclid(last.t) } else { t };
         let mut from = (0.0, start.0, start.1);
         for w in &motion.waypoints {
@@ -453,6 +465,7 @@ impl Obstacle {
             if motion.waypoints.is_empty() {
                 return Err(FieldError::new("motion.waypoints", "must hold at least one waypoint"));
             }
+            field::within("motion.delay_s", motion.delay_s, -MAX_MOTION_DELAY_S, MAX_MOTION_DELAY_S)?;
             let mut previous = 0.0;
             for (i, w) in motion.waypoints.iter().enumerate() {
                 let within = |e: FieldError| e.within(format!("motion.waypoints[{i}]"));
@@ -498,6 +511,7 @@ mod tests {
                     Waypoint { t: 4.0, centre: [2.0, 4.0, 0.1], yaw: 1.0 },
                 ],
                 looping: false,
+                delay_s: 0.0,
             }),
         };
         assert!((obstacle.pose_at(1.0).0 - Vector3::new(1.0, 0.0, 0.1)).norm() < 1e-12);
@@ -506,9 +520,18 @@ mod tests {
         assert!((obstacle.pose_at(10.0).0 - Vector3::new(2.0, 4.0, 0.1)).norm() < 1e-12);
         let looping = Obstacle {
             motion: Some(Motion { looping: true, ..obstacle.motion.clone().unwrap() }),
-            ..obstacle
+            ..obstacle.clone()
         };
         assert!((looping.pose_at(5.0).0 - Vector3::new(1.0, 0.0, 0.1)).norm() < 1e-12);
+        // A delay waits at the start, then runs the same timeline later; a negative one is ahead.
+        let delayed = |delay_s: f64| Obstacle {
+            motion: Some(Motion { delay_s, ..obstacle.motion.clone().unwrap() }),
+            ..obstacle.clone()
+        };
+        assert_eq!(delayed(1.5).pose_at(1.0).0, Vector3::new(0.0, 0.0, 0.1));
+        assert!((delayed(1.5).pose_at(2.5).0 - obstacle.pose_at(1.0).0).norm() < 1e-12);
+        assert!((delayed(-1.0).pose_at(0.0).0 - obstacle.pose_at(1.0).0).norm() < 1e-12);
+        assert!((delayed(-1.0).pose_at(2.0).0 - obstacle.pose_at(3.0).0).norm() < 1e-12);
     }
 
     #[test]

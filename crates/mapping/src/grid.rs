@@ -204,6 +204,14 @@ impl GridGeometry {
         let t_hi = (hi - o) / self.voxel_size - 0.5 + WIDEN;
         index_range(t_lo, t_hi, n)
     }
+
+    /// The voxels whose centres lie in the world box `[min, max]` (to a
+    /// thousandth of a voxel, see [`Self::centre_range`]).
+    pub fn centres_within(&self, min: &Point3<f64>, max: &Point3<f64>) -> VoxelBox {
+        let range = |a: usize| self.centre_range(a, min[a], max[a]);
+        let (x, y, z) = (range(0), range(1), range(2));
+        VoxelBox { min: [x.start, y.start, z.start], end: [x.end, y.end, z.end] }
+    }
 }
 
 /// How far (in voxel units) conservative candidate ranges are widened beyond

@@ -26,16 +26,14 @@ mod swept;
 pub use distance::{DistanceField, HeightBand};
 pub use frustum::{Frustum, RowSpan};
 pub use grid::{GridGeometry, VoxelBox};
-pub use map::{IntegrationReport, Occupancy, OccupancyParams, VoxelMap};
+pub use map::{IntegrationReport, Occupancy, OccupancyParams, RegionCoverage, VoxelMap};
 pub use swept::SweptVolume;
 
 /// Errors of the mapping operations.
 #[derive(Debug, thiserror::Error)]
 pub enum MappingError {
-    #[error(
-        "invalid occupancy parameters {0:?}: probabilities must be in (0, 1) with p_miss < 0.5 < p_hit and p_min < p_occupied < p_max"
-    )]
-    InvalidOccupancyParams(OccupancyParams),
+    #[error("invalid occupancy parameters")]
+    InvalidOccupancyParams(#[source] sightline_core::field::FieldError),
     #[error("depth image {image:?} with {pixels} pixels does not match the camera's {camera:?}")]
     ImageSize { camera: (u32, u32), image: (u32, u32), pixels: usize },
     #[error("invalid camera {0:?}: focal lengths must be positive and all values finite")]

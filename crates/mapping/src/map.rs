@@ -3,15 +3,39 @@
 
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
-use sightline_core::DepthFrame;
+use serde::{Deserialize, Serialize};
+use sightline_core::field::FieldError;
 use sightline_core::world::Workspace;
+use sightline_core::{DepthFrame, DepthImage};
 
 use crate::MappingError;
 use crate::frustum::{Frustum, RowSpan};
 use crate::grid::{GridGeometry, VoxelBox};
 
-/// Probabilities of the log-odds occupancy model (OctoMap's defaults).
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// What [`VoxelMap::coverage_in`] counts in a region.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RegionCoverage {
+    pub voxels: u64,
+    /// Ever inside the FOV frustum.
+    pub stamped: u64,
+    /// Observed by a ray (free or occupied).
+    pub seen: u64,
+}
+
+impl RegionCoverage {
+    pub fn stamped_percent(&self) -> f64 {
+        if self.voxels == 0 { 0.0 } else { 100.0 * self.stamped as f64 / self.voxels as f64 }
+    }
+
+    pub fn seen_percent(&self) -> f64 {
+        if self.voxels == 0 { 0.0 } else { 100.0 * self.seen as f64 / self.voxels as f64 }
+    }
+}
+
+/// The scene's `mapping` section: the log-odds occupancy model
+/// (OctoMap's default probabilities) and what a ray without a return tells.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct OccupancyParams {
     /// Probability that a voxel holding a depth return is occupied.
     pub p_hit: f64,
@@ -24,16 +48,53 @@ pub struct OccupancyParams {
     /// Voxels above this probability read [`Occupancy::Occupied`], observed ones
     /// at or below it [`Occupancy::Free`].
     pub p_occupied: f64,
-    /// Whether a pixel without a return (NaN) clears its ray from the camera's
-    /// `min_range` to `max_range`. The sensor also drops returns nearer than
-    /// `min_range`, which then clear what lies behind a too-close object; turn
-    /// this off to learn free space only from rays that hit something.
-    pub clear_no_return: bool,
+    /// Whether a pixel whose ray met nothing up to the camera's `max_range`
+    /// ([`DepthImage::NOTHING_IN_RANGE`]) clears its ray from `min_range` to
+    /// `max_range`. Off, free space is learnt only from rays that hit
+    /// something (the reference code inserts nothing for such a pixel). A
+    /// pixel without a return ([`DepthImage::NO_RETURN`]: too near, dropped
+    /// out) never clears anything, whatever this says: its ray may end on an
+    /// obstacle just in front of the camera, and what lies behind is unseen.
+    pub clear_beyond_range: bool,
 }
 
 impl Default for OccupancyParams {
     fn default() -> Self {
-        Self { p_hit: 0.7, p_miss: 0.4, p_min: 0.12, p_max: 0.97, p_occupied: 0.5, clear_no_return: true }
+        Self { p_hit: 0.7, p_miss: 0.4, p_min: 0.12, p_max: 0.97, p_occupied: 0.5, clear_beyond_range: true }
+    }
+}
+
+impl OccupancyParams {
+    /// Probabilities in (0, 1) with `p_miss < 0.5 < p_hit` and `p_min < p_occupied < p_max`.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let probabilities = [
+            ("p_hit", self.p_hit),
+            ("p_miss", self.p_miss),
+            ("p_min", self.p_min),
+            ("p_max", self.p_max),
+            ("p_occupied", self.p_occupied),
+        ];
+        for (name, p) in probabilities {
+            if !(p > 0.0 && p < 1.0) {
+                return Err(FieldError::new(name, format!("must be a probability in (0, 1), got {p}")));
+            }
+        }
+        if self.p_hit <= 0.5 {
+            return Err(FieldError::new("p_hit", format!("must exceed 0.5, got {}", self.p_hit)));
+        }
+        if self.p_miss >= 0.5 {
+            return Err(FieldError::new("p_miss", format!("must be below 0.5, got {}", self.p_miss)));
+        }
+        if !(self.p_min < self.p_occupied && self.p_occupied < self.p_max) {
+            return Err(FieldError::new(
+                "p_occupied",
+                format!(
+                    "must lie between p_min = {} and p_max = {}, got {}",
+                    self.p_min, self.p_max, self.p_occupied
+                ),
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -122,17 +183,7 @@ impl VoxelMap {
     }
 
     pub fn with_params(workspace: &Workspace, params: OccupancyParams) -> Result<Self, MappingError> {
-        let probability = |p: f64| p > 0.0 && p < 1.0;
-        let valid = [params.p_hit, params.p_miss, params.p_min, params.p_max, params.p_occupied]
-            .into_iter()
-            .all(probability)
-            && params.p_hit > 0.5
-            && params.p_miss < 0.5
-            && params.p_min < params.p_occupied
-            && params.p_occupied < params.p_max;
-        if !valid {
-            return Err(MappingError::InvalidOccupancyParams(params));
-        }
+        params.validate().map_err(MappingError::InvalidOccupancyParams)?;
         let grid = GridGeometry::new(workspace);
         let len = grid.len();
         Ok(Self {
@@ -203,6 +254,29 @@ impl VoxelMap {
     /// Ever-observed voxels over all voxels of the map, in percent.
     pub fn coverage_percent(&self) -> f64 {
         100.0 * self.observed as f64 / self.grid.len() as f64
+    }
+
+    /// How much of `region` has been looked at: its voxels ever inside the
+    /// FOV frustum (stamped, occlusion ignored, the paper's measure) and those
+    /// a ray has observed, free or occupied (occlusion included).
+    pub fn coverage_in(&self, region: &VoxelBox) -> RegionCoverage {
+        let mut coverage = RegionCoverage::default();
+        if region.is_empty() {
+            return coverage;
+        }
+        let [i0, j0, k0] = region.min;
+        let [i1, j1, k1] = region.end;
+        let (i1, j1, k1) = (i1.min(self.grid.nx), j1.min(self.grid.ny), k1.min(self.grid.nz));
+        for k in k0..k1 {
+            for j in j0..j1 {
+                let start = self.grid.row_start(j, k);
+                let row = start + i0 as usize..start + i1.max(i0) as usize;
+                coverage.voxels += row.len() as u64;
+                coverage.stamped += self.stamps[row.clone()].iter().filter(|&&s| s != 0).count() as u64;
+                coverage.seen += self.log_odds[row].iter().filter(|l| !l.is_nan()).count() as u64;
+            }
+        }
+        coverage
     }
 
     /// One sensor update: advances the update count and stamps every voxel
@@ -278,8 +352,9 @@ impl VoxelMap {
     /// (cut off at the camera's `max_range`) and in front of the depth measured
     /// at the pixel its centre projects to gets one miss update (a voxel seen
     /// through becomes free again); voxels behind the measured depth are left
-    /// alone. A pixel without a return clears its ray (see
-    /// [`OccupancyParams::clear_no_return`]). Does not advance the update count.
+    /// alone. A pixel whose ray met nothing in range clears it (see
+    /// [`OccupancyParams::clear_beyond_range`]); one without a return clears
+    /// nothing. Does not advance the update count.
     ///
     /// Deterministic and independent of the number of threads: each voxel's
     /// update depends only on its own value and the frame.
@@ -425,7 +500,7 @@ struct Projector<'a> {
     ray_dv: Vector3<f64>,
     apex: Point3<f64>,
     inv_voxel_size: f64,
-    clear_no_return: bool,
+    clear_beyond_range: bool,
 }
 
 impl<'a> Projector<'a> {
@@ -464,7 +539,7 @@ impl<'a> Projector<'a> {
             ray_dv: world_from_camera * Vector3::new(0.0, 1.0 / camera.fy, 0.0),
             apex: Point3::from(frame.world_from_camera.translation.vector),
             inv_voxel_size: 1.0 / grid.voxel_size,
-            clear_no_return: params.clear_no_return,
+            clear_beyond_range: params.clear_beyond_range,
         })
     }
 
@@ -509,7 +584,8 @@ impl<'a> Projector<'a> {
 
     /// Whether the ray through the pixel a point projects to passes in front of
     /// it: the point is closer (along the optical axis) than that pixel's return,
-    /// or the pixel has no return and the point is beyond the minimum range.
+    /// or the pixel's ray met nothing in range and the point is beyond the
+    /// minimum range (when such rays clear).
     #[inline]
     fn sees_free(&self, p: &Point3<f64>) -> bool {
         let r = &self.camera_from_world;
@@ -536,8 +612,10 @@ impl<'a> Projector<'a> {
         let depth = self.frame.image.depth[v as usize * camera.width as usize + u as usize];
         if depth.is_finite() && depth > 0.0 {
             qz < depth as f64
+        } else if depth == DepthImage::NOTHING_IN_RANGE {
+            self.clear_beyond_range && qz >= camera.min_range
         } else {
-            self.clear_no_return && qz >= camera.min_range
+            false
         }
     }
 }
@@ -606,8 +684,14 @@ pub(crate) mod tests {
                 let ray = camera.ray_in_camera(u, v);
                 let dir = world_from_camera.rotation * ray;
                 let t = boxes.iter().filter_map(|b| hit_box(b, &origin, &dir)).fold(f64::INFINITY, f64::min);
-                let within = t * ray.norm() <= camera.max_range && t * ray.norm() >= camera.min_range;
-                depth.push(if within { t as f32 } else { f32::NAN });
+                let range = t * ray.norm();
+                depth.push(if range > camera.max_range {
+                    DepthImage::NOTHING_IN_RANGE
+                } else if range < camera.min_range {
+                    DepthImage::NO_RETURN
+                } else {
+                    t as f32
+                });
             }
         }
         DepthFrame {
@@ -638,6 +722,41 @@ pub(crate) mod tests {
             VoxelMap::with_params(&room_workspace(), bad),
             Err(MappingError::InvalidOccupancyParams(_))
         ));
+    }
+
+    #[test]
+    fn nothing_in_range_clears_only_when_asked_and_no_return_never_does() {
+        let pose = camera_pose(Point3::new(0.0, 0.0, 1.0), 0.0, 0.0, 0.0);
+        let camera = xtion(16, 12);
+        let frame = |depth: f32| DepthFrame {
+            tick: 0,
+            world_from_camera: pose,
+            camera,
+            image: DepthImage { width: 16, height: 12, depth: vec![depth; 16 * 12] },
+        };
+        let observed = |clear_beyond_range: bool, depth: f32| {
+            let params = OccupancyParams { clear_beyond_range, ..Default::default() };
+            let mut map = VoxelMap::with_params(&room_workspace(), params).unwrap();
+            let report = map.integrate(&frame(depth)).unwrap();
+            let free = (0..map.grid().len()).filter(|&i| map.occupancy(i) == Occupancy::Free).count();
+            assert_eq!(report.hit_voxels, 0);
+            assert_eq!(report.free_voxels, free);
+            free
+        };
+        assert!(observed(true, DepthImage::NOTHING_IN_RANGE) > 1000);
+        assert_eq!(observed(false, DepthImage::NOTHING_IN_RANGE), 0);
+        assert_eq!(observed(true, DepthImage::NO_RETURN), 0);
+        assert_eq!(observed(false, DepthImage::NO_RETURN), 0);
+    }
+
+    #[test]
+    fn bad_parameters_name_their_field() {
+        let field = |p: OccupancyParams| p.validate().unwrap_err().field;
+        let d = OccupancyParams::default();
+        assert_eq!(field(OccupancyParams { p_hit: 0.4, ..d }), "p_hit");
+        assert_eq!(field(OccupancyParams { p_miss: f64::NAN, ..d }), "p_miss");
+        assert_eq!(field(OccupancyParams { p_max: 1.0, ..d }), "p_max");
+        assert_eq!(field(OccupancyParams { p_occupied: 0.99, p_max: 0.97, ..d }), "p_occupied");
     }
 
     #[test]
@@ -755,6 +874,30 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn region_coverage_counts_stamped_and_ray_seen_voxels_with_centres_inside() {
+        let mut map = VoxelMap::new(&room_workspace());
+        let pose = camera_pose(Point3::new(0.0, 0.0, 1.0), 0.0, 0.0, 0.0);
+        map.integrate(&render(pose, xtion(64, 48), &[wall(2.02)])).unwrap();
+        map.stamp_frustum(&Frustum::new(pose, 58f64.to_radians(), 45f64.to_radians(), 1.5));
+        let grid = *map.grid();
+        assert_eq!(map.coverage_in(&grid.full_box()).stamped, map.observed_count());
+        let (min, max) = (Point3::new(0.5, -1.0, 0.0), Point3::new(1.9, 1.0, 1.2));
+        let region = grid.centres_within(&min, &max);
+        let inside = |c: &Point3<f64>| (0..3).all(|a| c[a] >= min[a] && c[a] <= max[a]);
+        let mut expected = RegionCoverage::default();
+        for index in 0..grid.len() {
+            if inside(&grid.centre_of_index(index)) {
+                expected.voxels += 1;
+                expected.stamped += map.ever_observed(index) as u64;
+                expected.seen += (map.occupancy(index) != Occupancy::Unknown) as u64;
+            }
+        }
+        assert_eq!(map.coverage_in(&region), expected);
+        // The ray sees to the wall at 2 m, the stamp reaches 1.5 m.
+        assert!(expected.seen > expected.stamped && expected.stamped > 100, "{expected:?}");
+    }
+
+    #[test]
     fn the_default_map_with_a_full_frame_fits_in_64_mib() {
         let mut map = VoxelMap::new(&Workspace::default());
         let pose = camera_pose(Point3::new(-2.0, 0.0, 0.97), 0.0, -0.4, 0.0);
@@ -807,7 +950,14 @@ pub(crate) mod tests {
                     (-0.6f64..1.6, -0.6f64..1.6, -0.2f64..1.2, -3.2f64..3.2, -1.4f64..1.4, -0.5f64..0.5),
                     (2u32..10, 1u32..8, 0.2f64..2.6, 0.05f64..2.0, 0.0f64..0.5, 0.5f64..3.0),
                     prop_oneof![
-                        prop::collection::vec(prop_oneof![3 => 0.05f32..3.0, 1 => Just(f32::NAN)], 80),
+                        prop::collection::vec(
+                            prop_oneof![
+                                3 => 0.05f32..3.0,
+                                1 => Just(DepthImage::NO_RETURN),
+                                1 => Just(DepthImage::NOTHING_IN_RANGE),
+                            ],
+                            80,
+                        ),
                         // A flat return everywhere: every row's free run ends at the same depth.
                         (0.05f32..3.0).prop_map(|d| vec![d; 80]),
                     ],
@@ -816,8 +966,8 @@ pub(crate) mod tests {
                 1..4,
             ),
         ) {
-            let build = |clear_no_return: bool| {
-                let params = OccupancyParams { clear_no_return, ..Default::default() };
+            let build = |clear_beyond_range: bool| {
+                let params = OccupancyParams { clear_beyond_range, ..Default::default() };
                 VoxelMap::with_params(&ws, params).unwrap()
             };
             let clear = frames[0].3;

@@ -3,6 +3,8 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
+use nalgebra::Point3;
+
 use sightline_core::robot::RobotModel;
 use sightline_core::world::Driver;
 use sightline_core::{BasePose, wrap_angle};
@@ -90,7 +92,7 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
     /// The episode of `scene` (seed and method as they are in it) on a plant
     /// and sensor built for that scene.
     pub fn new(scene: &'a Scene, robot: &'a RobotModel, plant: P, sensor: S) -> Result<Self, RunError> {
-        let map = VoxelMap::new(&scene.workspace);
+        let map = VoxelMap::with_params(&scene.workspace, scene.mapping).map_err(RunError::Mapping)?;
         let planner = Planner::new(scene.planner.clone()).map_err(RunError::Planner)?;
         // A one-layer map is a floor plan (the 2D benchmark): every cell of it is
         // an obstacle. Otherwise the HSR's height band.
@@ -414,6 +416,7 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
         let time_s = self.plant.time_s();
         observer.end(&observer::End { outcome, time_s, map: &self.map }).map_err(RunError::Observer)?;
         let wall_time_s = self.started.elapsed().as_secs_f64();
+        let region = self.map.coverage_in(&self.room_region());
         let m = self.metrics;
         Ok(Summary {
             scene: self.scene.name.clone(),
@@ -430,12 +433,29 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
             final_pose: self.plant.base_pose(),
             collisions: m.collisions,
             coverage_percent: self.map.coverage_percent(),
+            room_coverage_percent: region.stamped_percent(),
+            seen_coverage_percent: region.seen_percent(),
             sensor_updates: self.map.update_count(),
             gaze_decisions: m.gaze_decisions,
             planner: m.planner,
             age_at_occupancy: m.ages,
             timings_ms: m.timings.summarise(),
         })
+    }
+}
+
+impl<P: Plant, S: Sensor<P>> Episode<'_, P, S> {
+    /// The part of the map a robot can care about: the room's interior below
+    /// its walls' height, or the whole map without a room.
+    fn room_region(&self) -> VoxelBox {
+        let grid = self.map.grid();
+        match &self.scene.room {
+            Some(room) => grid.centres_within(
+                &Point3::new(room.min[0], room.min[1], f64::NEG_INFINITY),
+                &Point3::new(room.max[0], room.max[1], room.wall_height),
+            ),
+            None => grid.full_box(),
+        }
     }
 }
 

@@ -73,6 +73,9 @@ pub struct CollisionRecord {
     pub tick: u64,
     pub time_s: f64,
     pub obstacle: String,
+    /// Whether the obstacle has a motion (false for walls and static ones).
+    #[serde(default)]
+    pub moving: bool,
 }
 
 /// Counts of what the planner did.
@@ -106,8 +109,15 @@ pub struct Summary {
     pub path_length_m: f64,
     pub final_pose: BasePose,
     pub collisions: Vec<CollisionRecord>,
-    /// Ever-observed voxels / all voxels of the map, in percent, at the end.
+    /// Ever-observed voxels / all voxels of the map, in percent, at the end:
+    /// the paper's figure (FOV-stamped, occlusion ignored, as the reference).
     pub coverage_percent: f64,
+    /// FOV-stamped voxels of the room's interior below its walls' height
+    /// (the whole map without a room), in percent of that region.
+    pub room_coverage_percent: f64,
+    /// Voxels of the same region a ray has observed, free or occupied
+    /// (occlusion included), in percent of it.
+    pub seen_coverage_percent: f64,
     pub sensor_updates: u32,
     pub gaze_decisions: u64,
     pub planner: PlannerStats,
@@ -145,7 +155,9 @@ pub fn at_goal(scene: &Scene, base: &BasePose) -> bool {
     sightline_planner::goal_reached(base, &scene.robot.goal, &scene.planner.goal_tolerance)
 }
 
-/// Runs one episode of a scene in the simulator, with its depth camera;
+/// Runs one episode of a scene in the simulator, with its depth camera, as
+/// its seed makes it a trial ([`Scene::trial`]: the start pose and the moving
+/// obstacles' timing varied within the scene's `trial` section);
 /// `interrupt` is polled once per tick, `progress` is told the tick after each
 /// step, and `observer` sees everything as it happens.
 pub fn run_episode(
@@ -162,6 +174,7 @@ pub fn run_episode(
     if let Some(method) = options.method {
         scene.gaze.method = method;
     }
+    let scene = scene.trial();
     let plant = SimPlant {
         world: World::new(&loaded.robot, &scene.robot, scene.all_obstacles(), scene.dt()),
         gains: sightline_planner::TrackingGains::default(),

@@ -115,8 +115,13 @@ impl Plant for SimPlant {
             BaseAct::StraightTo(goal) => self.driver.command(&pose, &goal),
         };
         let contact = self.world.step(&Command { base, head: Some(act.head) }).first()?.clone();
-        let obstacle = self.world.obstacles()[contact.obstacle].name.clone();
-        Some(CollisionRecord { tick: contact.tick, time_s: contact.time_s, obstacle })
+        let obstacle = &self.world.obstacles()[contact.obstacle];
+        Some(CollisionRecord {
+            tick: contact.tick,
+            time_s: contact.time_s,
+            obstacle: obstacle.name.clone(),
+            moving: !obstacle.is_static(),
+        })
     }
 
     fn obstacles(&self) -> &[Obstacle] {

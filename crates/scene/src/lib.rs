@@ -4,7 +4,8 @@
 //! by field in `scenes/README.md`): [`Scene`] gathers the world of
 //! `sightline-core` (workspace, robot, room, obstacles, driver) with the
 //! sections that their own crates define and check (`sensor`:
-//! [`SensorConfig`], `gaze`: [`GazeConfig`], `planner`: [`PlannerConfig`]),
+//! [`SensorConfig`], `mapping`: [`OccupancyParams`], `gaze`: [`GazeConfig`],
+//! `planner`: [`PlannerConfig`]),
 //! and [`Scene::load`] reads, parses and validates it as a whole: every section
 //! whatever the gaze method, plus what only the whole scene can tell (unique
 //! obstacle names, a start and goal clear of obstacles, a horizon the planner
@@ -18,11 +19,14 @@
 use std::path::{Path, PathBuf};
 
 use nalgebra::Vector2;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sightline_core::field::{self, FieldError};
 use sightline_core::world::{Driver, Obstacle, RobotConfig, Room, Workspace};
 use sightline_core::{RobotError, RobotModel};
 use sightline_gaze::GazeConfig;
+use sightline_mapping::OccupancyParams;
 use sightline_planner::{MAX_HORIZON_INTERVALS, PlannerConfig};
 use sightline_sensor::SensorConfig;
 
@@ -34,6 +38,9 @@ pub const MAX_TIME_LIMIT_S: f64 = 86_400.0;
 
 /// The robot's top (m): an obstacle whose bottom is above it cannot touch the footprint.
 const ROBOT_TOP: f64 = 1.5;
+
+/// Mixed into the seed for [`Scene::trial`]'s draws ("trial" in ASCII).
+const TRIAL_STREAM: u64 = 0x74_72_69_61_6c;
 
 /// A scene that cannot be used: the file, the position in it where the parser
 /// has one, and what is wrong ([`SceneErrorKind`], also the error's source).
@@ -128,12 +135,57 @@ pub struct Scene {
     pub obstacles: Vec<Obstacle>,
     #[serde(default)]
     pub sensor: SensorConfig,
+    /// The occupancy map: its probabilities, and whether a ray that met
+    /// nothing in range clears free space.
+    #[serde(default)]
+    pub mapping: OccupancyParams,
     #[serde(default)]
     pub gaze: GazeConfig,
     #[serde(default)]
     pub planner: PlannerConfig,
     #[serde(default)]
     pub driver: Driver,
+    /// How the seed makes each repetition a distinct trial.
+    #[serde(default)]
+    pub trial: TrialVariation,
+}
+
+/// The scene's `trial` section: how far the seed moves the start pose and
+/// shifts the moving obstacles' timing, so that the repetitions of a scene
+/// over seeds are distinct trials and not one trial with different sensor
+/// noise. [`Scene::trial`] draws the changes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrialVariation {
+    /// The start moves by up to this much along x and along y (m, ≤ [`MAX_START_OFFSET_M`]).
+    pub start_xy_m: f64,
+    /// The start heading turns by up to this much either way (degrees, ≤ 180).
+    pub start_theta_deg: f64,
+    /// Each moving obstacle sets off up to this much earlier or later (s, ≤ [`MAX_MOTION_SHIFT_S`]).
+    pub motion_delay_s: f64,
+}
+
+/// Largest [`TrialVariation::start_xy_m`] (m).
+pub const MAX_START_OFFSET_M: f64 = 0.5;
+/// Largest [`TrialVariation::motion_delay_s`] (s).
+pub const MAX_MOTION_SHIFT_S: f64 = 60.0;
+
+impl TrialVariation {
+    /// Every repetition the same but for the sensor noise.
+    pub const NONE: Self = Self { start_xy_m: 0.0, start_theta_deg: 0.0, motion_delay_s: 0.0 };
+
+    pub fn validate(&self) -> Result<(), FieldError> {
+        field::within("start_xy_m", self.start_xy_m, 0.0, MAX_START_OFFSET_M)?;
+        field::within("start_theta_deg", self.start_theta_deg, 0.0, 180.0)?;
+        field::within("motion_delay_s", self.motion_delay_s, 0.0, MAX_MOTION_SHIFT_S)
+    }
+}
+
+impl Default for TrialVariation {
+    /// ± 5 cm, ± 3°, ± 1 s (issue 15).
+    fn default() -> Self {
+        Self { start_xy_m: 0.05, start_theta_deg: 3.0, motion_delay_s: 1.0 }
+    }
 }
 
 /// A validated scene with its robot model.
@@ -207,6 +259,27 @@ impl Scene {
         1.0 / self.tick_hz
     }
 
+    /// The scene as its seed runs it: the start moved within
+    /// `trial.start_xy_m` along each axis and `trial.start_theta_deg`, and
+    /// each moving obstacle's motion delayed within ± `trial.motion_delay_s`,
+    /// every draw uniform and made from the seed alone (the same seed, the
+    /// same trial). With [`TrialVariation::NONE`] it is the scene itself.
+    pub fn trial(&self) -> Scene {
+        let mut scene = self.clone();
+        let v = self.trial;
+        // Its own stream: the sensor noise draws from the seed too.
+        let mut rng = ChaCha8Rng::seed_from_u64(self.seed ^ TRIAL_STREAM);
+        let mut symmetric = |half_width: f64| (2.0 * rng.random::<f64>() - 1.0) * half_width;
+        let start = &mut scene.robot.start;
+        start.x += symmetric(v.start_xy_m);
+        start.y += symmetric(v.start_xy_m);
+        start.theta += symmetric(v.start_theta_deg.to_radians());
+        for motion in scene.obstacles.iter_mut().filter_map(|o| o.motion.as_mut()) {
+            motion.delay_s += symmetric(v.motion_delay_s);
+        }
+        scene
+    }
+
     /// Number of ticks until the time limit.
     pub fn max_ticks(&self) -> u64 {
         (self.time_limit_s * self.tick_hz).ceil() as u64
@@ -225,9 +298,11 @@ impl Scene {
             obstacle.validate().map_err(|e| e.within(format!("obstacles[{i}]")))?;
         }
         self.sensor.validate().map_err(|e| e.within("sensor"))?;
+        self.mapping.validate().map_err(|e| e.within("mapping"))?;
         self.gaze.validate().map_err(|e| e.within("gaze"))?;
         self.planner.validate().map_err(|e| e.within("planner"))?;
         self.driver.validate().map_err(|e| e.within("driver"))?;
+        self.trial.validate().map_err(|e| e.within("trial"))?;
         self.validate_obstacles_against_robot(robot)?;
         self.validate_horizon()
     }
@@ -247,15 +322,17 @@ impl Scene {
             }
             let (centre, _) = obstacle.pose_at(0.0);
             let below_robot_top = centre.z - obstacle.shape.half_height() < ROBOT_TOP;
-            for (pose, name, moving_counts) in
-                [(&r.start, "robot.start", true), (&r.goal, "robot.goal", false)]
+            // The trial may move the start by up to start_xy_m along each axis.
+            let start_reach = footprint + self.trial.start_xy_m * std::f64::consts::SQRT_2;
+            for (pose, name, moving_counts, reach) in
+                [(&r.start, "robot.start", true, start_reach), (&r.goal, "robot.goal", false, footprint)]
             {
-                let overlaps = obstacle.footprint_distance(Vector2::new(pose.x, pose.y), 0.0) < footprint;
+                let overlaps = obstacle.footprint_distance(Vector2::new(pose.x, pose.y), 0.0) < reach;
                 if below_robot_top && (moving_counts || obstacle.is_static()) && overlaps {
                     return Err(FieldError::new(
                         name,
                         format!(
-                            "({}, {}) is inside obstacle `{}`: the robot's footprint (radius {footprint:.3} m) overlaps it",
+                            "({}, {}) is inside obstacle `{}`: the robot's footprint (radius {footprint:.3} m, {reach:.3} m with the trial's start offset) overlaps it",
                             pose.x, pose.y, obstacle.name
                         ),
                     ));

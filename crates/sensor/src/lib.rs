@@ -10,10 +10,13 @@
 //! back-projection of a frame into world points ([`points_in_world`]).
 //!
 //! Conventions: depth is metres along the optical axis (z), row-major from the
-//! top-left pixel; `NaN` means no return: the ray hit nothing within range
-//! (there is no floor collider, so rays towards the floor return nothing), the
-//! first thing it hit was nearer than `min_range` (which hides what lies behind
-//! it, as on a real sensor) or farther than `max_range`, or the pixel dropped out.
+//! top-left pixel. A pixel without a depth says why:
+//! [`DepthImage::NOTHING_IN_RANGE`] (+∞) when the ray hit nothing up to
+//! `max_range` (nothing at all: there is no floor collider, so rays towards the
+//! floor return nothing; or its first hit lies beyond `max_range`), and
+//! [`DepthImage::NO_RETURN`] (NaN) when its first hit was nearer than
+//! `min_range` (which hides what lies behind it, as on a real sensor), the
+//! noisy depth fell outside the range, or the pixel dropped out.
 //! The robot never sees itself: its colliders are excluded exactly as by
 //! [`World::cast_ray`].
 //!
@@ -110,19 +113,23 @@ impl DepthCamera {
     {
         let (width, height) = (self.model.width, self.model.height);
         let tick = world.tick();
-        let mut depth = vec![f32::NAN; width as usize * height as usize];
+        let mut depth = vec![DepthImage::NO_RETURN; width as usize * height as usize];
         depth.par_chunks_mut(width.max(1) as usize).enumerate().for_each(|(v, pixels)| {
             let v = v as u32;
             let mut raw = row(v);
             let mut noise = self.noise.map(|n| PixelNoise::new(n, self.seed, tick, v));
             for (u, pixel) in pixels.iter_mut().enumerate() {
-                let mut d = raw(u as u32);
+                let hit = raw(u as u32);
+                let mut d = hit;
                 if let Some(noise) = &mut noise {
                     d = noise.apply(d);
                 }
-                *pixel = match d {
-                    Some(d) if (self.model.min_range..=self.model.max_range).contains(&d) => d as f32,
-                    _ => f32::NAN,
+                let range = self.model.min_range..=self.model.max_range;
+                *pixel = match (d, hit) {
+                    (Some(d), _) if range.contains(&d) => d as f32,
+                    (_, None) => DepthImage::NOTHING_IN_RANGE,
+                    (_, Some(hit)) if hit > self.model.max_range => DepthImage::NOTHING_IN_RANGE,
+                    _ => DepthImage::NO_RETURN,
                 };
             }
         });

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use nalgebra::{Point3, Vector3};
 use proptest::prelude::*;
-use sightline_core::{BasePose, DepthFrame};
+use sightline_core::{BasePose, DepthFrame, DepthImage};
 use sightline_scene::Scene;
 use sightline_sensor::{DepthCamera, points_in_world};
 use sightline_sensor::{DepthNoise, SensorConfig};
@@ -14,7 +14,9 @@ use sightline_sim::{Command, World};
 /// A world with the robot at the origin facing +x, the given obstacles and head tilt.
 fn world(obstacles: &str, head_tilt: f64) -> World {
     let text = format!(
-        "(obstacles: [{obstacles}], robot: (start: (x: 0.0, y: 0.0, theta: 0.0), goal: (x: -2.0, y: 2.0, theta: 0.0), head_tilt: {head_tilt}))"
+        // The world is built at the exact start (no trial's offset), so obstacles may stand close.
+        "(obstacles: [{obstacles}], robot: (start: (x: 0.0, y: 0.0, theta: 0.0), goal: (x: -2.0, y: 2.0, theta: 0.0), head_tilt: {head_tilt}), \
+          trial: (start_xy_m: 0.0))"
     );
     let loaded = Scene::load_str(&text, Path::new("test.ron")).unwrap();
     World::new(&loaded.robot, &loaded.scene.robot, loaded.scene.all_obstacles(), loaded.scene.dt())
@@ -78,7 +80,7 @@ fn an_angled_wall_has_the_analytic_depth_at_every_pixel() {
 }
 
 #[test]
-fn pixels_outside_every_obstacle_have_no_return() {
+fn pixels_outside_every_obstacle_see_nothing_in_range() {
     let world = world(&boxed("post", [0.2, 0.2, 0.2], [3.0, 0.0, 0.97], 0.0), 0.0);
     let camera = DepthCamera::new(&SensorConfig::default(), 1).expect("a valid sensor");
     let frame = camera.capture(&world);
@@ -88,7 +90,7 @@ fn pixels_outside_every_obstacle_have_no_return() {
     assert!((centre as f64 - (2.8 - camera_x)).abs() < 1e-4, "centre {centre}");
     // The box spans ≈ 0.4 / 2.86 of the image each way: the rest sees nothing.
     for (u, v) in [(0, 0), (w - 1, 0), (0, h - 1), (w - 1, h - 1), (w / 2, 0), (0, h / 2)] {
-        assert!(frame.image.get(u, v).is_nan(), "pixel ({u}, {v})");
+        assert_eq!(frame.image.get(u, v), DepthImage::NOTHING_IN_RANGE, "pixel ({u}, {v})");
     }
     let fraction = frame.image.valid_count() as f64 / (w * h) as f64;
     assert!((0.01..0.1).contains(&fraction), "{fraction}");
@@ -100,12 +102,15 @@ fn returns_beyond_max_or_below_min_range_are_dropped() {
     let default = SensorConfig::default();
     // Camera at x ≈ −0.04: the wall's face at 7.5 m depth is beyond 7 m, in range of a 9 m sensor.
     let far = wall_at(7.46);
-    assert_eq!(camera_with(default).capture(&far).image.valid_count(), 0);
+    let beyond = camera_with(default).capture(&far);
+    assert!(beyond.image.depth.iter().all(|&d| d == DepthImage::NOTHING_IN_RANGE), "beyond max_range");
     let long = SensorConfig { max_range: 9.0, ..default };
     assert_eq!(camera_with(long).capture(&far).image.valid_count(), 160 * 120);
     // At 0.6 m it is nearer than 0.8 m, in range of a 0.5 m sensor.
     let near = wall_at(0.56);
-    assert_eq!(camera_with(default).capture(&near).image.valid_count(), 0);
+    // Too near is no return at all, not "nothing in range": the wall is there.
+    let too_near = camera_with(default).capture(&near);
+    assert!(too_near.image.depth.iter().all(|d| d.is_nan()), "below min_range");
     let short = SensorConfig { min_range: 0.5, ..default };
     assert_eq!(camera_with(short).capture(&near).image.valid_count(), 160 * 120);
 }
@@ -121,7 +126,7 @@ fn a_return_below_min_range_hides_what_lies_behind_it() {
     let camera = DepthCamera::new(&SensorConfig::default(), 1).expect("a valid sensor");
     let frame = camera.capture(&world);
     assert_eq!(bits(&frame), bits(&camera.capture_reference(&world)));
-    assert!(frame.image.get(80, 60).is_nan(), "the near box hides the wall");
+    assert!(frame.image.get(80, 60).is_nan(), "the near box hides the wall: no return, not nothing in range");
     assert!(frame.image.get(0, 0).is_finite(), "the wall is seen around it");
 }
 

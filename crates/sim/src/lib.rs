@@ -432,8 +432,11 @@ mod tests {
     }
 
     fn obstacle(name: &str, shape: Shape, centre: [f64; 3], waypoint: Option<(f64, [f64; 3])>) -> Obstacle {
-        let motion = waypoint
-            .map(|(t, centre)| Motion { waypoints: vec![Waypoint { t, centre, yaw: 0.0 }], looping: false });
+        let motion = waypoint.map(|(t, centre)| Motion {
+            waypoints: vec![Waypoint { t, centre, yaw: 0.0 }],
+            looping: false,
+            delay_s: 0.0,
+        });
         Obstacle { name: name.into(), shape, centre, yaw: 0.0, motion }
     }
 
