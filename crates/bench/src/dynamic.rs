@@ -332,6 +332,12 @@ pub fn task_name(index: usize) -> String {
 }
 
 /// The tasks of a dynamic run: tasks × methods, the task outermost.
+/// Task `index`'s scene seed (its sensor noise and trial draws): the run's
+/// seed plus the index, so tasks do not share their noise and start offsets.
+pub fn task_seed(params: &ParamsDynamic, index: usize) -> u64 {
+    params.seed.wrapping_add(index as u64)
+}
+
 pub fn tasks(params: &ParamsDynamic, methods: &[GazeMethod]) -> Vec<TaskSpec> {
     let mut tasks = Vec::new();
     for index in 0..params.tasks {
@@ -340,7 +346,7 @@ pub fn tasks(params: &ParamsDynamic, methods: &[GazeMethod]) -> Vec<TaskSpec> {
                 task: task_name(index),
                 scene: GROUP.into(),
                 method,
-                seed: params.seed,
+                seed: task_seed(params, index),
                 env: index,
                 pair: 0,
             });
@@ -542,7 +548,7 @@ impl Generator<'_> {
             shape,
             centre: [first.x, first.y, z],
             yaw,
-            motion: Some(Motion { waypoints, looping: false }),
+            motion: Some(Motion { waypoints, looping: false, delay_s: 0.0 }),
             name: name.clone(),
         };
         let plan = MoverPlan {
@@ -642,7 +648,7 @@ pub fn task(params: &ParamsDynamic, index: usize) -> Result<Task, BenchError> {
     }
     let scene = Scene {
         name: task_name(index),
-        seed: params.seed,
+        seed: task_seed(params, index),
         tick_hz: 30.0,
         time_limit_s: params.time_limit_s,
         workspace: Default::default(),
@@ -662,9 +668,11 @@ pub fn task(params: &ParamsDynamic, index: usize) -> Result<Task, BenchError> {
             noise: Some(DepthNoise { sigma_per_m2: NOISE_SIGMA_PER_M2, dropout: 0.0 }),
             ..SensorConfig::default()
         },
+        mapping: Default::default(),
         gaze: GazeConfig::default(),
         planner,
         driver: Default::default(),
+        trial: Default::default(),
     };
     Ok(Task { index, scene, movers: plans })
 }
