@@ -55,7 +55,13 @@ fn recorded_poses_follow_the_run() {
     assert!(summary.success, "{summary:?}");
     assert_eq!(poses.len() as u64, summary.ticks + 1, "one base pose per tick, tick 0 included");
     let first = poses[&0];
-    assert!((first[0] + 2.0).abs() < 1e-6 && first[1].abs() < 1e-6, "starts at the scene's start: {first:?}");
+    let start = summary.start_pose;
+    assert!(
+        (first[0] as f64 - start.x).abs() < 1e-6 && (first[1] as f64 - start.y).abs() < 1e-6,
+        "starts at the trial's start {start:?}: {first:?}"
+    );
+    // The trial moved free.ron's start (−2, 0) by at most its ± 5 cm.
+    assert!((start.x + 2.0).abs() <= 0.05 && start.y.abs() <= 0.05, "{start:?}");
     let last = poses[&(summary.ticks as i64)];
     assert!((last[0] as f64 - summary.final_pose.x).abs() < 1e-5);
     assert!((last[1] as f64 - summary.final_pose.y).abs() < 1e-5);

@@ -698,8 +698,8 @@ impl Task {
         let mut text = String::new();
         let _ = writeln!(
             text,
-            "// `bench dynamic` task {} of seed {} (bench dynamic --seed {} --export {} DIR, with the ranges below).",
-            self.index, self.scene.seed, self.scene.seed, self.index
+            "// `bench dynamic` task {} of seed {} (bench dynamic --seed {} --export {} DIR, with the ranges below); its own seed {}.",
+            self.index, params.seed, params.seed, self.index, self.scene.seed
         );
         let _ = writeln!(
             text,

@@ -538,7 +538,10 @@ pub fn markdown(groups: &[GroupStats]) -> String {
         let _ = write!(md, "| {} ({}) |", g.scene, g.ranked);
         cells(&mut md, g, &|s| pct(s.rank_first));
     }
-    md.push_str("\n### Age at occupancy (sensor updates since last observed; solvable tasks)\n\n");
+    let _ = write!(
+        md,
+        "\n### Age at occupancy (sensor updates since last observed, clipped at {AGE_CLIP} as the paper's Fig. 7; solvable tasks)\n\n"
+    );
     header(&mut md, "scene: mean age / share ≥ 10");
     for g in groups {
         let _ = write!(md, "| {} |", g.scene);

@@ -214,7 +214,11 @@ fn tiny_dynamic_benchmark_resumes_shards_merges_and_replays_an_export() {
     assert_eq!(rows.len(), 2);
     for (n, row) in rows.iter().enumerate() {
         assert_eq!(row["task"], format!("dynamic_{n:04}"));
-        assert_eq!((row["scene"].as_str(), row["seed"].as_u64()), (Some("random_dynamic"), Some(3)));
+        // Each task its own seed: the run's plus the task's index.
+        assert_eq!(
+            (row["scene"].as_str(), row["seed"].as_u64()),
+            (Some("random_dynamic"), Some(3 + n as u64))
+        );
         assert_eq!(row["sim_time_s"].as_f64(), Some(12.0), "{row}");
     }
     let config: Value =
@@ -253,8 +257,9 @@ fn tiny_dynamic_benchmark_resumes_shards_merges_and_replays_an_export() {
         &path("export"),
         "--reps",
         "1",
+        // Task 1's own seed (the header names it).
         "--seed",
-        "3",
+        "4",
         "--methods",
         "look-ahead",
         "--out",

@@ -430,6 +430,7 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
             wall_time_s,
             speed_factor: if wall_time_s > 0.0 { time_s / wall_time_s } else { f64::INFINITY },
             path_length_m: m.path_length_m,
+            start_pose: self.scene.robot.start,
             final_pose: self.plant.base_pose(),
             collisions: m.collisions,
             coverage_percent: self.map.coverage_percent(),

@@ -107,6 +107,8 @@ pub struct Summary {
     pub wall_time_s: f64,
     pub speed_factor: f64,
     pub path_length_m: f64,
+    /// Where the trial started (the scene's start moved by its `trial` draw).
+    pub start_pose: BasePose,
     pub final_pose: BasePose,
     pub collisions: Vec<CollisionRecord>,
     /// Ever-observed voxels / all voxels of the map, in percent, at the end:

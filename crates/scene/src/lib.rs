@@ -392,6 +392,42 @@ mod tests {
     }
 
     #[test]
+    fn a_trial_moves_the_start_and_delays_motions_within_its_bounds_from_the_seed_alone() {
+        let text = "(robot: (start: (x: -2.0, y: 0.0, theta: 0.0), goal: (x: 2.0, y: 0.0, theta: 0.0)), \
+                    obstacles: [(name: \"m\", shape: Box(half_extents: (0.1, 0.1, 0.1)), centre: (0.0, 2.0, 0.1), \
+                    motion: (waypoints: [(t: 10.0, centre: (0.0, -2.0, 0.1))]))])";
+        let scene = load(text).unwrap().scene;
+        let mut starts = Vec::new();
+        for seed in 0..200 {
+            let trial = Scene { seed, ..scene.clone() }.trial();
+            assert_eq!(trial, Scene { seed, ..scene.clone() }.trial(), "the same seed, the same trial");
+            let (s, nominal) = (trial.robot.start, scene.robot.start);
+            assert!((s.x - nominal.x).abs() <= 0.05 && (s.y - nominal.y).abs() <= 0.05);
+            assert!((s.theta - nominal.theta).abs() <= 3f64.to_radians());
+            let delay = trial.obstacles[0].motion.as_ref().unwrap().delay_s;
+            assert!(delay.abs() <= 1.0);
+            starts.push((s.x, s.y, s.theta, delay));
+        }
+        // Distinct trials, spread over the range.
+        starts.sort_by(|a, b| a.0.total_cmp(&b.0));
+        starts.dedup();
+        assert_eq!(starts.len(), 200);
+        assert!(starts[0].0 < -2.04 && starts[199].0 > -1.96);
+        let none = Scene { trial: TrialVariation::NONE, ..scene.clone() };
+        assert_eq!(none.trial(), none);
+    }
+
+    #[test]
+    fn a_start_within_reach_of_the_trial_offset_is_refused() {
+        // The footprint (level head) is 0.225 m; the box's face 0.26 m from the start leaves less than 0.05·√2.
+        let text = "(robot: (start: (x: 0.0, y: 0.0, theta: 0.0), goal: (x: -2.0, y: 2.0, theta: 0.0)), \
+                    obstacles: [(name: \"b\", shape: Box(half_extents: (0.1, 0.5, 0.5)), centre: (0.36, 0.0, 0.5))]TRIAL)";
+        let (_, message) = error(&text.replace("TRIAL", ""));
+        assert!(message.contains("robot.start") && message.contains("trial's start offset"), "{message}");
+        assert!(load(&text.replace("TRIAL", ", trial: (start_xy_m: 0.0)")).is_ok());
+    }
+
+    #[test]
     fn minimal_scene_has_the_paper_defaults() {
         let loaded = load(MINIMAL).unwrap();
         let s = &loaded.scene;
