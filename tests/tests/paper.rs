@@ -167,11 +167,12 @@ fn on_the_first_dynamic_benchmark_tasks_optimised_succeeds_more_often_than_look_
 }
 
 /// The paper's Dynamic against Constant and Panning (0/10 each there). This
-/// does NOT hold on generated tasks: on these 12, optimised 8, constant 11,
-/// panning 6 (and over the full 200 tasks, see the README's results). Kept,
-/// ignored, so that `cargo test -- --ignored` shows where the claim stands.
+/// does NOT hold on these 12 tasks: optimised 8, constant 11, panning 6
+/// (over all 200 tasks optimised leads, 113 to 96 and 103, but not by the
+/// paper's margin; see the README's results). Kept, ignored, so that
+/// `cargo test -- --ignored` shows where the claim stands.
 #[test]
-#[ignore = "the paper's claim fails on generated tasks: optimised 8 of 12 vs constant 11 (README, Results)"]
+#[ignore = "the paper's claim fails on these 12 tasks: optimised 8 vs constant 11 (README, Results)"]
 fn on_the_first_dynamic_benchmark_tasks_optimised_succeeds_at_least_as_often_as_each_baseline() {
     let t = first_dynamic_tasks();
     let opt = t.successes(GazeMethod::Optimised);

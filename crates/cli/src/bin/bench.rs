@@ -50,7 +50,7 @@ enum Command {
         // Boxed: the ranges make this variant much larger than the others.
         #[command(flatten)]
         params: Box<DynamicArgs>,
-        /// Write task K as DIR/<task name>.ron (a scene for `sim` and `bench scenes`) instead of running.
+        /// Write task K as the scene DIR/dynamic_000K.ron (K in four digits; for `sim` and `bench scenes`) instead of running.
         #[arg(long, num_args = 2, value_names = ["K", "DIR"])]
         export: Option<Vec<String>>,
         #[command(flatten)]
