@@ -7,7 +7,8 @@
 use std::sync::atomic::AtomicBool;
 
 use rayon::prelude::*;
-use sightline_bench::{ParamsDynamic, dynamic};
+use sightline_bench::report::{self, GroupStats, MethodStats};
+use sightline_bench::{ParamsDynamic, Row, TaskSpec, dynamic};
 use sightline_gaze::GazeMethod;
 use sightline_runner::{NoObserver, RunOptions, Summary, run_episode};
 use sightline_scene::Scene;
@@ -38,46 +39,55 @@ fn humans<'a>(summaries: impl IntoIterator<Item = &'a Summary>) -> Vec<String> {
 /// for repetition r), each a distinct trial (noise, start pose, timing).
 const SEEDS: std::ops::RangeInclusive<u64> = 0..=7;
 
-/// Successes per method, and the mean of `figure` per method over the seeds
-/// where every method succeeded (as the report's coverage).
-struct Tally {
-    successes: Vec<(GazeMethod, usize)>,
-    mean_when_all_succeed: Vec<(GazeMethod, Option<f64>)>,
-}
+/// The runs' numbers as the benchmark report computes them (one group: a
+/// task instance is a (scene or task, seed)), so the claims read the same
+/// success counts and coverage means as `bench report`.
+struct Tally(GroupStats);
 
-fn tally(runs: &[Summary], figure: impl Fn(&Summary) -> f64) -> Tally {
-    let seeds: std::collections::BTreeSet<u64> = runs.iter().map(|s| s.seed).collect();
-    let all_succeed: Vec<u64> =
-        seeds.into_iter().filter(|&seed| runs.iter().filter(|s| s.seed == seed).all(|s| s.success)).collect();
-    let of = |m: GazeMethod| runs.iter().filter(move |s| s.method == m);
-    let methods = GazeMethod::ALL.into_iter().filter(|&m| of(m).next().is_some());
-    Tally {
-        successes: methods.clone().map(|m| (m, of(m).filter(|s| s.success).count())).collect(),
-        mean_when_all_succeed: methods
-            .map(|m| {
-                let values: Vec<f64> = of(m).filter(|s| all_succeed.contains(&s.seed)).map(&figure).collect();
-                (m, (!values.is_empty()).then(|| values.iter().sum::<f64>() / values.len() as f64))
-            })
-            .collect(),
-    }
+fn tally(runs: &[Summary]) -> Tally {
+    let rows: Vec<Row> = runs
+        .iter()
+        .map(|s| {
+            let task = TaskSpec {
+                task: s.scene.clone(),
+                scene: "claim".into(),
+                method: s.method,
+                seed: s.seed,
+                env: 0,
+                pair: 0,
+            };
+            Row::from_summary(&task, s.clone(), None).expect("a finished episode")
+        })
+        .collect();
+    Tally(report::compute(&rows).remove(0))
 }
 
 impl Tally {
-    fn successes(&self, m: GazeMethod) -> usize {
-        self.successes.iter().find(|(x, _)| *x == m).map_or(0, |(_, n)| *n)
+    fn method(&self, m: GazeMethod) -> &MethodStats {
+        self.0.methods.iter().find(|s| s.method == m).expect("every method ran")
     }
 
-    /// Optimised's mean over the best baseline's, and that baseline.
-    fn ratio_to_best_baseline(&self) -> (f64, GazeMethod) {
-        let opt =
-            self.mean_when_all_succeed.iter().find(|(m, _)| *m == GazeMethod::Optimised).unwrap().1.unwrap();
+    fn successes(&self, m: GazeMethod) -> usize {
+        self.method(m).successes
+    }
+
+    fn print(&self, what: &str) {
+        let counts: Vec<(GazeMethod, usize, usize)> =
+            self.0.methods.iter().map(|s| (s.method, s.successes, s.episodes)).collect();
+        eprintln!("{what}: successes {counts:?}");
+    }
+
+    /// Optimised's mean `figure` over the best baseline's, and that baseline.
+    fn ratio_to_best_baseline(&self, figure: Figure) -> (f64, GazeMethod) {
+        let opt = figure(self.method(GazeMethod::Optimised)).expect("some instance where all succeed");
         let (best, value) = self
-            .mean_when_all_succeed
+            .0
+            .methods
             .iter()
-            .filter(|(m, _)| *m != GazeMethod::Optimised)
-            .filter_map(|(m, v)| v.map(|v| (*m, v)))
+            .filter(|s| s.method != GazeMethod::Optimised)
+            .filter_map(|s| figure(s).map(|v| (s.method, v)))
             .max_by(|a, b| a.1.total_cmp(&b.1))
-            .unwrap();
+            .expect("baselines ran");
         (opt / value, best)
     }
 }
@@ -85,8 +95,8 @@ impl Tally {
 /// Optimised succeeds at least as often as each baseline (the paper: the
 /// highest success on every scene), and in at least `min_optimised` of the runs.
 fn assert_success_direction(runs: &[Summary], min_optimised: usize) {
-    let t = tally(runs, |s| s.coverage_percent);
-    eprintln!("successes: {:?}", t.successes);
+    let t = tally(runs);
+    t.print("the runs");
     let opt = t.successes(GazeMethod::Optimised);
     assert!(opt >= min_optimised, "optimised {opt} < {min_optimised}: {:#?}", humans(runs));
     for m in GazeMethod::ALL.into_iter().filter(|&m| m != GazeMethod::Optimised) {
@@ -94,20 +104,21 @@ fn assert_success_direction(runs: &[Summary], min_optimised: usize) {
     }
 }
 
-/// One coverage figure of a summary.
-type Figure = fn(&Summary) -> f64;
+/// One coverage figure of the report: its mean over the instances where every method succeeded.
+type Figure = fn(&MethodStats) -> Option<f64>;
 
 /// Optimised covers at least `factor` × the best baseline on the paper's
 /// coverage figure over the seeds all methods succeed; the room and seen
 /// figures' ratios are printed beside it.
 fn assert_coverage_ratio(runs: &[Summary], factor: f64) {
     let figures: [(&str, Figure); 3] = [
-        ("coverage", |s| s.coverage_percent),
-        ("room coverage", |s| s.room_coverage_percent),
-        ("seen coverage", |s| s.seen_coverage_percent),
+        ("coverage", |s| s.mean_coverage_all_succeeded),
+        ("room coverage", |s| s.mean_room_coverage_all_succeeded),
+        ("seen coverage", |s| s.mean_seen_coverage_all_succeeded),
     ];
+    let t = tally(runs);
     for (name, figure) in figures {
-        let (ratio, best) = tally(runs, figure).ratio_to_best_baseline();
+        let (ratio, best) = t.ratio_to_best_baseline(figure);
         eprintln!("{name}: optimised {ratio:.2}× {best}");
         if name == "coverage" {
             assert!(ratio >= factor, "{name}: optimised only {ratio:.2}× {best}");
@@ -152,8 +163,8 @@ fn first_dynamic_tasks() -> Tally {
             run_episode(&loaded, &options, &mut NoObserver, &AtomicBool::new(false), &mut |_| {}).unwrap()
         })
         .collect();
-    let t = tally(&runs, |s| s.coverage_percent);
-    eprintln!("12 dynamic tasks, successes: {:?}", t.successes);
+    let t = tally(&runs);
+    t.print("12 dynamic tasks");
     t
 }
 

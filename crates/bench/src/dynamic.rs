@@ -37,7 +37,7 @@ use nalgebra::{Rotation2, Vector2};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use sightline_core::world::{BaseLimits, Door, Motion, Obstacle, RobotConfig, Room, Shape, Wall, Waypoint};
+use sightline_core::world::{Door, Motion, Obstacle, RobotConfig, Room, Shape, Wall, Waypoint};
 use sightline_core::{BasePose, JointState, RobotModel};
 use sightline_gaze::{GazeConfig, GazeMethod};
 use sightline_planner::{Planner, PlannerConfig};
@@ -63,9 +63,6 @@ const NOISE_SIGMA_PER_M2: f64 = 0.002;
 /// drawn again, and draws of a whole task before the ranges count as infeasible.
 const ELEMENT_ATTEMPTS: usize = 1000;
 const TASK_ATTEMPTS: usize = 100;
-/// The scene defaults of the base's limits (`scenes/README.md`).
-const SCENE_MAX_VELOCITY: BaseLimits = BaseLimits { x: 0.2, y: 0.2, theta: 1.0 };
-const SCENE_MAX_ACCELERATION: BaseLimits = BaseLimits { x: 0.5, y: 0.5, theta: 1.5 };
 
 /// The reference room (`scenes/dynamic.ron`, the reference code's Gazebo room):
 /// 8.24 m × 8.23 m inside, 5.5 cm walls 1.99 m high, a 0.9 m door north.
@@ -406,6 +403,22 @@ fn draw(rng: &mut ChaCha8Rng, span: Span<f64>) -> f64 {
     rng.random_range(span.min..=span.max)
 }
 
+/// A box or a cylinder (even odds) standing on the floor, its sides drawn
+/// from `widths` and its height from `heights`: whether it is a cylinder, its
+/// height, the shape and its planar bounding radius.
+fn draw_standing_shape(
+    rng: &mut ChaCha8Rng,
+    widths: Span<f64>,
+    heights: Span<f64>,
+) -> (bool, f64, Shape, f64) {
+    let cylinder = rng.random_bool(0.5);
+    let width = draw(rng, widths);
+    let depth = if cylinder { width } else { draw(rng, widths) };
+    let height = draw(rng, heights);
+    let (shape, radius) = standing_shape(cylinder, width, depth, height);
+    (cylinder, height, shape, radius)
+}
+
 /// A box or a cylinder standing on the floor, `width` × `depth` × `height`
 /// (a cylinder's diameter is `width`); its planar bounding radius.
 fn standing_shape(cylinder: bool, width: f64, depth: f64, height: f64) -> (Shape, f64) {
@@ -464,11 +477,7 @@ impl Generator<'_> {
     fn mover(&mut self, route: &Route, name: String, stops: bool) -> Option<Mover> {
         let p = *self.params;
         let rng = &mut self.rng;
-        let cylinder = rng.random_bool(0.5);
-        let width = draw(rng, p.mover_width_m);
-        let depth = if cylinder { width } else { draw(rng, p.mover_width_m) };
-        let height = draw(rng, p.mover_height_m);
-        let (shape, radius) = standing_shape(cylinder, width, depth, height);
+        let (_, height, shape, radius) = draw_standing_shape(rng, p.mover_width_m, p.mover_height_m);
         let keep = radius + self.clear;
         // The crossing (where a stopping mover stays) is clear of the goal.
         let crossing_max = p.crossing_m.max.min(route.length - keep);
@@ -574,12 +583,8 @@ impl Generator<'_> {
     ) -> Option<(Obstacle, f64)> {
         let p = *self.params;
         let rng = &mut self.rng;
-        let cylinder = rng.random_bool(0.5);
-        let width = draw(rng, p.static_width_m);
-        let depth = if cylinder { width } else { draw(rng, p.static_width_m) };
-        let height = draw(rng, p.static_height_m);
+        let (cylinder, height, shape, radius) = draw_standing_shape(rng, p.static_width_m, p.static_height_m);
         let yaw = if cylinder { 0.0 } else { rng.random_range(0.0..PI) };
-        let (shape, radius) = standing_shape(cylinder, width, depth, height);
         let centre = Interior::of(&self.room, radius).draw(rng)?;
         let obstacle =
             Obstacle { name, shape, centre: [centre.x, centre.y, height / 2.0], yaw, motion: None };
@@ -659,8 +664,8 @@ pub fn task(params: &ParamsDynamic, index: usize) -> Result<Task, BenchError> {
             head_pan: 0.0,
             head_tilt: HEAD_TILT,
             torso_lift: 0.0,
-            max_velocity: SCENE_MAX_VELOCITY,
-            max_acceleration: SCENE_MAX_ACCELERATION,
+            max_velocity: RobotConfig::DEFAULT_MAX_VELOCITY,
+            max_acceleration: RobotConfig::DEFAULT_MAX_ACCELERATION,
         },
         room: Some(generator.room),
         obstacles,

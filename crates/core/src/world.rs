@@ -86,11 +86,10 @@ pub struct BaseLimits {
 }
 
 fn default_max_velocity() -> BaseLimits {
-    // The HSR's base is capable of about 0.2 m/s and 1 rad/s; the planner uses lower limits.
-    BaseLimits { x: 0.2, y: 0.2, theta: 1.0 }
+    RobotConfig::DEFAULT_MAX_VELOCITY
 }
 fn default_max_acceleration() -> BaseLimits {
-    BaseLimits { x: 0.5, y: 0.5, theta: 1.5 }
+    RobotConfig::DEFAULT_MAX_ACCELERATION
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -117,6 +116,11 @@ pub struct RobotConfig {
 }
 
 impl RobotConfig {
+    /// A scene's default base limits. The HSR's base is capable of about
+    /// 0.2 m/s and 1 rad/s; the planner uses lower limits.
+    pub const DEFAULT_MAX_VELOCITY: BaseLimits = BaseLimits { x: 0.2, y: 0.2, theta: 1.0 };
+    pub const DEFAULT_MAX_ACCELERATION: BaseLimits = BaseLimits { x: 0.5, y: 0.5, theta: 1.5 };
+
     pub fn initial_joints(&self) -> JointState {
         JointState { torso_lift: self.torso_lift, head_pan: self.head_pan, head_tilt: self.head_tilt }
     }
