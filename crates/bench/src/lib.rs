@@ -6,13 +6,15 @@
 //! episode runs on a one-layer map), the 3D and any-folder scene runs
 //! ([`run_scenes`]), the task lists and their parallel, resumable, shardable
 //! execution ([`tasks`]), the results files and merging ([`results`]), and
-//! the paper's tables and plots ([`report`]), and the randomized dynamic
-//! benchmark ([`dynamic`]: generated scenes, run as scene files are). It does
+//! the paper's tables and plots ([`report`]), the 2D sensitivity grid of
+//! Panning's rate × the camera range ([`sensitivity`]), and the randomized
+//! dynamic benchmark ([`dynamic`]: generated scenes, run as scene files are). It does
 //! not record (no rerun).
 
 pub mod dynamic;
 pub mod report;
 pub mod results;
+pub mod sensitivity;
 pub mod tasks;
 pub mod two_d;
 
@@ -27,7 +29,7 @@ use sightline_scene::{LoadedScene, Scene};
 pub use dynamic::{ParamsDynamic, Span};
 pub use results::{BenchError, Key, ResultStore, Row, RunConfig, Shard, merge, read_config, read_rows};
 pub use tasks::{Execution, TaskSpec, execute};
-pub use two_d::Params2d;
+pub use two_d::{Head2d, Params2d};
 
 /// The 3D benchmark's scenes (paper Sec. V-B), in `scenes/`.
 pub const SCENES_3D: [&str; 5] = ["free", "one_obstacle", "occluded", "clutter", "dynamic"];
@@ -48,9 +50,8 @@ pub fn run_2d(
     settings: &RunSettings,
     interrupt: &AtomicBool,
 ) -> Result<Execution, BenchError> {
-    if params.envs == 0 || params.pairs == 0 {
-        return Err(BenchError::Invalid("--envs and --pairs must be at least 1".into()));
-    }
+    params.validate()?;
+    let head = params.head;
     let config = RunConfig {
         benchmark: "2d".into(),
         methods: settings.methods.to_vec(),
@@ -63,6 +64,11 @@ pub fn run_2d(
             "step_s": two_d::STEP_S,
             "speed": two_d::SPEED,
             "max_steps": two_d::MAX_STEPS,
+            "pan_rate": head.pan_rate,
+            "head_speed": head.head_speed,
+            "range_cells": head.range_cells,
+            "max_age": head.max_age,
+            "age_histogram_clip": sightline_runner::AGE_CLIP,
         }),
         shard: settings.shard,
     };
@@ -73,7 +79,7 @@ pub fn run_2d(
         (0..params.envs).map(|e| two_d::environment(params.seed, e, params.pairs, radius)).collect();
     let tasks = two_d::tasks(params, settings.methods);
     execute(&tasks, settings.shard, &mut store, settings.jobs, interrupt, settings.progress, |task, stop| {
-        two_d::run_episode(&environments[task.env], task, &robot, stop)
+        two_d::run_episode(&environments[task.env], task, &head, &robot, stop)
     })
 }
 

@@ -24,6 +24,9 @@ use sightline_runner::Outcome;
 
 use crate::results::{BenchError, Row};
 
+/// The folder of a run directory that `bench report` reads a sensitivity grid from.
+pub const SENSITIVITY_DIR: &str = "sensitivity";
+
 /// The age histogram's clip (its last bin), as a bin count.
 const AGE_CLIP: usize = sightline_runner::AGE_CLIP as usize;
 
@@ -591,6 +594,13 @@ pub fn write_report(dir: &Path, rows: &[Row]) -> Result<(String, Vec<PathBuf>), 
     }
     let groups = compute(rows);
     let mut md = markdown(&groups);
+    // A 2D run's sensitivity grid lives beside its rows (`bench sensitivity`'s default folder).
+    let grid = dir.join(SENSITIVITY_DIR);
+    if grid.is_dir()
+        && let Some(table) = crate::sensitivity::table(&grid)?
+    {
+        md.push_str(&table);
+    }
     let mut files = Vec::new();
     match plots(dir, &groups) {
         Ok(written) => {

@@ -16,20 +16,28 @@
 //! takes 50–100 steps. One step is one planning period: the receding-horizon
 //! check (replanning when needed) on the distance field of what has been seen,
 //! one gaze decision (pan only, clamped to [−π/2, π/2]), the base following
-//! the plan exactly for one step, then one sensor update at the new pose.
+//! the plan exactly for one step while the head pans towards its target, then
+//! one sensor update at the new pose.
+//!
+//! Every head turns under the same joint speed limit ([`Head2d::head_speed`],
+//! the HSR pan joint's 1 rad/s: at most 0.5 rad per step), so a method that
+//! asks for a far pan waits for it as Panning does. The head speed, Panning's
+//! rate, the camera range and the reward's age clip are [`Head2d`], flags of
+//! `bench 2d` written to its `config.json`.
 //!
 //! It is the runner's [`Episode`] with a scene built in code ([`scene`]: one
 //! layer, a tick of one planning period, the paper's 2D gaze) and its two
 //! seams filled by this module: [`FlatPlant`] (the base jumps to the plan's
-//! next state, the head to its target within [−π/2, π/2], collision is the
-//! footprint circle against the rectangles) and [`FlatCast`] (the exact 2D
+//! next state, the head towards its target under the speed limit, collision
+//! is the footprint circle against the rectangles) and [`FlatCast`] (the exact 2D
 //! ray cast). Everything else, from the map update to the age at occupancy,
 //! is the 3D loop's own code.
 //!
 //! The sensor is an exact 2D ray cast against the ground-truth rectangles:
 //! a one-row depth image of [`PIXELS`] pixels over the π/2 field of view (one
-//! pixel per 0.6 cells of arc at the 200-cell range), integrated by the same
-//! [`VoxelMap::integrate`](sightline_mapping::VoxelMap::integrate) as in 3D, and the same FOV stamp (range 200 cells).
+//! pixel per 0.6 cells of arc at the default 200-cell range), integrated by
+//! the same [`VoxelMap::integrate`](sightline_mapping::VoxelMap::integrate)
+//! as in 3D, and the same FOV stamp (the camera's range).
 //! Ground-truth collision is the robot's footprint circle against the
 //! rectangles, checked every cell of travel. Before the first step the
 //! camera looks towards the goal (pan clamped to the range) and takes one
@@ -64,7 +72,7 @@ pub const CELL_M: f64 = 0.05;
 /// Rectangles per environment and their side range in cells (paper).
 pub const OBSTACLES: usize = 5;
 pub const SIDE_CELLS: [u32; 2] = [10, 30];
-/// Camera range (paper: 200 cells) and opening angle (paper: π/2).
+/// Default camera range (paper: 200 cells) and the opening angle (paper: π/2).
 pub const RANGE_CELLS: f64 = 200.0;
 pub const FOV: f64 = FRAC_PI_2;
 /// Pixels of the one-row depth image.
@@ -82,12 +90,90 @@ pub const MIN_TASK_CELLS: f64 = 100.0;
 /// An episode fails when it has not reached the goal after this many steps.
 pub const MAX_STEPS: u64 = 400;
 
-/// What decides a 2D run's tasks.
+/// What decides a 2D run's tasks, and the head and camera they run with.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Params2d {
     pub envs: usize,
     pub pairs: usize,
     pub seed: u64,
+    pub head: Head2d,
+}
+
+impl Params2d {
+    /// The paper's benchmark size (150 environments × 20 pairs) and the default head.
+    pub const PAPER: Params2d = Params2d { envs: 150, pairs: 20, seed: 0, head: Head2d::DEFAULT };
+
+    /// Counts of at least one, and a valid head ([`Head2d::validate`]).
+    pub fn validate(&self) -> Result<(), BenchError> {
+        if self.envs == 0 || self.pairs == 0 {
+            return Err(BenchError::Invalid("--envs and --pairs must be at least 1".into()));
+        }
+        self.head.validate()
+    }
+}
+
+/// The knobs of the 2D head and camera, every one a `bench 2d` flag recorded
+/// in `config.json`. The defaults are the HSR's joint and the paper's camera.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Head2d {
+    /// Panning's sweep rate (rad/s; the reference code's 1.1).
+    pub pan_rate: f64,
+    /// The pan joint's speed limit for every head (rad/s; the HSR's
+    /// `head_pan_joint`, 1.0): no head turns faster, whatever it asks for.
+    pub head_speed: f64,
+    /// The camera's range and the gaze frustum's, in cells (paper: 200).
+    pub range_cells: f64,
+    /// The exploration reward's age clip (`gaze.max_age`, sensor updates).
+    /// The age-at-occupancy histogram is clipped at
+    /// [`AGE_CLIP`](sightline_runner::AGE_CLIP) whatever this is.
+    pub max_age: u32,
+}
+
+/// Fastest head speed a flag may ask for (rad/s): π in a few milliseconds of a step.
+pub const MAX_HEAD_SPEED: f64 = 1000.0;
+
+impl Head2d {
+    pub const DEFAULT: Head2d =
+        Head2d { pan_rate: 1.1, head_speed: 1.0, range_cells: RANGE_CELLS, max_age: 1000 };
+
+    /// A pan rate and a head speed in (0, their maxima], a range of more than
+    /// one cell and at most the workspace's side, an age clip of at least the
+    /// 2D τc. Errors name the flag.
+    pub fn validate(&self) -> Result<(), BenchError> {
+        let bad = |flag: &str, what: String| Err(BenchError::Invalid(format!("--{flag}: {what}")));
+        let max_rate = sightline_gaze::MAX_PANNING_RATE;
+        if !(self.pan_rate > 0.0 && self.pan_rate <= max_rate) {
+            return bad("pan-rate", format!("must lie in (0, {max_rate}] rad/s, got {}", self.pan_rate));
+        }
+        if !(self.head_speed > 0.0 && self.head_speed <= MAX_HEAD_SPEED) {
+            return bad(
+                "head-speed",
+                format!("must lie in (0, {MAX_HEAD_SPEED}] rad/s, got {}", self.head_speed),
+            );
+        }
+        if !(self.range_cells > 1.0 && self.range_cells <= GRID_CELLS as f64) {
+            return bad(
+                "range-cells",
+                format!("must lie in (1, {GRID_CELLS}] cells, got {}", self.range_cells),
+            );
+        }
+        let tau_c = GazeConfig::paper_2d(1.0).tau_c;
+        if self.max_age < tau_c {
+            return bad("max-age", format!("must be at least the 2D τc = {tau_c}, got {}", self.max_age));
+        }
+        Ok(())
+    }
+
+    /// The camera's range (m).
+    pub fn range_m(&self) -> f64 {
+        self.range_cells * CELL_M
+    }
+}
+
+impl Default for Head2d {
+    fn default() -> Self {
+        Self::DEFAULT
+    }
 }
 
 /// An axis-aligned rectangle in world metres.
@@ -271,6 +357,7 @@ pub fn scene(
     pair: usize,
     method: GazeMethod,
     seed: u64,
+    head: &Head2d,
     robot: &RobotModel,
 ) -> Result<Scene, BenchError> {
     let (start, goal) = *env
@@ -304,13 +391,18 @@ pub fn scene(
             hfov_deg: FOV.to_degrees(),
             vfov_deg: FOV.to_degrees(),
             min_range: 0.0,
-            max_range: RANGE_CELLS * CELL_M,
+            max_range: head.range_m(),
             rate_hz: None,
             noise: None,
             record_every: 1,
         },
         mapping: OccupancyParams::default(),
-        gaze: GazeConfig { method, ..GazeConfig::paper_2d(RANGE_CELLS * CELL_M) },
+        gaze: GazeConfig {
+            method,
+            panning_rate: head.pan_rate,
+            max_age: head.max_age,
+            ..GazeConfig::paper_2d(head.range_m())
+        },
         planner: PlannerConfig { replan_hz: 1.0 / STEP_S, ..planner_config(robot_radius(robot), eye_height) },
         driver: Driver::Planner,
         // Every 2D task is its own geometry and start.
@@ -318,31 +410,36 @@ pub fn scene(
     })
 }
 
-/// The one-row camera: π/2 wide, range 200 cells.
-pub fn camera() -> PinholeCamera {
-    PinholeCamera::from_fov(PIXELS, 1, FOV, FOV, 0.0, RANGE_CELLS * CELL_M)
+/// The one-row camera: π/2 wide, with the head's range.
+pub fn camera(head: &Head2d) -> PinholeCamera {
+    PinholeCamera::from_fov(PIXELS, 1, FOV, FOV, 0.0, head.range_m())
 }
 
 /// The 2D plant: the base takes the plan's state one step ahead exactly (or
-/// stays without a plan), the head takes its pan target within [−π/2, π/2]
-/// at once (tilt stays level), and the robot collides when its footprint
-/// circle, checked every cell of travel, overlaps a rectangle.
+/// stays without a plan), the head pans towards its target within
+/// [−π/2, π/2] at the commanded speed but never faster than the head speed
+/// limit, the same for every method (tilt stays level), and the robot
+/// collides when its footprint circle, checked every cell of travel,
+/// overlaps a rectangle.
 #[derive(Debug)]
 pub struct FlatPlant<'e> {
     env: &'e Environment,
     radius: f64,
+    /// The pan joint's speed limit (rad/s).
+    head_speed: f64,
     tick: u64,
     state: BaseState,
     joints: JointState,
 }
 
 impl<'e> FlatPlant<'e> {
-    /// The plant at `start`, the head turned towards `goal` as far as it pans.
-    pub fn new(env: &'e Environment, start: BasePose, goal: &BasePose, radius: f64) -> Self {
+    /// The plant at `start`, the head turned towards `goal` as far as it pans
+    /// (the paper's protocol: the episode starts looking at the goal).
+    pub fn new(env: &'e Environment, start: BasePose, goal: &BasePose, radius: f64, head_speed: f64) -> Self {
         let toward_goal = wrap_angle((goal.y - start.y).atan2(goal.x - start.x) - start.theta);
         let joints =
             JointState { head_pan: toward_goal.clamp(-FRAC_PI_2, FRAC_PI_2), ..JointState::default() };
-        Self { env, radius, tick: 0, state: BaseState::at_rest(start), joints }
+        Self { env, radius, head_speed, tick: 0, state: BaseState::at_rest(start), joints }
     }
 }
 
@@ -379,11 +476,15 @@ impl Plant for FlatPlant<'_> {
     }
 
     fn head_pan_limits(&self) -> JointLimits {
-        JointLimits { lower: -FRAC_PI_2, upper: FRAC_PI_2, velocity: f64::INFINITY }
+        JointLimits { lower: -FRAC_PI_2, upper: FRAC_PI_2, velocity: self.head_speed }
     }
 
     fn step(&mut self, act: &Act) -> Option<CollisionRecord> {
-        self.joints.head_pan = act.head.pan.clamp(-FRAC_PI_2, FRAC_PI_2);
+        let target = act.head.pan.clamp(-FRAC_PI_2, FRAC_PI_2);
+        let max_step = act.head.pan_speed.min(self.head_speed) * STEP_S;
+        let (pan, delta) = (self.joints.head_pan, target - self.joints.head_pan);
+        // Within reach the head lands on the target itself, not on `pan + delta` rounded.
+        self.joints.head_pan = if delta.abs() <= max_step { target } else { pan + max_step.copysign(delta) };
         let from = self.state.pose;
         let next = match act.base {
             BaseAct::Follow(desired) => desired,
@@ -479,7 +580,7 @@ struct ReachableCells {
 }
 
 impl ReachableCells {
-    fn new(grid: &GridGeometry, robot: &RobotModel, placement: CameraPlacement) -> Self {
+    fn new(grid: &GridGeometry, robot: &RobotModel, placement: CameraPlacement, range_m: f64) -> Self {
         let origin = BasePose { x: 0.0, y: 0.0, theta: 0.0 };
         let offset = (0..=64)
             .map(|n| {
@@ -489,12 +590,7 @@ impl ReachableCells {
                 t.x.hypot(t.y)
             })
             .fold(0.0, f64::max);
-        Self {
-            grid: *grid,
-            seen: vec![false; grid.len()],
-            count: 0,
-            radius: RANGE_CELLS * CELL_M + offset + 1e-6,
-        }
+        Self { grid: *grid, seen: vec![false; grid.len()], count: 0, radius: range_m + offset + 1e-6 }
     }
 
     fn percent(&self) -> f64 {
@@ -523,15 +619,17 @@ impl Observer for ReachableCells {
 pub fn run_episode(
     env: &Environment,
     task: &TaskSpec,
+    head: &Head2d,
     robot: &RobotModel,
     interrupt: &AtomicBool,
 ) -> Result<Option<Row>, BenchError> {
-    let scene = scene(env, task.pair, task.method, task.seed, robot)?.trial();
+    let scene = scene(env, task.pair, task.method, task.seed, head, robot)?.trial();
     let grid = GridGeometry::new(&scene.workspace);
     let placement = CameraPlacement::Planar { eye_height: grid.centre_z(0) };
-    let plant = FlatPlant::new(env, scene.robot.start, &scene.robot.goal, robot_radius(robot));
-    let sensor = FlatCast { camera: camera(), placement, robot };
-    let mut reachable = ReachableCells::new(&grid, robot, placement);
+    let plant =
+        FlatPlant::new(env, scene.robot.start, &scene.robot.goal, robot_radius(robot), head.head_speed);
+    let sensor = FlatCast { camera: camera(head), placement, robot };
+    let mut reachable = ReachableCells::new(&grid, robot, placement, head.range_m());
     let episode = Episode::new(&scene, robot, plant, sensor).map_err(|err| BenchError::run(task, err))?;
     let summary = sightline_runner::run(episode, &mut reachable, interrupt, &mut |_| {})
         .map_err(|err| BenchError::run(task, err))?;
@@ -583,31 +681,75 @@ mod tests {
         let env = Environment::new(0, vec![Rect::cells(100, 0, 10, 1000)], vec![]);
         let start = BasePose::new(4.0, 10.0, 0.0);
         let goal = BasePose::new(9.0, 10.0, 0.0);
-        let mut plant = FlatPlant::new(&env, start, &goal, radius);
+        let mut plant = FlatPlant::new(&env, start, &goal, radius, 1.0);
         assert_eq!(plant.joints().head_pan, 0.0, "the goal is straight ahead");
-        let head = HeadCommand { pan: 2.5, tilt: -0.3, pan_speed: 1.0, tilt_speed: 1.0 };
+        // The head is asked for 2.5 rad at once: it turns 0.5 rad per 0.5 s step.
+        let head = HeadCommand { pan: 2.5, tilt: -0.3, pan_speed: 100.0, tilt_speed: 1.0 };
         let towards = |x: f64| BaseAct::Follow(BaseState::at_rest(BasePose::new(x, 10.0, 0.0)));
         assert_eq!(plant.step(&Act { base: towards(4.3), head }), None);
         assert_eq!(plant.base_pose(), BasePose::new(4.3, 10.0, 0.0), "the plan's state, exactly");
-        assert_eq!(
-            (plant.joints().head_pan, plant.joints().head_tilt),
-            (FRAC_PI_2, 0.0),
-            "pan only, within ±π/2"
-        );
+        assert_eq!((plant.joints().head_pan, plant.joints().head_tilt), (0.5, 0.0), "pan only, at 1 rad/s");
         assert_eq!((plant.tick(), plant.time_s()), (1, STEP_S));
         assert_eq!(plant.step(&Act { base: BaseAct::Stop, head }), None);
         assert_eq!(plant.base_pose().x, 4.3, "stop stays");
+        assert_eq!(plant.joints().head_pan, 1.0);
+        plant.step(&Act { base: BaseAct::Stop, head });
+        plant.step(&Act { base: BaseAct::Stop, head });
+        assert_eq!(plant.joints().head_pan, FRAC_PI_2, "within ±π/2");
+        // A command slower than the limit is followed at its own speed.
+        let slow = HeadCommand { pan: 0.0, pan_speed: 0.4, ..head };
+        plant.step(&Act { base: BaseAct::Stop, head: slow });
+        assert!((plant.joints().head_pan - (FRAC_PI_2 - 0.2)).abs() < 1e-12);
         let contact = plant.step(&Act { base: towards(4.9), head }).expect("the footprint reaches the wall");
         assert_eq!(contact.obstacle, "wall_south", "the first rectangle is named as the south wall");
-        assert_eq!(contact.tick, 3);
+        assert_eq!(contact.tick, 6);
+        assert_eq!(plant.head_pan_limits().velocity, 1.0);
+    }
+
+    #[test]
+    fn the_default_head_is_the_hsr_pan_joint_and_the_paper_camera() {
+        let robot = RobotModel::builtin_hsr();
+        assert_eq!(Head2d::DEFAULT.head_speed, robot.head_pan_limits().velocity);
+        assert_eq!(Head2d::DEFAULT.max_age, GazeConfig::default().max_age);
+        assert_eq!(Head2d::DEFAULT.pan_rate, GazeConfig::default().panning_rate);
+        assert_eq!(Head2d::DEFAULT.range_cells, 200.0);
+        Params2d::PAPER.validate().unwrap();
+        let env = environment(0, 0, 1, robot_radius(&robot));
+        let head = Head2d { pan_rate: 0.55, range_cells: 70.0, max_age: 100, ..Head2d::DEFAULT };
+        let scene = scene(&env, 0, GazeMethod::Panning, 3, &head, &robot).unwrap();
+        assert_eq!(scene.gaze.validate(), Ok(()));
+        assert_eq!((scene.gaze.panning_rate, scene.gaze.max_age), (0.55, 100));
+        assert!(
+            (scene.sensor.max_range - 3.5).abs() < 1e-12 && (scene.gaze.view_range_m - 3.5).abs() < 1e-12
+        );
+        assert!((camera(&head).max_range - 3.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn bad_heads_name_their_flag() {
+        let flag = |head: Head2d| match head.validate() {
+            Err(BenchError::Invalid(why)) => why.split(':').next().unwrap().to_owned(),
+            other => panic!("{other:?}"),
+        };
+        let d = Head2d::DEFAULT;
+        assert_eq!(flag(Head2d { pan_rate: 0.0, ..d }), "--pan-rate");
+        assert_eq!(flag(Head2d { pan_rate: f64::NAN, ..d }), "--pan-rate");
+        assert_eq!(flag(Head2d { head_speed: f64::INFINITY, ..d }), "--head-speed");
+        assert_eq!(flag(Head2d { head_speed: -1.0, ..d }), "--head-speed");
+        assert_eq!(flag(Head2d { range_cells: 1.0, ..d }), "--range-cells");
+        assert_eq!(flag(Head2d { range_cells: 5000.0, ..d }), "--range-cells");
+        assert_eq!(flag(Head2d { max_age: 2, ..d }), "--max-age");
+        let none = Params2d { envs: 0, ..Params2d::PAPER };
+        assert!(matches!(none.validate(), Err(BenchError::Invalid(_))));
     }
 
     #[test]
     fn a_2d_task_runs_through_the_episode_to_its_goal() {
         let robot = RobotModel::builtin_hsr();
         let env = environment(0, 0, 1, robot_radius(&robot));
-        let task = &tasks(&Params2d { envs: 1, pairs: 1, seed: 0 }, &[GazeMethod::Optimised])[0];
-        let row = run_episode(&env, task, &robot, &AtomicBool::new(false)).unwrap().unwrap();
+        let params = Params2d { envs: 1, pairs: 1, ..Params2d::PAPER };
+        let task = &tasks(&params, &[GazeMethod::Optimised])[0];
+        let row = run_episode(&env, task, &params.head, &robot, &AtomicBool::new(false)).unwrap().unwrap();
         assert!(row.success, "{row:?}");
         assert_eq!(row.sim_time_s, row.steps as f64 * STEP_S);
         let bound = row.coverage_bound_percent.unwrap();

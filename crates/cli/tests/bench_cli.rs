@@ -2,7 +2,8 @@
 //! after a crash without rerunning finished episodes, its shards merge to the
 //! unsharded result, merge rejects overlaps; a tiny 3D scene runs and resumes;
 //! a tiny dynamic benchmark runs, resumes, shards, merges and replays an
-//! exported task, and refuses bad flags with exit 2.
+//! exported task, and refuses bad flags with exit 2; the 2D head flags go to
+//! config.json and the sensitivity grid reports beside its 2D run.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -132,6 +133,61 @@ fn tiny_2d_benchmark_resumes_shards_merges_and_reports() {
     for f in ["success.png", "success.svg", "coverage.png", "rank_first.svg", "age_2d.png"] {
         assert!(dir("merged").join(f).is_file(), "{f} missing: {md}");
     }
+}
+
+#[test]
+fn the_2d_head_flags_are_recorded_and_the_sensitivity_grid_reports_beside_the_run() {
+    let tmp = tempfile::tempdir().unwrap();
+    let path = |name: &str| tmp.path().join(name).to_string_lossy().into_owned();
+    let run = path("run");
+    let head = ["--pan-rate", "0.55", "--head-speed", "0.5", "--range-cells", "70", "--max-age", "100"];
+    let tiny =
+        ["2d", "--envs", "1", "--pairs", "1", "--methods", "panning,optimised", "--jobs", "2", "--out", &run];
+    let out = bench(&[&tiny[..], &head[..]].concat());
+    assert!(out.status.success(), "{}", stderr(&out));
+    let config: Value =
+        serde_json::from_str(&std::fs::read_to_string(tmp.path().join("run/config.json")).unwrap()).unwrap();
+    let params = &config["params"];
+    assert_eq!(
+        (&params["pan_rate"], &params["head_speed"], &params["range_cells"], &params["max_age"]),
+        (&Value::from(0.55), &Value::from(0.5), &Value::from(70.0), &Value::from(100))
+    );
+    assert_eq!(params["age_histogram_clip"], 100);
+    // The same tasks with another head speed are another run.
+    let faster = ["--pan-rate", "0.55", "--head-speed", "1.0", "--range-cells", "70", "--max-age", "100"];
+    let out = bench(&[&tiny[..], &faster[..]].concat());
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("holds another run"), "{}", stderr(&out));
+    for (flag, value) in
+        [("--head-speed", "0"), ("--range-cells", "inf"), ("--pan-rate", "1e9"), ("--max-age", "2")]
+    {
+        let out = bench(&[&tiny[..9], &["--out", &path("bad"), flag, value]].concat());
+        assert_eq!(out.status.code(), Some(2), "{flag} {value}");
+        assert!(stderr(&out).contains(flag), "{}", stderr(&out));
+    }
+
+    // The grid in the run's `sensitivity` folder: one run per cell, then the table.
+    let grid = path("run/sensitivity");
+    let cells =
+        ["sensitivity", "--envs", "1", "--pairs", "1", "--ranges", "70", "--jobs", "2", "--out", &grid];
+    let out = bench(&cells);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let table = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(table.contains("| Panning rate (rad/s) | range 70 cells |"), "{table}");
+    assert!(table.contains("\n| 0.55 | ") && table.contains("\n| 1.1 | "), "{table}");
+    for cell in ["pan_rate_0.55-range_70", "pan_rate_1.1-range_70"] {
+        assert_eq!(lines(&tmp.path().join("run/sensitivity").join(cell)).len(), 2, "{cell}");
+    }
+    let out = bench(&cells);
+    assert!(stderr(&out).contains("ran 0 episodes, skipped 4"), "{}", stderr(&out));
+    let out = bench(&["report", &run]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let md = std::fs::read_to_string(tmp.path().join("run/report.md")).unwrap();
+    let row = table.lines().find(|l| l.starts_with("| 0.55 | ")).unwrap();
+    assert!(md.contains("### Sensitivity: optimised ÷ Panning coverage (2D)") && md.contains(row), "{md}");
+    let out = bench(&["sensitivity", "--pan-rates", "1,1", "--out", &path("twice")]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("--pan-rates: 1 appears twice"), "{}", stderr(&out));
 }
 
 const TINY_SCENE: &str = r#"(

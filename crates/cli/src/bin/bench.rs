@@ -7,7 +7,9 @@ use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use clap::{Args, Parser, Subcommand};
-use sightline_bench::{BenchError, Execution, Params2d, ParamsDynamic, RunSettings, SCENES_3D, Shard, Span};
+use sightline_bench::{
+    BenchError, Execution, Head2d, Params2d, ParamsDynamic, RunSettings, SCENES_3D, Shard, Span, sensitivity,
+};
 use sightline_gaze::GazeMethod;
 
 #[derive(Debug, Parser)]
@@ -32,7 +34,42 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[command(flatten)]
+        head: HeadArgs,
+        #[command(flatten)]
         run: RunArgs,
+    },
+    /// The 2D sensitivity grid: Panning and optimised on the first 2D tasks for
+    /// every Panning rate × camera range; one `bench 2d` run per cell, then the
+    /// table of optimised ÷ Panning coverage (also DIR/report.md, and in
+    /// `bench report` of the 2D run when DIR is its `sensitivity` folder).
+    Sensitivity {
+        /// Environments (15 × 20 pairs: the first 300 tasks of `bench 2d`).
+        #[arg(long, default_value_t = 15)]
+        envs: usize,
+        #[arg(long, default_value_t = 20)]
+        pairs: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Panning rates (rad/s), comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = [0.55, 1.1])]
+        pan_rates: Vec<f64>,
+        /// Camera ranges (cells), comma-separated.
+        #[arg(long, value_delimiter = ',', default_values_t = [70.0, 200.0])]
+        ranges: Vec<f64>,
+        /// Every head's pan speed limit (rad/s; the HSR's head_pan_joint).
+        #[arg(long, value_name = "RAD_S", default_value_t = H.head_speed)]
+        head_speed: f64,
+        /// The exploration reward's age clip (gaze max_age, sensor updates).
+        #[arg(long, value_name = "UPDATES", default_value_t = H.max_age)]
+        max_age: u32,
+        /// Episodes run in parallel (default: all cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// The grid's folder, one run directory per cell; rerun to resume.
+        #[arg(long, default_value = "bench-results/2d/sensitivity")]
+        out: PathBuf,
+        #[arg(long)]
+        no_progress: bool,
     },
     /// The 3D benchmark: scenes/{free,one_obstacle,occluded,clutter,dynamic}.ron.
     #[command(name = "3d")]
@@ -73,6 +110,37 @@ enum Command {
     },
     /// The paper's tables (Markdown, also written as DIR/report.md) and plots (PNG, SVG).
     Report { dir: PathBuf },
+}
+
+/// The 2D head and camera, written to config.json (defaults: the HSR and the paper).
+#[derive(Debug, Args)]
+struct HeadArgs {
+    /// Panning's sweep rate (rad/s).
+    #[arg(long, value_name = "RAD_S", default_value_t = H.pan_rate)]
+    pan_rate: f64,
+    /// Every head's pan speed limit (rad/s; the HSR's head_pan_joint).
+    #[arg(long, value_name = "RAD_S", default_value_t = H.head_speed)]
+    head_speed: f64,
+    /// The camera's range and the gaze frustum's (cells).
+    #[arg(long, value_name = "CELLS", default_value_t = H.range_cells)]
+    range_cells: f64,
+    /// The exploration reward's age clip (gaze max_age, sensor updates; the
+    /// age-at-occupancy histogram is clipped at 100 whatever this is).
+    #[arg(long, value_name = "UPDATES", default_value_t = H.max_age)]
+    max_age: u32,
+}
+
+const H: Head2d = Head2d::DEFAULT;
+
+impl HeadArgs {
+    fn head(&self) -> Head2d {
+        Head2d {
+            pan_rate: self.pan_rate,
+            head_speed: self.head_speed,
+            range_cells: self.range_cells,
+            max_age: self.max_age,
+        }
+    }
 }
 
 /// The dynamic benchmark's tasks: their number, seed and the ranges they are
@@ -216,13 +284,45 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::TwoD { envs, pairs, seed, run } => {
+        Command::TwoD { envs, pairs, seed, head, run } => {
             let out = run.out.clone().unwrap_or_else(|| PathBuf::from("bench-results/2d"));
             let methods = methods(&run.methods)?;
             let settings = settings(&run, &out, &methods)?;
             install_interrupt()?;
-            let done = sightline_bench::run_2d(&Params2d { envs, pairs, seed }, &settings, &INTERRUPTED)?;
+            let params = Params2d { envs, pairs, seed, head: head.head() };
+            let done = sightline_bench::run_2d(&params, &settings, &INTERRUPTED)?;
             Ok(finish(&out, &done))
+        }
+        Command::Sensitivity {
+            envs,
+            pairs,
+            seed,
+            pan_rates,
+            ranges,
+            head_speed,
+            max_age,
+            jobs,
+            out,
+            no_progress,
+        } => {
+            let base =
+                Params2d { envs, pairs, seed, head: Head2d { head_speed, max_age, ..Head2d::DEFAULT } };
+            let grid = sensitivity::Grid { base, pan_rates, ranges_cells: ranges };
+            let settings = RunSettings {
+                out: &out,
+                methods: &sensitivity::METHODS,
+                shard: Shard::WHOLE,
+                jobs: jobs_or_cores(jobs)?,
+                progress: !no_progress,
+            };
+            install_interrupt()?;
+            let (done, table) = sensitivity::run(&grid, &settings, &INTERRUPTED)?;
+            println!("{table}");
+            Ok(finish_with(
+                &out,
+                &done,
+                &format!("table: {} (rerun to recompute)", out.join("report.md").display()),
+            ))
         }
         Command::Dynamic { params, export, run } => {
             let params = params.params();
@@ -295,12 +395,21 @@ fn settings<'a>(
     out: &'a Path,
     methods: &'a [GazeMethod],
 ) -> Result<RunSettings<'a>, BenchError> {
-    let jobs = match run.jobs {
-        Some(0) => return Err(BenchError::Invalid("--jobs must be at least 1".into())),
-        Some(n) => n,
-        None => std::thread::available_parallelism().map_or(1, |n| n.get()),
-    };
-    Ok(RunSettings { out, methods, shard: run.shard, jobs, progress: !run.no_progress })
+    Ok(RunSettings {
+        out,
+        methods,
+        shard: run.shard,
+        jobs: jobs_or_cores(run.jobs)?,
+        progress: !run.no_progress,
+    })
+}
+
+fn jobs_or_cores(jobs: Option<usize>) -> Result<usize, BenchError> {
+    match jobs {
+        Some(0) => Err(BenchError::Invalid("--jobs must be at least 1".into())),
+        Some(n) => Ok(n),
+        None => Ok(std::thread::available_parallelism().map_or(1, |n| n.get())),
+    }
 }
 
 fn install_interrupt() -> anyhow::Result<()> {
@@ -309,6 +418,10 @@ fn install_interrupt() -> anyhow::Result<()> {
 }
 
 fn finish(out: &Path, done: &Execution) -> ExitCode {
+    finish_with(out, done, &format!("tables and plots: bench report {}", out.display()))
+}
+
+fn finish_with(out: &Path, done: &Execution, next: &str) -> ExitCode {
     eprintln!(
         "ran {} episodes, skipped {} already in {}, in {:.1} s",
         done.ran,
@@ -320,7 +433,7 @@ fn finish(out: &Path, done: &Execution) -> ExitCode {
         eprintln!("interrupted: finished rows are kept; rerun the same command to resume");
         return ExitCode::from(130);
     }
-    eprintln!("tables and plots: bench report {}", out.display());
+    eprintln!("{next}");
     ExitCode::SUCCESS
 }
 
