@@ -54,6 +54,49 @@ impl RowSink for CostSink {
     }
 }
 
+/// The field's answers at one set of support states, in the order
+/// [`Problem::visit`] asks for them. The solver records them while it costs a
+/// trial and replays them when it linearizes at that trial once accepted:
+/// the same points give the same answers, so each is asked for once.
+#[derive(Debug, Default)]
+pub(crate) struct FieldAnswers {
+    x: Vec<Vector6<f64>>,
+    answers: Vec<(f64, Vector3<f64>)>,
+}
+
+/// Where [`Problem::sphere_rows`] takes its distances from.
+enum Source<'c> {
+    /// The field (distances only unless Jacobians are formed).
+    Ask,
+    /// The field, every answer (with its gradient) kept.
+    Record(&'c mut Vec<(f64, Vector3<f64>)>),
+    /// Answers recorded at the same states.
+    Replay(std::slice::Iter<'c, (f64, Vector3<f64>)>),
+}
+
+impl Source<'_> {
+    fn query<F: DistanceQuery + ?Sized>(
+        &mut self,
+        field: &F,
+        p: &Point3<f64>,
+        jacobians: bool,
+    ) -> (f64, Vector3<f64>) {
+        match self {
+            Source::Ask if jacobians => field.distance_and_gradient(p),
+            Source::Ask => (field.distance(p), Vector3::zeros()),
+            Source::Record(answers) => {
+                let answer = field.distance_and_gradient(p);
+                answers.push(answer);
+                answer
+            }
+            // Recorded at the same states in the same order: never exhausted.
+            Source::Replay(answers) => {
+                answers.next().copied().unwrap_or_else(|| field.distance_and_gradient(p))
+            }
+        }
+    }
+}
+
 /// The weights and limits a problem is built from (all in SI units).
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct Weights {
@@ -107,13 +150,36 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
 
     pub(crate) fn cost(&self, x: &[Vector6<f64>]) -> f64 {
         let mut sink = CostSink::default();
-        self.visit(x, &mut sink);
+        self.visit(x, &mut sink, &mut Source::Ask);
         sink.0
     }
 
-    pub(crate) fn linearize(&self, x: &[Vector6<f64>], eq: &mut NormalEquations) {
+    /// [`Problem::cost`], keeping the field's answers at `x` in `answers`.
+    pub(crate) fn cost_recording(&self, x: &[Vector6<f64>], answers: &mut FieldAnswers) -> f64 {
+        answers.x.clear();
+        answers.x.extend_from_slice(x);
+        answers.answers.clear();
+        let mut sink = CostSink::default();
+        self.visit(x, &mut sink, &mut Source::Record(&mut answers.answers));
+        sink.0
+    }
+
+    /// The normal equations at `x`. With `answers` recorded at these very
+    /// states they are replayed (half the field queries); otherwise, the
+    /// reference, every distance is asked of the field. Both give the same
+    /// bits (tested).
+    pub(crate) fn linearize_with(
+        &self,
+        x: &[Vector6<f64>],
+        eq: &mut NormalEquations,
+        answers: &FieldAnswers,
+    ) {
         eq.clear();
-        self.visit(x, eq);
+        if answers.x == x {
+            self.visit(x, eq, &mut Source::Replay(answers.answers.iter()));
+        } else {
+            self.visit(x, eq, &mut Source::Ask);
+        }
     }
 
     /// The obstacle cost attributed to each interval: interval `i` holds the
@@ -136,12 +202,13 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
 
     fn pose_obstacle_cost(&self, pose: &Vector3<f64>) -> f64 {
         let mut cost = 0.0;
-        self.sphere_rows(pose, false, |r, _| cost += 0.5 * r * r);
+        self.sphere_rows(pose, false, &mut Source::Ask, |r, _| cost += 0.5 * r * r);
         cost
     }
 
-    /// Every residual row of the problem, in a fixed order.
-    pub(crate) fn visit<S: RowSink>(&self, x: &[Vector6<f64>], sink: &mut S) {
+    /// Every residual row of the problem, in a fixed order (the field is
+    /// asked in the same order whatever the sink).
+    fn visit<S: RowSink>(&self, x: &[Vector6<f64>], sink: &mut S, source: &mut Source) {
         debug_assert_eq!(x.len(), self.states);
         let last = self.states - 1;
         let w = &self.weights;
@@ -164,7 +231,7 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
                         sink.row(r, i, &Vector6::zeros(), Some(&Vector6::zeros()));
                     }
                 };
-                self.sphere_rows(&pose, S::JACOBIANS, |r, g| {
+                self.sphere_rows(&pose, S::JACOBIANS, source, |r, g| {
                     interpolated_row(r, &Vector6::new(g.x, g.y, g.z, 0.0, 0.0, 0.0))
                 });
                 if w.interpolated_velocity_limits {
@@ -176,7 +243,7 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
         }
         for (i, state) in x.iter().enumerate() {
             let pose = Vector3::new(state[0], state[1], state[2]);
-            self.sphere_rows(&pose, S::JACOBIANS, |r, g| {
+            self.sphere_rows(&pose, S::JACOBIANS, source, |r, g| {
                 sink.row(r, i, &Vector6::new(g.x, g.y, g.z, 0.0, 0.0, 0.0), None)
             });
             for (r, j) in self.velocity_hinges(state) {
@@ -211,18 +278,20 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
 
     /// The hinge residual of each body sphere at `pose` and, if `jacobians`,
     /// its gradient with respect to the pose (zero otherwise).
-    fn sphere_rows(&self, pose: &Vector3<f64>, jacobians: bool, mut emit: impl FnMut(f64, Vector3<f64>)) {
+    fn sphere_rows(
+        &self,
+        pose: &Vector3<f64>,
+        jacobians: bool,
+        source: &mut Source,
+        mut emit: impl FnMut(f64, Vector3<f64>),
+    ) {
         let w = &self.weights;
         let inv = 1.0 / w.sigma_obstacle;
         let (s, c) = pose[2].sin_cos();
         for sphere in self.spheres {
             let [cx, cy, cz] = sphere.centre;
             let centre_in_world = Point3::new(pose[0] + c * cx - s * cy, pose[1] + s * cx + c * cy, cz);
-            let (d, grad) = if jacobians {
-                self.field.distance_and_gradient(&centre_in_world)
-            } else {
-                (self.field.distance(&centre_in_world), Vector3::zeros())
-            };
+            let (d, grad) = source.query(self.field, &centre_in_world, jacobians);
             let violation = w.epsilon + sphere.radius - d;
             // A NaN distance passes through, so that the solver reports a non-finite cost.
             if violation <= 0.0 {
@@ -324,7 +393,7 @@ mod tests {
 
     fn dense<F: DistanceQuery>(problem: &Problem<'_, F>, x: &[Vector6<f64>]) -> (DVector<f64>, DMatrix<f64>) {
         let mut rows = DenseRows { states: x.len(), residuals: Vec::new(), jacobian: Vec::new() };
-        problem.visit(x, &mut rows);
+        problem.visit(x, &mut rows, &mut Source::Ask);
         let j = DMatrix::from_rows(&rows.jacobian.iter().map(|r| r.transpose()).collect::<Vec<_>>());
         (DVector::from_vec(rows.residuals), j)
     }
@@ -410,7 +479,7 @@ mod tests {
             let (r, j) = dense(&problem, &x);
             prop_assert!((problem.cost(&x) - 0.5 * r.norm_squared()).abs() <= 1e-9 * (1.0 + problem.cost(&x)));
             let mut eq = NormalEquations::zeros(x.len());
-            problem.linearize(&x, &mut eq);
+            problem.linearize_with(&x, &mut eq, &FieldAnswers::default());
             let h = j.transpose() * &j;
             let g = j.transpose() * &r;
             prop_assert!((eq.to_dense() - &h).norm() <= 1e-9 * h.norm());
@@ -421,6 +490,35 @@ mod tests {
             let step = eq.solve_damped(lambda).unwrap();
             let step = DVector::from_iterator(n, step.iter().flat_map(|v| v.iter().copied()));
             prop_assert!((&step - &reference).norm() <= 1e-7 * (1.0 + reference.norm()));
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn replayed_field_answers_give_the_same_bits_as_asking_the_field(
+            noise in proptest::collection::vec(-1.0..1.0f64, 48),
+            other in proptest::collection::vec(-1.0..1.0f64, 48),
+        ) {
+            let config = PlannerConfig::default();
+            let field = field();
+            let x = states(&noise);
+            let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
+            let problem = Problem::new(&field, &config.body_spheres, weights(&config), 0.5, x.len(), x[0], goal);
+            let mut answers = FieldAnswers::default();
+            let cost = problem.cost_recording(&x, &mut answers);
+            prop_assert_eq!(cost.to_bits(), problem.cost(&x).to_bits());
+            let mut asked = NormalEquations::zeros(x.len());
+            problem.linearize_with(&x, &mut asked, &FieldAnswers::default());
+            let mut replayed = NormalEquations::zeros(x.len());
+            problem.linearize_with(&x, &mut replayed, &answers);
+            prop_assert_eq!(&replayed, &asked);
+            // Answers recorded elsewhere are not replayed.
+            let y = states(&other);
+            let mut at_y = NormalEquations::zeros(y.len());
+            problem.linearize_with(&y, &mut at_y, &answers);
+            let mut reference = NormalEquations::zeros(y.len());
+            problem.linearize_with(&y, &mut reference, &FieldAnswers::default());
+            prop_assert_eq!(&at_y, &reference);
         }
     }
 

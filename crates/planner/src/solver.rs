@@ -8,7 +8,7 @@ use nalgebra::Vector6;
 
 use crate::banded::NormalEquations;
 use crate::field::DistanceQuery;
-use crate::problem::Problem;
+use crate::problem::{FieldAnswers, Problem};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct LmSettings {
@@ -51,7 +51,11 @@ pub(crate) fn levenberg_marquardt<F: DistanceQuery + ?Sized>(
     settings: &LmSettings,
     acceptable: impl Fn(&[Vector6<f64>]) -> bool,
 ) -> LmOutcome {
-    let mut cost = problem.cost(&x);
+    // Every cost evaluation keeps the field's answers; the linearization at
+    // the states they were asked for (the start, then each accepted trial)
+    // replays them instead of asking again.
+    let mut answers = FieldAnswers::default();
+    let mut cost = problem.cost_recording(&x, &mut answers);
     let initial_cost = cost;
     let outcome = |x, iterations, cost, stop| LmOutcome { x, iterations, initial_cost, cost, stop };
     if !cost.is_finite() {
@@ -65,14 +69,14 @@ pub(crate) fn levenberg_marquardt<F: DistanceQuery + ?Sized>(
         if cost <= settings.absolute_threshold && acceptable(&x) {
             return outcome(x, iterations, cost, Stop::Converged);
         }
-        problem.linearize(&x, &mut eq);
+        problem.linearize_with(&x, &mut eq, &answers);
         iterations += 1;
         let accepted = loop {
             if let Ok(step) = eq.solve_damped(lambda) {
                 for ((t, x), dx) in trial.iter_mut().zip(&x).zip(&step) {
                     *t = x + dx;
                 }
-                let trial_cost = problem.cost(&trial);
+                let trial_cost = problem.cost_recording(&trial, &mut answers);
                 if trial_cost < cost {
                     lambda = (lambda / settings.lambda_factor).max(settings.lambda_lower_bound);
                     break Some(trial_cost);
