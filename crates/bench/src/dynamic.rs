@@ -162,6 +162,8 @@ pub struct ParamsDynamic {
     pub clearance_m: f64,
     /// The episode's time limit (s).
     pub time_limit_s: f64,
+    /// Seconds between gaze decisions (`gaze.period_s`; the paper's 0.5 s).
+    pub gaze_period_s: f64,
 }
 
 impl ParamsDynamic {
@@ -187,6 +189,7 @@ impl ParamsDynamic {
         clearance_m: 0.3,
         // The scene default; the longest tasks (≈ 10 m at 0.12 m/s) take ≈ 90 s.
         time_limit_s: 180.0,
+        gaze_period_s: 0.5,
     };
 
     /// Every value finite and every range ordered; sizes, speeds and
@@ -253,6 +256,10 @@ impl ParamsDynamic {
                 "time-limit",
                 format!("must be in (0, {MAX_TIME_LIMIT_S}], got {}", self.time_limit_s),
             );
+        }
+        let max_period = sightline_gaze::MAX_PERIOD_S;
+        if !(self.gaze_period_s > 0.0 && self.gaze_period_s <= max_period) {
+            return bad("gaze-period", format!("must be in (0, {max_period}] s, got {}", self.gaze_period_s));
         }
         Ok(())
     }
@@ -674,7 +681,7 @@ pub fn task(params: &ParamsDynamic, index: usize) -> Result<Task, BenchError> {
             ..SensorConfig::default()
         },
         mapping: Default::default(),
-        gaze: GazeConfig::default(),
+        gaze: GazeConfig { period_s: params.gaze_period_s, ..GazeConfig::default() },
         planner,
         driver: Default::default(),
         trial: Default::default(),
@@ -839,6 +846,23 @@ mod tests {
         match *shape {
             Shape::Box { half_extents: [x, y, z] } => [2.0 * x, 2.0 * y, 2.0 * z],
             Shape::Cylinder { radius, half_height } => [2.0 * radius, 2.0 * radius, 2.0 * half_height],
+        }
+    }
+
+    #[test]
+    fn the_gaze_period_changes_only_the_gaze_period() {
+        let d = params(4);
+        for period in [0.1, 0.2] {
+            let faster = ParamsDynamic { gaze_period_s: period, ..d };
+            assert_ne!(faster.config(), d.config(), "a resumed run with another period is refused");
+            for index in 0..d.tasks {
+                let (a, b) = (task(&d, index).unwrap(), task(&faster, index).unwrap());
+                let loaded = b.load().unwrap();
+                assert_eq!(loaded.scene.gaze.period_s, period);
+                let mut same = b.scene.clone();
+                same.gaze.period_s = a.scene.gaze.period_s;
+                assert_eq!(same, a.scene, "task {index}: the geometry does not depend on the period");
+            }
         }
     }
 
@@ -1086,6 +1110,8 @@ mod tests {
         assert!(message(ParamsDynamic { stop_share: 1.5, ..d }).starts_with("--stop-share"));
         assert!(message(ParamsDynamic { timing_s: f64::NAN, ..d }).starts_with("--timing"));
         assert!(message(ParamsDynamic { time_limit_s: 0.0, ..d }).starts_with("--time-limit"));
+        assert!(message(ParamsDynamic { gaze_period_s: 0.0, ..d }).starts_with("--gaze-period"));
+        assert!(message(ParamsDynamic { gaze_period_s: f64::NAN, ..d }).starts_with("--gaze-period"));
         // Ranges that fit no task in the room are an error, not a hang.
         let err = task(&ParamsDynamic { min_start_goal_m: 20.0, ..d }, 0).unwrap_err().to_string();
         assert!(err.contains("task 0") && err.contains("satisfies"), "{err}");

@@ -204,6 +204,9 @@ struct DynamicArgs {
     /// Episode time limit (s).
     #[arg(long, value_name = "S", default_value_t = D.time_limit_s)]
     time_limit: f64,
+    /// Seconds between gaze decisions, every method (gaze.period_s).
+    #[arg(long, value_name = "S", default_value_t = D.gaze_period_s)]
+    gaze_period: f64,
 }
 
 const D: ParamsDynamic = ParamsDynamic::DEFAULT;
@@ -230,6 +233,7 @@ impl DynamicArgs {
             stop_share: self.stop_share,
             clearance_m: self.clearance,
             time_limit_s: self.time_limit,
+            gaze_period_s: self.gaze_period,
         }
     }
 }
