@@ -32,16 +32,14 @@ pub struct Grid {
     pub ranges_cells: Vec<f64>,
 }
 
-impl Grid {
-    /// The issue's grid: the first 300 tasks, pan rate {0.55, 1.1} rad/s × range {70, 200} cells.
-    pub fn standard() -> Self {
-        Self {
-            base: Params2d { envs: 15, pairs: 20, ..Params2d::PAPER },
-            pan_rates: vec![0.55, 1.1],
-            ranges_cells: vec![70.0, 200.0],
-        }
-    }
+/// The default grid (issue 15): the first 300 tasks, 15 environments × 20
+/// pairs, for Panning rate {0.55, 1.1} rad/s × range {70, 200} cells.
+pub const ENVS: usize = 15;
+pub const PAIRS: usize = 20;
+pub const PAN_RATES: [f64; 2] = [0.55, 1.1];
+pub const RANGES_CELLS: [f64; 2] = [70.0, 200.0];
 
+impl Grid {
     /// Every cell's parameters, pan rate outermost.
     pub fn cells(&self) -> Vec<Params2d> {
         let mut cells = Vec::new();

@@ -44,17 +44,17 @@ enum Command {
     /// `bench report` of the 2D run when DIR is its `sensitivity` folder).
     Sensitivity {
         /// Environments (15 × 20 pairs: the first 300 tasks of `bench 2d`).
-        #[arg(long, default_value_t = 15)]
+        #[arg(long, default_value_t = sensitivity::ENVS)]
         envs: usize,
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = sensitivity::PAIRS)]
         pairs: usize,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Panning rates (rad/s), comma-separated.
-        #[arg(long, value_delimiter = ',', default_values_t = [0.55, 1.1])]
+        #[arg(long, value_delimiter = ',', default_values_t = sensitivity::PAN_RATES)]
         pan_rates: Vec<f64>,
         /// Camera ranges (cells), comma-separated.
-        #[arg(long, value_delimiter = ',', default_values_t = [70.0, 200.0])]
+        #[arg(long, value_delimiter = ',', default_values_t = sensitivity::RANGES_CELLS)]
         ranges: Vec<f64>,
         /// Every head's pan speed limit (rad/s; the HSR's head_pan_joint).
         #[arg(long, value_name = "RAD_S", default_value_t = H.head_speed)]
