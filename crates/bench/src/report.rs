@@ -108,6 +108,21 @@ pub struct GroupStats {
     pub identical_repetitions: Vec<IdenticalRows>,
 }
 
+impl GroupStats {
+    /// One method's numbers, if it ran.
+    pub fn method(&self, method: GazeMethod) -> Option<&MethodStats> {
+        self.methods.iter().find(|s| s.method == method)
+    }
+
+    /// `optimised`'s figure ÷ `baseline`'s; `None` when either is missing or
+    /// the baseline's is 0.
+    pub fn optimised_over(&self, baseline: GazeMethod, figure: Figure) -> Option<f64> {
+        let o = self.method(GazeMethod::Optimised).and_then(figure)?;
+        let c = self.method(baseline).and_then(figure)?;
+        (c > 0.0).then(|| o / c)
+    }
+}
+
 /// `optimised` and one baseline on the same instances: the discordant pairs
 /// and the exact McNemar test of "they succeed equally often".
 #[derive(Debug, Clone, PartialEq)]
@@ -342,7 +357,7 @@ pub struct TargetCheck {
 pub fn targets(groups: &[GroupStats]) -> Vec<TargetCheck> {
     let mut checks = Vec::new();
     for g in groups {
-        let Some(opt) = g.methods.iter().find(|s| s.method == GazeMethod::Optimised) else {
+        let Some(opt) = g.method(GazeMethod::Optimised) else {
             continue;
         };
         let baselines: Vec<&MethodStats> = g.methods.iter().filter(|s| s.method != opt.method).collect();
@@ -399,7 +414,8 @@ pub fn targets(groups: &[GroupStats]) -> Vec<TargetCheck> {
 }
 
 /// One coverage figure of a method's stats.
-type Figure = fn(&MethodStats) -> Option<f64>;
+/// One of a method's figures (a coverage mean, ...).
+pub type Figure = fn(&MethodStats) -> Option<f64>;
 
 /// Sets of identical rows listed by name in the report (the count is always given).
 const MAX_LISTED: usize = 20;
@@ -518,10 +534,8 @@ pub fn markdown(groups: &[GroupStats]) -> String {
         header(&mut md, "scene");
         for g in groups {
             let _ = write!(md, "| {} |", g.scene);
-            let opt = g.methods.iter().find(|s| s.method == GazeMethod::Optimised).and_then(figure);
-            cells(&mut md, g, &|s| match (opt, figure(s)) {
-                (Some(o), Some(c)) if c > 0.0 => format!("{:.2}×", o / c),
-                _ => "–".into(),
+            cells(&mut md, g, &|s| {
+                g.optimised_over(s.method, figure).map_or("–".into(), |r| format!("{r:.2}×"))
             });
         }
     }

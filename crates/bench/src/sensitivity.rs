@@ -15,7 +15,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use sightline_gaze::GazeMethod;
 
-use crate::report::{GroupStats, compute};
+use crate::report::{GroupStats, MethodStats, compute};
 use crate::results::{BenchError, read_config, read_rows};
 use crate::tasks::Execution;
 use crate::two_d::Params2d;
@@ -112,21 +112,13 @@ pub struct Cell {
 }
 
 impl Cell {
-    fn method(&self, method: GazeMethod) -> Option<&crate::report::MethodStats> {
-        self.group.methods.iter().find(|m| m.method == method)
-    }
-
     /// Optimised ÷ Panning mean coverage on the tasks both succeeded on:
     /// the paper's figure and the seen-by-a-ray figure.
     pub fn ratios(&self) -> (Option<f64>, Option<f64>) {
-        let (Some(p), Some(o)) = (self.method(GazeMethod::Panning), self.method(GazeMethod::Optimised))
-        else {
-            return (None, None);
-        };
-        let ratio = |o: Option<f64>, p: Option<f64>| o.zip(p).filter(|&(_, p)| p > 0.0).map(|(o, p)| o / p);
+        let g = &self.group;
         (
-            ratio(o.mean_coverage_all_succeeded, p.mean_coverage_all_succeeded),
-            ratio(o.mean_seen_coverage_all_succeeded, p.mean_seen_coverage_all_succeeded),
+            g.optimised_over(GazeMethod::Panning, |s| s.mean_coverage_all_succeeded),
+            g.optimised_over(GazeMethod::Panning, |s| s.mean_seen_coverage_all_succeeded),
         )
     }
 }
@@ -212,10 +204,11 @@ pub fn table(dir: &Path) -> Result<Option<String>, BenchError> {
     );
     let pct = |x: Option<f64>| x.map_or("–".into(), |x| format!("{x:.2} %"));
     for c in &cells {
-        let (Some(p), Some(o)) = (c.method(GazeMethod::Panning), c.method(GazeMethod::Optimised)) else {
+        let (Some(p), Some(o)) = (c.group.method(GazeMethod::Panning), c.group.method(GazeMethod::Optimised))
+        else {
             continue;
         };
-        let rate = |m: &crate::report::MethodStats| format!("{}/{}", m.successes, m.episodes);
+        let rate = |m: &MethodStats| format!("{}/{}", m.successes, m.episodes);
         let _ = writeln!(
             md,
             "| {} | {} | {} | {} | {} | {} | {} | {} |",
