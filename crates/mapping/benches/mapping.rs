@@ -1,6 +1,8 @@
 //! Hot paths of the map on the default 256 × 256 × 64 workspace at 5 cm, with
 //! the HSR's camera at the "free" scene's start pose in the reference code's
-//! walled room (walls, floor and three boxes rendered analytically).
+//! walled room (walls, floor and three boxes rendered analytically), and one
+//! sensor update of the episode's loop in steady state along a drive with
+//! the head sweeping, at 160 × 120 and 640 × 480.
 
 use std::time::Duration;
 
@@ -39,7 +41,26 @@ fn ray_box(b: &Aabb, origin: &Point3<f64>, dir: &Vector3<f64>) -> Option<f64> {
     (t0 <= t1 && t0 > 0.0).then_some(t0)
 }
 
+/// What a pixel whose ray meets nothing within range reads: the first
+/// benchmarks' frame has no returns there ([`DepthImage::NO_RETURN`]); the
+/// episode's depth camera reads [`DepthImage::NOTHING_IN_RANGE`] beyond
+/// `max_range` and no return nearer than `min_range`, as the sequences use.
+#[derive(Clone, Copy)]
+enum Empty {
+    NoReturn,
+    AsTheSensor,
+}
+
 fn render(world_from_camera: Isometry3<f64>, camera: PinholeCamera, boxes: &[Aabb]) -> DepthFrame {
+    render_with(world_from_camera, camera, boxes, Empty::NoReturn)
+}
+
+fn render_with(
+    world_from_camera: Isometry3<f64>,
+    camera: PinholeCamera,
+    boxes: &[Aabb],
+    empty: Empty,
+) -> DepthFrame {
     let origin = Point3::from(world_from_camera.translation.vector);
     let mut depth = Vec::with_capacity((camera.width * camera.height) as usize);
     for v in 0..camera.height {
@@ -49,8 +70,11 @@ fn render(world_from_camera: Isometry3<f64>, camera: PinholeCamera, boxes: &[Aab
             let dir = world_from_camera.rotation * ray;
             let t = boxes.iter().filter_map(|b| ray_box(b, &origin, &dir)).fold(f64::INFINITY, f64::min);
             let range = t * ray.norm();
-            let valid = range >= camera.min_range && range <= camera.max_range;
-            depth.push(if valid { t as f32 } else { f32::NAN });
+            depth.push(match empty {
+                _ if range >= camera.min_range && range <= camera.max_range => t as f32,
+                Empty::AsTheSensor if range > camera.max_range => DepthImage::NOTHING_IN_RANGE,
+                _ => DepthImage::NO_RETURN,
+            });
         }
     }
     DepthFrame {
@@ -85,6 +109,43 @@ fn benches(c: &mut Criterion) {
         let mut map = VoxelMap::new(&ws);
         b.iter(|| map.integrate(&frame).unwrap())
     });
+
+    // One sensor update of the episode's loop (integrate, then stamp the
+    // 3.5 m gaze frustum) in steady state: the robot drives the occluded
+    // scene's line while the head sweeps ±1 rad, 30 frames a second, over a
+    // map that has seen the sequence before (most seen-through voxels sit at
+    // the free clamp, as in a run).
+    let sequence = |width: u32, height: u32| -> Vec<DepthFrame> {
+        let camera = PinholeCamera::from_fov(width, height, 58f64.to_radians(), 45f64.to_radians(), 0.8, 7.0);
+        (0..60)
+            .map(|n| {
+                let s = n as f64 / 30.0;
+                let base = BasePose::new(-2.0 + 0.15 * s, 0.0, 0.0);
+                let joints = JointState { torso_lift: 0.0, head_pan: (s * 1.5).sin(), head_tilt: -0.5 };
+                render_with(model.world_from_camera(&base, &joints), camera, &room(), Empty::AsTheSensor)
+            })
+            .collect()
+    };
+    for (width, height) in [(160, 120), (640, 480)] {
+        let frames = sequence(width, height);
+        c.bench_function(&format!("sensor update {width}x{height}, head sweeping (steady state)"), |b| {
+            let mut map = VoxelMap::new(&ws);
+            let update = |map: &mut VoxelMap, frame: &DepthFrame| {
+                map.integrate(frame).unwrap();
+                map.stamp_frustum(&Frustum::new(
+                    frame.world_from_camera,
+                    58f64.to_radians(),
+                    45f64.to_radians(),
+                    3.5,
+                ));
+            };
+            for frame in frames.iter().chain(&frames) {
+                update(&mut map, frame);
+            }
+            let mut next = frames.iter().cycle();
+            b.iter(|| update(&mut map, next.next().unwrap()))
+        });
+    }
 
     c.bench_function("stamp_frustum 58x45 deg, 3.5 m", |b| {
         let mut map = VoxelMap::new(&ws);

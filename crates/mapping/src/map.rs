@@ -134,7 +134,8 @@ pub enum Occupancy {
 pub struct IntegrationReport {
     /// Distinct voxels that received a hit (occupied) update.
     pub hit_voxels: usize,
-    /// Voxels that received a miss (free) update.
+    /// Voxels a miss (free) update changed: every voxel seen through except
+    /// those already at the free clamp (`p_min`), which a miss leaves as they are.
     pub free_voxels: usize,
     /// A box containing every voxel whose occupancy may have changed (for
     /// [`crate::DistanceField::update`]).
@@ -347,6 +348,30 @@ impl VoxelMap {
         }
     }
 
+    /// Sets every voxel's log-odds for tests: unknown, either clamp, just
+    /// above the free clamp, or a value between, drawn from `seed` and the index.
+    #[cfg(test)]
+    pub(crate) fn scramble_log_odds_for_tests(&mut self, seed: u64) {
+        let log = self.log;
+        for (index, value) in self.log_odds.iter_mut().enumerate() {
+            // SplitMix64 of (seed, index): a well-mixed draw per voxel.
+            let mut z = seed.wrapping_add((index as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            z ^= z >> 31;
+            let between = (z >> 11) as f64 / (1u64 << 53) as f64;
+            *value = match z % 5 {
+                0 => f32::NAN,
+                1 => log.min,
+                2 => log.max,
+                // The next value above the free clamp (min is negative): one
+                // more miss takes it to the clamp.
+                3 => f32::from_bits(log.min.to_bits() - 1),
+                _ => log.min + (log.max - log.min) * between as f32,
+            };
+        }
+    }
+
     /// Integrates one depth frame: every voxel holding a return gets one hit
     /// update; every other voxel whose centre is inside the camera's frustum
     /// (cut off at the camera's `max_range`) and in front of the depth measured
@@ -402,7 +427,10 @@ impl VoxelMap {
             }
         }
 
-        // 3. Miss updates over the frustum's voxels, in parallel by layer.
+        // 3. Miss updates over the frustum's voxels, in parallel by layer. A
+        //    voxel already at the free clamp is skipped without projecting it:
+        //    a miss would leave it as it is, and in a room seen for a while
+        //    most of the frustum is such voxels.
         let bounds = frustum.bounding_box(&grid);
         let corners = frustum.far_corners();
         let marks = &self.hit_marks;
@@ -423,6 +451,10 @@ impl VoxelMap {
                     let view = projector.row_view(&grid, j, k);
                     for i in first..end {
                         let in_layer = row + i as usize;
+                        // A miss leaves a voxel at the free clamp as it is.
+                        if layer[in_layer] == log.min {
+                            continue;
+                        }
                         let index = layer_start + in_layer;
                         if marks[index / 64] & (1 << (index % 64)) != 0 {
                             continue;
@@ -469,8 +501,9 @@ impl VoxelMap {
         for index in 0..self.grid.len() {
             let centre = self.grid.centre_of_index(index);
             if !hits.contains(&index) && frustum.contains(&centre) && projector.sees_free(&centre) {
-                self.log_odds[index] = self.log.apply(self.log_odds[index], self.log.miss);
-                free_voxels += 1;
+                let before = self.log_odds[index];
+                self.log_odds[index] = self.log.apply(before, self.log.miss);
+                free_voxels += (self.log_odds[index].to_bits() != before.to_bits()) as usize;
                 touch(self.grid.coords(index));
             }
         }
@@ -922,7 +955,7 @@ pub(crate) mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(48))]
+        #![proptest_config(ProptestConfig::with_cases(128))]
 
         #[test]
         fn fast_stamping_equals_the_per_voxel_reference(
@@ -945,6 +978,7 @@ pub(crate) mod tests {
         #[test]
         fn fast_integration_equals_the_per_voxel_reference_for_any_thread_count(
             ws in small_grid(),
+            prior in prop::option::of(any::<u64>()),
             frames in prop::collection::vec(
                 (
                     (-0.6f64..1.6, -0.6f64..1.6, -0.2f64..1.2, -3.2f64..3.2, -1.4f64..1.4, -0.5f64..0.5),
@@ -972,6 +1006,12 @@ pub(crate) mod tests {
             };
             let clear = frames[0].3;
             let (mut reference, mut one, mut two) = (build(clear), build(clear), build(clear));
+            // A map that has seen frames before: voxels at either clamp, unknown or in between.
+            if let Some(seed) = prior {
+                for map in [&mut reference, &mut one, &mut two] {
+                    map.scramble_log_odds_for_tests(seed);
+                }
+            }
             let pool = |n| rayon::ThreadPoolBuilder::new().num_threads(n).build().unwrap();
             let (pool1, pool2) = (pool(1), pool(2));
             for ((x, y, z, yaw, pitch, roll), (w, h, hfov, vfov, min_range, max_range), depths, _) in &frames {
