@@ -349,18 +349,17 @@ impl VoxelMap {
     }
 
     /// Sets every voxel's log-odds for tests: unknown, either clamp, just
-    /// above the free clamp, or a value between, drawn from `seed` and the index.
+    /// above the free clamp, or a value between, drawn from `seed`.
     #[cfg(test)]
     pub(crate) fn scramble_log_odds_for_tests(&mut self, seed: u64) {
+        use proptest::prelude::Rng;
+        use proptest::test_runner::{RngAlgorithm, TestRng};
+        let mut rng = TestRng::from_seed(RngAlgorithm::ChaCha, &[seed.to_le_bytes(); 4].concat());
         let log = self.log;
-        for (index, value) in self.log_odds.iter_mut().enumerate() {
-            // SplitMix64 of (seed, index): a well-mixed draw per voxel.
-            let mut z = seed.wrapping_add((index as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15));
-            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-            z ^= z >> 31;
-            let between = (z >> 11) as f64 / (1u64 << 53) as f64;
-            *value = match z % 5 {
+        for value in &mut self.log_odds {
+            let draw = rng.next_u64();
+            let between = (draw >> 11) as f64 / (1u64 << 53) as f64;
+            *value = match draw % 5 {
                 0 => f32::NAN,
                 1 => log.min,
                 2 => log.max,
