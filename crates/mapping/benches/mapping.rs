@@ -2,7 +2,8 @@
 //! the HSR's camera at the "free" scene's start pose in the reference code's
 //! walled room (walls, floor and three boxes rendered analytically), and one
 //! sensor update of the episode's loop in steady state along a drive with
-//! the head sweeping, at 160 × 120 and 640 × 480.
+//! the head sweeping, at 160 × 120 and 640 × 480; the 3D distance field
+//! rebuilt over the whole room and updated at each 10 Hz check of that drive.
 
 use std::time::Duration;
 
@@ -10,7 +11,9 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Isometry3, Point3, Vector3};
 use sightline_core::world::Workspace;
 use sightline_core::{BasePose, DepthFrame, DepthImage, JointState, PinholeCamera, RobotModel};
-use sightline_mapping::{DistanceField, Frustum, HeightBand, SweptVolume, VoxelMap};
+use sightline_mapping::{
+    DistanceField, DistanceField3d, Frustum, HeightBand, SweptVolume, VoxelBox, VoxelMap,
+};
 
 /// Axis-aligned boxes: (min, max).
 type Aabb = ([f64; 3], [f64; 3]);
@@ -184,6 +187,56 @@ fn benches(c: &mut Criterion) {
             })
         });
     }
+
+    // The whole-body planner's 3D field. Rebuild: the room seen all round
+    // (eight views from its centre line), truncated as the runner would at
+    // the planner's reach (0.27 m sphere + ε 0.5 m + 2 voxels), and not.
+    let mut room_map = VoxelMap::new(&ws);
+    for n in 0..8 {
+        let base = BasePose::new(
+            -2.0 + n as f64 * 0.5,
+            0.3 * n as f64 - 1.0,
+            n as f64 * std::f64::consts::FRAC_PI_4,
+        );
+        let joints = JointState { torso_lift: 0.0, head_pan: 0.0, head_tilt: -0.3 };
+        room_map.integrate(&render(model.world_from_camera(&base, &joints), xtion(), &room())).unwrap();
+    }
+    for (name, max_distance) in [("", None), (", truncated at 0.87 m", Some(0.87))] {
+        c.bench_function(&format!("distance field 3D rebuild (room seen all round{name})"), |b| {
+            let field = DistanceField3d::new(room_map.grid(), HeightBand::ABOVE_FLOOR);
+            let mut field = match max_distance {
+                Some(d) => field.with_max_distance(d),
+                None => field,
+            };
+            b.iter(|| field.rebuild(&room_map))
+        });
+    }
+    // Update: one 10 Hz check of the sweeping drive at 160 × 120 (three
+    // frames' regions), truncated at 0.87 m, in steady state.
+    let frames = sequence(160, 120);
+    c.bench_function("distance field 3D update per 10 Hz check, head sweeping (truncated at 0.87 m)", |b| {
+        let mut map = VoxelMap::new(&ws);
+        let mut field = DistanceField3d::new(map.grid(), HeightBand::ABOVE_FLOOR).with_max_distance(0.87);
+        // The map's part of a check: integrating its three frames.
+        let integrate = |map: &mut VoxelMap, frames: &[DepthFrame]| {
+            frames.iter().fold(VoxelBox { min: [0; 3], end: [0; 3] }, |r, f| {
+                r.union(&map.integrate(f).unwrap().region)
+            })
+        };
+        for chunk in frames.chunks(3).chain(frames.chunks(3)) {
+            let region = integrate(&mut map, chunk);
+            field.update(&map, &region);
+        }
+        let mut next = frames.chunks(3).cycle();
+        b.iter_batched_ref(
+            || {
+                let region = integrate(&mut map, next.next().unwrap());
+                (map.clone(), region)
+            },
+            |(map, region)| field.update(map, region),
+            criterion::BatchSize::LargeInput,
+        )
+    });
 
     // 40 plan states 0.5 s apart at 0.15 m/s, curving, head panning.
     let states: Vec<(BasePose, JointState)> = (0..40)

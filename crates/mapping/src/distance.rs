@@ -19,8 +19,18 @@ impl HeightBand {
     /// returns land in the layer with centre 2.5 cm, left out) to above its
     /// head at full torso lift.
     pub const HSR: HeightBand = HeightBand { min_z: 0.05, max_z: 1.5 };
+    /// Everything above the floor layer (the 3D field's: a raised arm or a
+    /// shelf counts at any height).
+    pub const ABOVE_FLOOR: HeightBand = HeightBand { min_z: 0.05, max_z: f64::INFINITY };
     /// Every layer (flat 2D maps).
     pub const ALL: HeightBand = HeightBand { min_z: f64::NEG_INFINITY, max_z: f64::INFINITY };
+
+    /// The layers `k` of `grid` whose voxel centres lie in the band.
+    pub fn layers(&self, grid: &GridGeometry) -> std::ops::Range<u32> {
+        let first = (0..grid.nz).find(|&k| grid.centre_z(k) >= self.min_z).unwrap_or(grid.nz);
+        let end = (0..grid.nz).rev().find(|&k| grid.centre_z(k) <= self.max_z).map_or(0, |k| k + 1);
+        first..end.max(first)
+    }
 }
 
 impl Default for HeightBand {
@@ -34,6 +44,74 @@ impl Default for HeightBand {
 fn signed_distance(obstacle: bool, squared: Option<i64>, voxel_size: f64, max_distance: f64) -> f64 {
     let magnitude = squared.map_or(max_distance, |d| ((d as f64).sqrt() * voxel_size).min(max_distance));
     if obstacle { -magnitude } else { magnitude }
+}
+
+/// The 1D squared Euclidean distance transform of a sampled function: `out[x]
+/// = min_i (x − i)² + f[i]`, the lower envelope of the parabolas rooted at
+/// every sample (Felzenszwalb & Huttenlocher 2012), with Meijster et al.'s
+/// exact integer separator. Linear in the line's length; the 2D and 3D fields
+/// run it along each axis in turn.
+pub(crate) struct Envelope {
+    f: Vec<i64>,
+    /// The samples whose parabolas form the envelope, and where each starts.
+    roots: Vec<usize>,
+    starts: Vec<i64>,
+}
+
+impl Envelope {
+    pub(crate) fn new(len: usize) -> Self {
+        Self { f: vec![0; len], roots: vec![0; len], starts: vec![0; len] }
+    }
+
+    /// The line's samples, to fill before [`Envelope::transform`].
+    pub(crate) fn input(&mut self) -> &mut [i64] {
+        &mut self.f
+    }
+
+    /// Writes the transform of [`Envelope::input`] into `out` (same length),
+    /// capped at `cap`: samples at or above it are left out of the envelope
+    /// (their parabolas never go below it), which is exact for every output
+    /// below `cap` and leaves the others at or above it.
+    pub(crate) fn transform(&mut self, out: &mut [i64], cap: i64) {
+        let n = self.f.len();
+        debug_assert_eq!(out.len(), n);
+        let (f, s, t) = (&self.f, &mut self.roots, &mut self.starts);
+        let Some(first) = f.iter().position(|&value| value < cap) else {
+            out.fill(cap);
+            return;
+        };
+        let parabola = |x: i64, i: usize| (x - i as i64).pow(2) + f[i];
+        // The first x at which u's parabola lies below i's (i < u).
+        let separator = |i: usize, u: usize| {
+            let (i64i, i64u) = (i as i64, u as i64);
+            (i64u * i64u - i64i * i64i + f[u] - f[i]).div_euclid(2 * (i64u - i64i))
+        };
+        let mut q: isize = 0;
+        s[0] = first;
+        t[0] = 0;
+        for (u, _) in f.iter().enumerate().skip(first + 1).filter(|&(_, &value)| value < cap) {
+            while q >= 0 && parabola(t[q as usize], s[q as usize]) > parabola(t[q as usize], u) {
+                q -= 1;
+            }
+            if q < 0 {
+                q = 0;
+                s[0] = u;
+            } else {
+                let w = 1 + separator(s[q as usize], u);
+                if w < n as i64 {
+                    q += 1;
+                    s[q as usize] = u;
+                    t[q as usize] = w;
+                }
+            }
+        }
+        for u in (0..n).rev() {
+            out[u] = parabola(u as i64, s[q as usize]).min(cap);
+            if u as i64 == t[q as usize] {
+                q -= 1;
+            }
+        }
+    }
 }
 
 /// A rectangle of xy cells: columns `i`, rows `j`.
@@ -97,15 +175,13 @@ pub struct DistanceField {
 impl DistanceField {
     /// A field over the grid's xy cells with no obstacle yet.
     pub fn new(grid: &GridGeometry, band: HeightBand) -> Self {
-        let first = (0..grid.nz).find(|&k| grid.centre_z(k) >= band.min_z).unwrap_or(grid.nz);
-        let end = (0..grid.nz).rev().find(|&k| grid.centre_z(k) <= band.max_z).map_or(0, |k| k + 1);
         let cells = grid.layer_len();
         let max_distance = (grid.nx as f64).hypot(grid.ny as f64) * grid.voxel_size;
         // No obstacle anywhere: every cell is max_distance from one.
         Self {
             grid: *grid,
             band,
-            layers: first..end.max(first),
+            layers: band.layers(grid),
             obstacle: vec![false; cells],
             values: vec![max_distance; cells],
             max_distance,
@@ -288,7 +364,12 @@ impl DistanceField {
         let stride = self.grid.nx as usize;
         let (nx, ny) = (read.i.len(), read.j.len());
         let (x0, y0) = (read.i.start, read.j.start);
-        let infinity = (nx + ny) as i64;
+        // Beyond every distance in the window, or the first whole number of
+        // cells past max_distance (a cell to spare against rounding): a
+        // squared distance of infinity² or more reads as max_distance, and
+        // capping the distances there changes no smaller one.
+        let reach = (self.max_distance / self.grid.voxel_size).ceil() as i64 + 1;
+        let infinity = ((nx + ny) as i64).min(reach);
         // Window-local scratch: cell (u, v) of the window at `u + nx·v`.
         let column = &mut self.column[..nx * ny];
         let squared = &mut self.squared[..nx * ny];
@@ -315,43 +396,19 @@ impl DistanceField {
                     *slot = (*slot).min(b + 1);
                 }
             }
-            // Phase 2: lower envelope of parabolas along each row (Meijster et al. 2000).
-            let mut s = vec![0usize; nx];
-            let mut t = vec![0i64; nx];
+            // Phase 2: along each row, the nearest column's squared distance.
+            let mut envelope = Envelope::new(nx);
+            let mut line = vec![0i64; nx];
             for v in written.j.clone() {
                 let v = v - y0;
                 let g = &column[nx * v..nx * (v + 1)];
-                let f = |x: i64, i: usize| (x - i as i64).pow(2) + g[i] * g[i];
-                let sep = |i: usize, u: usize| {
-                    let (i64i, i64u) = (i as i64, u as i64);
-                    (i64u * i64u - i64i * i64i + g[u] * g[u] - g[i] * g[i]).div_euclid(2 * (i64u - i64i))
-                };
-                let mut q: isize = 0;
-                s[0] = 0;
-                t[0] = 0;
-                for u in 1..nx {
-                    while q >= 0 && f(t[q as usize], s[q as usize]) > f(t[q as usize], u) {
-                        q -= 1;
-                    }
-                    if q < 0 {
-                        q = 0;
-                        s[0] = u;
-                    } else {
-                        let w = 1 + sep(s[q as usize], u);
-                        if w < nx as i64 {
-                            q += 1;
-                            s[q as usize] = u;
-                            t[q as usize] = w;
-                        }
-                    }
+                for (f, &g) in envelope.input().iter_mut().zip(g) {
+                    *f = g * g;
                 }
-                for u in (0..nx).rev() {
-                    let value = f(u as i64, s[q as usize]);
+                envelope.transform(&mut line, infinity * infinity);
+                for (u, &value) in line.iter().enumerate() {
                     if flag(u, v) != obstacles_are_targets {
                         squared[u + nx * v] = value;
-                    }
-                    if u as i64 == t[q as usize] {
-                        q -= 1;
                     }
                 }
             }
@@ -359,7 +416,7 @@ impl DistanceField {
         for y in written.j.clone() {
             for x in written.i.clone() {
                 let (u, v) = (x - x0, y - y0);
-                // Only sums of squares of true distances are below infinity².
+                // Below infinity² the squared distance is exact; at or above it, max_distance.
                 let sq = squared[u + nx * v];
                 let squared = (sq < infinity * infinity).then_some(sq);
                 self.values[x + stride * y] =

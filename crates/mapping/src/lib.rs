@@ -10,6 +10,8 @@
 //!   "last observed" stamp set by the observation frustum, and coverage;
 //! - [`DistanceField`]: the planner's signed distance to occupied space, a 2D
 //!   ground field over the occupied voxels in the robot's height band;
+//! - [`DistanceField3d`]: the whole-body planner's signed distance to occupied
+//!   space, a 3D field over every occupied voxel;
 //! - [`SweptVolume`]: the earliest time index at which a planned trajectory's
 //!   body occupies each voxel (the paper's Eq. 1).
 //!
@@ -18,12 +20,14 @@
 //! path has a plain reference implementation beside it, tested to agree exactly.
 
 mod distance;
+mod distance3d;
 mod frustum;
 mod grid;
 mod map;
 mod swept;
 
 pub use distance::{DistanceField, HeightBand};
+pub use distance3d::DistanceField3d;
 pub use frustum::{Frustum, RowSpan};
 pub use grid::{GridGeometry, VoxelBox};
 pub use map::{IntegrationReport, Occupancy, OccupancyParams, RegionCoverage, VoxelMap};

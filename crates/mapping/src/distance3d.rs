@@ -1,0 +1,574 @@
+//! The whole-body planner's distance field: a 3D signed Euclidean distance
+//! field over the map's occupied voxels.
+
+use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
+
+use crate::distance::{Envelope, HeightBand};
+use crate::grid::{GridGeometry, VoxelBox};
+use crate::map::VoxelMap;
+
+/// The largest truncation, in cells, whose squared distances the field's
+/// 32-bit scratch holds (2.3 km at 5 cm voxels).
+const MAX_REACH_CELLS: i64 = 46_000;
+
+/// A signed Euclidean distance field on the map's voxels, in metres.
+///
+/// A voxel is an obstacle when its centre lies in the height band and it
+/// reads [`crate::Occupancy::Occupied`]; unknown counts as free, as in the 2D
+/// [`crate::DistanceField`]. (The band leaves the floor's layer out: it is
+/// occupied wherever the floor was seen, and the body stands on it.) Each free
+/// voxel holds the distance between its centre and the nearest obstacle
+/// voxel's centre, each obstacle voxel minus the distance to the nearest free
+/// voxel's centre (GPMP2's convention), capped at ±`max_distance` (by default
+/// the grid's diagonal).
+///
+/// Queries interpolate trilinearly between voxel centres (clamped to the
+/// outer centres inside the grid's border half-voxel). A query outside the
+/// grid reads as an obstacle at distance 0 with zero gradient, as the 2D
+/// field and the reference implementation do.
+///
+/// Both [`DistanceField3d::rebuild`] and [`DistanceField3d::update`] run
+/// exact integer transforms (one 1D lower envelope per line along x, then y,
+/// then z, in parallel) whose squared distances are capped just beyond
+/// `max_distance`, which changes no stored value. An update re-reads the
+/// voxels of a changed region and, if an obstacle voxel changed, recomputes
+/// the values within `max_distance` of the changed voxels' bounding box from
+/// the voxels within twice that: its result is identical to a full rebuild.
+#[derive(Debug, Clone)]
+pub struct DistanceField3d {
+    grid: GridGeometry,
+    band: HeightBand,
+    layers: std::ops::Range<u32>,
+    obstacle: Vec<bool>,
+    values: Vec<f32>,
+    max_distance: f64,
+    /// Truncation in cells: a squared distance of `reach²` cells² or more
+    /// reads as `max_distance`.
+    reach: i64,
+    scratch: Scratch,
+}
+
+/// Per-kind squared distances (cells², capped) of the window being
+/// transformed: `[to the nearest obstacle, to the nearest free voxel]`.
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    /// Window layout `u + nx·(v + ny·w)`, after the x and y passes.
+    layers: [Vec<i32>; 2],
+    /// Window layout `u + nx·(w + nz·v)` (one slab per `v`), after the z pass.
+    slabs: [Vec<i32>; 2],
+}
+
+impl DistanceField3d {
+    /// A field over the grid's voxels with no obstacle yet.
+    pub fn new(grid: &GridGeometry, band: HeightBand) -> Self {
+        let [nx, ny, nz] = grid.dims().map(|n| n as f64);
+        let diagonal = (nx * nx + ny * ny + nz * nz).sqrt() * grid.voxel_size;
+        let max_distance = diagonal.min(MAX_REACH_CELLS as f64 * grid.voxel_size);
+        let mut field = Self {
+            grid: *grid,
+            band,
+            layers: band.layers(grid),
+            obstacle: vec![false; grid.len()],
+            values: Vec::new(),
+            max_distance,
+            reach: 0,
+            scratch: Scratch::default(),
+        };
+        field.set_max_distance(max_distance);
+        field
+    }
+
+    /// The same field with values capped at ±`max_distance` (metres; at most
+    /// the grid's diagonal). Queries are exact wherever the interpolated
+    /// distance is within `max_distance − √3·voxel_size`, so a planner that
+    /// reads distances up to `r` wants `r + 2·voxel_size`.
+    ///
+    /// # Panics
+    /// If `max_distance` is not positive (NaN included).
+    pub fn with_max_distance(mut self, max_distance: f64) -> Self {
+        assert!(max_distance > 0.0, "a distance field's max_distance must be positive, got {max_distance}");
+        self.set_max_distance(max_distance.min(self.max_distance));
+        if self.obstacle.contains(&true) {
+            let all = self.grid.full_box();
+            self.transform(all, all);
+        }
+        self
+    }
+
+    fn set_max_distance(&mut self, max_distance: f64) {
+        self.max_distance = max_distance;
+        // The first whole number of cells strictly beyond max_distance, with a
+        // cell to spare against rounding.
+        self.reach = ((max_distance / self.grid.voxel_size).ceil() as i64 + 1).min(MAX_REACH_CELLS);
+        self.values = vec![max_distance as f32; self.grid.len()];
+    }
+
+    /// The map grid the field covers.
+    pub fn grid(&self) -> &GridGeometry {
+        &self.grid
+    }
+
+    pub fn band(&self) -> HeightBand {
+        self.band
+    }
+
+    /// The map layers `k` whose occupied voxels count.
+    pub fn layers(&self) -> std::ops::Range<u32> {
+        self.layers.clone()
+    }
+
+    pub fn max_distance(&self) -> f64 {
+        self.max_distance
+    }
+
+    /// Per-voxel signed distances (metres), in the map's voxel order.
+    pub fn values(&self) -> &[f32] {
+        &self.values
+    }
+
+    /// Per-voxel obstacle flags, in the map's voxel order.
+    pub fn obstacles(&self) -> &[bool] {
+        &self.obstacle
+    }
+
+    pub fn voxel_distance(&self, i: u32, j: u32, k: u32) -> f64 {
+        self.values[self.grid.index(i, j, k)] as f64
+    }
+
+    fn check_grid(&self, map: &VoxelMap) {
+        assert_eq!(map.grid(), &self.grid, "the distance field was made for another grid");
+    }
+
+    /// Re-reads every voxel of the map and recomputes the field.
+    ///
+    /// # Panics
+    /// If the map's grid is not the one the field was made for.
+    pub fn rebuild(&mut self, map: &VoxelMap) {
+        let all = self.grid.full_box();
+        self.read_voxels(map, &all);
+        self.transform(all, all);
+    }
+
+    /// Re-reads the voxels of `region` (e.g. [`crate::IntegrationReport::region`])
+    /// and recomputes the field where an obstacle voxel changed. Returns
+    /// whether one did.
+    ///
+    /// # Panics
+    /// If the map's grid is not the one the field was made for.
+    pub fn update(&mut self, map: &VoxelMap, region: &VoxelBox) -> bool {
+        let Some(changed) = self.read_voxels(map, region) else {
+            return false;
+        };
+        // Voxels max_distance or more from every changed voxel keep their value.
+        let written = self.grown(&changed);
+        let read = self.grown(&written);
+        self.transform(read, written);
+        true
+    }
+
+    /// `b` grown on every side by the cells a value below `max_distance` can
+    /// span: ⌈max_distance / voxel_size⌉ (one more than an axis offset of a
+    /// voxel nearer than max_distance can be, to spare against rounding).
+    fn grown(&self, b: &VoxelBox) -> VoxelBox {
+        let reach = (self.reach - 1) as u32;
+        let dims = self.grid.dims();
+        VoxelBox {
+            min: b.min.map(|m| m.saturating_sub(reach)),
+            end: [0, 1, 2].map(|a| b.end[a].saturating_add(reach).min(dims[a])),
+        }
+    }
+
+    /// Re-reads the obstacle flags of the voxels of `region`; the bounding
+    /// box of the voxels whose flag changed, if one did.
+    fn read_voxels(&mut self, map: &VoxelMap, region: &VoxelBox) -> Option<VoxelBox> {
+        self.check_grid(map);
+        let grid = self.grid;
+        let mut region =
+            VoxelBox { min: region.min, end: [0, 1, 2].map(|a| region.end[a].min(grid.dims()[a])) };
+        // Voxels outside the band are never obstacles.
+        region.min[2] = region.min[2].max(self.layers.start);
+        region.end[2] = region.end[2].min(self.layers.end);
+        if region.is_empty() {
+            return None;
+        }
+        let threshold = map.occupied_log_odds();
+        let log_odds = map.log_odds();
+        let (i0, i1) = (region.min[0] as usize, region.end[0] as usize);
+        let mut changed: Option<VoxelBox> = None;
+        for k in region.min[2]..region.end[2] {
+            for j in region.min[1]..region.end[1] {
+                let start = grid.row_start(j, k);
+                let flags = &mut self.obstacle[start + i0..start + i1];
+                let mut first = None;
+                let mut last = 0;
+                // NaN (unknown) compares false: unknown is free.
+                for (u, (flag, &l)) in flags.iter_mut().zip(&log_odds[start + i0..start + i1]).enumerate() {
+                    let occupied = l > threshold;
+                    if *flag != occupied {
+                        *flag = occupied;
+                        first.get_or_insert(u);
+                        last = u;
+                    }
+                }
+                if let Some(first) = first {
+                    let here = VoxelBox {
+                        min: [(i0 + first) as u32, j, k],
+                        end: [(i0 + last + 1) as u32, j + 1, k + 1],
+                    };
+                    changed = Some(changed.map_or(here, |c| c.union(&here)));
+                }
+            }
+        }
+        changed
+    }
+
+    /// Reference for [`Self::rebuild`]: obstacle voxels from
+    /// [`VoxelMap::occupancy`], distances by a brute-force minimum over all
+    /// voxels (quadratic: small maps only).
+    pub fn rebuild_reference(&mut self, map: &VoxelMap) {
+        self.check_grid(map);
+        let grid = self.grid;
+        for (index, flag) in self.obstacle.iter_mut().enumerate() {
+            let in_band = self.layers.contains(&grid.coords(index)[2]);
+            *flag = in_band && map.occupancy(index) == crate::Occupancy::Occupied;
+        }
+        for index in 0..grid.len() {
+            let mine = self.obstacle[index];
+            let [i, j, k] = grid.coords(index).map(|c| c as i64);
+            let nearest = (0..grid.len())
+                .filter(|&other| self.obstacle[other] != mine)
+                .map(|other| {
+                    let [a, b, c] = grid.coords(other).map(|c| c as i64);
+                    (a - i).pow(2) + (b - j).pow(2) + (c - k).pow(2)
+                })
+                .min();
+            self.values[index] = self.signed(mine, nearest.unwrap_or(i64::MAX));
+        }
+    }
+
+    fn signed(&self, obstacle: bool, squared: i64) -> f32 {
+        signed(obstacle, squared, self.reach, self.grid.voxel_size, self.max_distance)
+    }
+
+    /// Recomputes the values of the voxels in `written` from the obstacle
+    /// flags of the voxels in `read` (which contains `written`). Exact for
+    /// `written` when `read` reaches [`Self::grown`]'s cells beyond it on
+    /// every side (or the grid's border): the capped squared distances of a
+    /// window equal the whole grid's wherever either is below the cap.
+    fn transform(&mut self, read: VoxelBox, written: VoxelBox) {
+        let grid = self.grid;
+        let [nx, ny, nz] = [0, 1, 2].map(|a| (read.end[a] - read.min[a]) as usize);
+        let [x0, y0, z0] = read.min.map(|m| m as usize);
+        // Only the written columns and rows need their y and z lines: a
+        // value's x line is the only one that reaches outside them.
+        let kept_u = written.min[0] as usize - x0..written.end[0] as usize - x0;
+        let kept_v = written.min[1] as usize - y0..written.end[1] as usize - y0;
+        let mu = kept_u.len();
+        let cap = (self.reach * self.reach) as i32;
+        let reach = self.reach as i32;
+        let len = mu * ny * nz;
+        let obstacle = &self.obstacle;
+        let Scratch { layers, slabs } = &mut self.scratch;
+        for buffer in layers.iter_mut().chain(slabs.iter_mut()) {
+            buffer.resize(len, 0);
+        }
+        let [to_obstacle, to_free] = layers;
+        let occupied_layers: Vec<bool> = (0..nz)
+            .map(|w| {
+                (0..ny).any(|v| {
+                    let start = grid.row_start((y0 + v) as u32, (z0 + w) as u32) + x0;
+                    obstacle[start..start + nx].contains(&true)
+                })
+            })
+            .collect();
+
+        // x: per row, the 1D distance to the nearest target of each kind,
+        // written transposed (layer w at u·ny + v, kept columns only) so that
+        // y's lines are contiguous.
+        to_obstacle[..len]
+            .par_chunks_mut(mu * ny)
+            .zip(to_free[..len].par_chunks_mut(mu * ny))
+            .enumerate()
+            .for_each_init(
+                || vec![0i32; nx],
+                |row, (w, (near_obstacle, near_free))| {
+                    if !occupied_layers[w] {
+                        near_obstacle.fill(cap);
+                        near_free.fill(0);
+                        return;
+                    }
+                    for v in 0..ny {
+                        let start = grid.row_start((y0 + v) as u32, (z0 + w) as u32) + x0;
+                        let flags = &obstacle[start..start + nx];
+                        let any = flags.contains(&true);
+                        for (layer, target) in
+                            [&mut *near_obstacle, &mut *near_free].into_iter().zip([true, false])
+                        {
+                            if !any {
+                                // No obstacle in the row: all at the cap, or all 0.
+                                let value = if target { cap } else { 0 };
+                                (0..mu).for_each(|u| layer[u * ny + v] = value);
+                                continue;
+                            }
+                            // Forwards to the kept columns' end, backwards to their start.
+                            let mut d = reach;
+                            for (slot, &flag) in row[..kept_u.end].iter_mut().zip(flags) {
+                                d = if flag == target { 0 } else { (d + 1).min(reach) };
+                                *slot = d;
+                            }
+                            let mut d = reach;
+                            for &flag in flags[kept_u.end..].iter().rev() {
+                                d = if flag == target { 0 } else { (d + 1).min(reach) };
+                            }
+                            for u in kept_u.clone().rev() {
+                                d = if flags[u] == target { 0 } else { (d + 1).min(reach) };
+                                layer[(u - kept_u.start) * ny + v] = row[u].min(d).pow(2);
+                            }
+                        }
+                    }
+                },
+            );
+
+        // y: per layer with an obstacle (the others are constant), along each
+        // (contiguous) line of v.
+        for buffer in [&mut *to_obstacle, &mut *to_free] {
+            buffer[..len]
+                .par_chunks_mut(mu * ny)
+                .zip(&occupied_layers)
+                .filter(|(_, occupied)| **occupied)
+                .for_each_init(
+                    || (Envelope::new(ny), vec![0i64; ny]),
+                    |(envelope, out), (layer, _)| {
+                        for line in layer.chunks_exact_mut(ny) {
+                            if is_constant(line) {
+                                continue;
+                            }
+                            for (f, &value) in envelope.input().iter_mut().zip(line.iter()) {
+                                *f = value as i64;
+                            }
+                            envelope.transform(out, cap as i64);
+                            for (slot, &value) in line.iter_mut().zip(out.iter()) {
+                                *slot = value as i32;
+                            }
+                        }
+                    },
+                );
+        }
+
+        // z: per slab (fixed u, at w·ny + v), along each line of w of the kept rows.
+        for (buffer, slab_buffer) in [&*to_obstacle, &*to_free].into_iter().zip(slabs.iter_mut()) {
+            slab_buffer[..len].par_chunks_mut(nz * ny).enumerate().for_each_init(
+                || (Envelope::new(nz), vec![0i64; nz]),
+                |(envelope, out), (u, slab)| {
+                    for w in 0..nz {
+                        let line = (w * mu + u) * ny;
+                        slab[w * ny..(w + 1) * ny].copy_from_slice(&buffer[line..line + ny]);
+                    }
+                    for v in kept_v.clone() {
+                        let column = (0..nz).map(|w| w * ny + v);
+                        let (first, mut differs) = (slab[v], false);
+                        for (f, c) in envelope.input().iter_mut().zip(column.clone()) {
+                            *f = slab[c] as i64;
+                            differs |= slab[c] != first;
+                        }
+                        if !differs {
+                            continue;
+                        }
+                        envelope.transform(out, cap as i64);
+                        for (c, &value) in column.zip(out.iter()) {
+                            slab[c] = value as i32;
+                        }
+                    }
+                },
+            );
+        }
+
+        // Each voxel's value from its distance to the other kind.
+        let [near_obstacle, near_free] = [&slabs[0][..len], &slabs[1][..len]];
+        let layer_len = grid.layer_len();
+        let (k0, k1) = (written.min[2] as usize, written.end[2] as usize);
+        let (reach, max_distance) = (self.reach, self.max_distance);
+        self.values[k0 * layer_len..k1 * layer_len].par_chunks_mut(layer_len).enumerate().for_each(
+            |(n, layer)| {
+                let k = k0 + n;
+                let flags = &obstacle[k * layer_len..(k + 1) * layer_len];
+                for i in written.min[0] as usize..written.end[0] as usize {
+                    let slab_line = ((i - x0 - kept_u.start) * nz + (k - z0)) * ny;
+                    for j in written.min[1] as usize..written.end[1] as usize {
+                        let cell = i + grid.nx as usize * j;
+                        let near = if flags[cell] { near_free } else { near_obstacle };
+                        let squared = near[slab_line + j - y0] as i64;
+                        layer[cell] = signed(flags[cell], squared, reach, grid.voxel_size, max_distance);
+                    }
+                }
+            },
+        );
+    }
+
+    /// The interpolated signed distance at `p` (metres).
+    pub fn distance(&self, p: &Point3<f64>) -> f64 {
+        self.distance_and_gradient(p).0
+    }
+
+    /// The interpolated signed distance at `p` and its gradient (per metre).
+    /// Outside the grid: `(0, 0)`.
+    pub fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        let g = &self.grid;
+        let s = g.voxel_size;
+        let (lo, hi) = (g.min_corner(), g.max_corner());
+        // NaN coordinates fail these comparisons and read as outside.
+        let inside = (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]);
+        if !inside {
+            return (0.0, Vector3::zeros());
+        }
+        // Continuous voxel coordinates: centres at whole numbers.
+        let axis = |t: f64, n: u32| -> (u32, u32, f64, bool) {
+            if n == 1 {
+                return (0, 0, 0.0, false);
+            }
+            let top = (n - 1) as f64;
+            let c = t.clamp(0.0, top);
+            let base = (c.floor() as u32).min(n - 2);
+            (base, base + 1, c - base as f64, t > 0.0 && t < top)
+        };
+        let (i0, i1, fx, vary_x) = axis((p.x - lo.x) / s - 0.5, g.nx);
+        let (j0, j1, fy, vary_y) = axis((p.y - lo.y) / s - 0.5, g.ny);
+        let (k0, k1, fz, vary_z) = axis((p.z - lo.z) / s - 0.5, g.nz);
+        let v = |i, j, k| self.voxel_distance(i, j, k);
+        // Bilinear in x and y on the two layers, then linear in z.
+        let layer = |k| {
+            let (v00, v10, v01, v11) = (v(i0, j0, k), v(i1, j0, k), v(i0, j1, k), v(i1, j1, k));
+            let value = (v00 * (1.0 - fx) + v10 * fx) * (1.0 - fy) + (v01 * (1.0 - fx) + v11 * fx) * fy;
+            let dx = (v10 - v00) * (1.0 - fy) + (v11 - v01) * fy;
+            let dy = (v01 - v00) * (1.0 - fx) + (v11 - v10) * fx;
+            (value, dx, dy)
+        };
+        let (below, dx0, dy0) = layer(k0);
+        let (above, dx1, dy1) = layer(k1);
+        let value = below * (1.0 - fz) + above * fz;
+        let gx = if vary_x { (dx0 * (1.0 - fz) + dx1 * fz) / s } else { 0.0 };
+        let gy = if vary_y { (dy0 * (1.0 - fz) + dy1 * fz) / s } else { 0.0 };
+        let gz = if vary_z { (above - below) / s } else { 0.0 };
+        (value, Vector3::new(gx, gy, gz))
+    }
+}
+
+/// Whether every sample of the line is the same (the transform of a constant
+/// line is the line: each sample's own parabola is the lowest at its root).
+fn is_constant(line: &[i32]) -> bool {
+    line.iter().all(|&value| value == line[0])
+}
+
+/// The stored value of a voxel from its squared distance (cells²) to the
+/// nearest voxel of the other kind (`i64::MAX` if there is none): at or beyond
+/// `reach` cells it reads as `max_distance`.
+fn signed(obstacle: bool, squared: i64, reach: i64, voxel_size: f64, max_distance: f64) -> f32 {
+    let magnitude = if squared >= reach * reach {
+        max_distance
+    } else {
+        ((squared as f64).sqrt() * voxel_size).min(max_distance)
+    };
+    (if obstacle { -magnitude } else { magnitude }) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use sightline_core::world::Workspace;
+
+    /// A map whose voxels are set directly: `occupied` voxels get hits, `free` misses.
+    fn map_with(ws: &Workspace, occupied: &[[u32; 3]], seen_free: &[[u32; 3]]) -> VoxelMap {
+        let mut map = VoxelMap::new(ws);
+        map.set_log_odds_for_tests(occupied, seen_free);
+        map
+    }
+
+    #[test]
+    fn distances_around_a_single_obstacle_voxel() {
+        let ws = Workspace { nx: 10, ny: 8, nz: 6, voxel_size: 0.1, origin: Some([0.0, 0.0, 0.0]) };
+        let grid = GridGeometry::new(&ws);
+        let map = map_with(&ws, &[[3, 4, 2]], &[[6, 4, 2]]);
+        let mut field = DistanceField3d::new(&grid, HeightBand::ALL);
+        field.rebuild(&map);
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-6;
+        assert!(close(field.voxel_distance(3, 4, 2), -0.1), "inside: minus one voxel");
+        assert!(close(field.voxel_distance(6, 4, 2), 0.3), "seen free or unknown alike");
+        assert!(close(field.voxel_distance(3, 4, 5), 0.3), "straight above");
+        assert!(close(field.voxel_distance(6, 0, 2), 0.5), "a 3-4-5 triangle");
+        assert!(close(field.voxel_distance(5, 6, 3), 0.3), "a 2-2-1 diagonal");
+        // Trilinear between centres: x = 0.6 is halfway between the centres of
+        // voxels 5 and 6; y and z on row 4 and layer 2's centres.
+        let (d, g) = field.distance_and_gradient(&Point3::new(0.6, 0.45, 0.25));
+        assert!(close(d, 0.25), "{d}");
+        assert!(close(g.x, 1.0), "{g:?}");
+        // Above the voxel the field grows with z.
+        let (d, g) = field.distance_and_gradient(&Point3::new(0.35, 0.45, 0.45));
+        assert!(close(d, 0.2) && close(g.z, 1.0), "{d} {g:?}");
+        assert_eq!(field.distance_and_gradient(&Point3::new(0.5, 0.4, -0.01)), (0.0, Vector3::zeros()));
+        assert_eq!(field.distance_and_gradient(&Point3::new(0.5, 0.4, 0.61)), (0.0, Vector3::zeros()));
+        assert_eq!(field.distance(&Point3::new(0.5, 0.4, f64::NAN)), 0.0);
+    }
+
+    #[test]
+    fn an_empty_map_and_a_full_one_read_the_cap() {
+        let ws = Workspace { nx: 5, ny: 4, nz: 3, voxel_size: 0.1, origin: Some([0.0, 0.0, 0.0]) };
+        let grid = GridGeometry::new(&ws);
+        let mut field = DistanceField3d::new(&grid, HeightBand::ALL).with_max_distance(0.25);
+        field.rebuild(&VoxelMap::new(&ws));
+        assert!(field.values().iter().all(|&v| v == 0.25f32));
+        let everything: Vec<[u32; 3]> = (0..grid.len()).map(|n| grid.coords(n)).collect();
+        field.rebuild(&map_with(&ws, &everything, &[]));
+        assert!(field.values().iter().all(|&v| v == -0.25f32));
+    }
+
+    fn small_maps() -> impl Strategy<Value = (Workspace, Vec<[u32; 3]>, Vec<[u32; 3]>)> {
+        (1u32..14, 1u32..14, 1u32..10).prop_flat_map(|(nx, ny, nz)| {
+            let ws = Workspace { nx, ny, nz, voxel_size: 0.1, origin: Some([-0.3, -0.2, 0.0]) };
+            let voxel = (0..nx, 0..ny, 0..nz).prop_map(|(i, j, k)| [i, j, k]);
+            (Just(ws), prop::collection::vec(voxel.clone(), 0..60), prop::collection::vec(voxel, 0..60))
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(96))]
+
+        #[test]
+        fn transform_and_update_equal_the_brute_force_reference(
+            (ws, occupied, free) in small_maps(),
+            (more, cleared) in (prop::collection::vec((0u32..14, 0u32..14, 0u32..10), 0..10), prop::collection::vec((0u32..14, 0u32..14, 0u32..10), 0..10)),
+            max_distance in prop_oneof![Just(None), (0.01f64..0.6).prop_map(Some)],
+            band in prop_oneof![Just(HeightBand::ALL), Just(HeightBand::ABOVE_FLOOR), Just(HeightBand { min_z: 0.1, max_z: 0.5 })],
+            threads in 1usize..4,
+        ) {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let grid = GridGeometry::new(&ws);
+            let mut map = map_with(&ws, &occupied, &free);
+            let truncate = |field: DistanceField3d| match max_distance {
+                Some(d) => field.with_max_distance(d),
+                None => field,
+            };
+            let mut fast = truncate(DistanceField3d::new(&grid, band));
+            let mut reference = truncate(DistanceField3d::new(&grid, band));
+            pool.install(|| fast.rebuild(&map));
+            reference.rebuild_reference(&map);
+            prop_assert_eq!(fast.obstacles(), reference.obstacles());
+            prop_assert_eq!(fast.values(), reference.values());
+
+            // Change a few voxels, update only their box, compare with the reference.
+            let clip = |v: &[(u32, u32, u32)]| -> Vec<[u32; 3]> {
+                v.iter().map(|&(i, j, k)| [i % ws.nx, j % ws.ny, k % ws.nz]).collect()
+            };
+            let (more, cleared) = (clip(&more), clip(&cleared));
+            map.set_log_odds_for_tests(&more, &cleared);
+            let region = more.iter().chain(&cleared).fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, c| {
+                b.union(&VoxelBox { min: *c, end: c.map(|x| x + 1) })
+            });
+            pool.install(|| fast.update(&map, &region));
+            reference.rebuild_reference(&map);
+            prop_assert_eq!(fast.obstacles(), reference.obstacles());
+            prop_assert_eq!(fast.values(), reference.values());
+        }
+    }
+}
