@@ -2,7 +2,8 @@
 //! the corridor's bend and backs out of the dead end's pocket, where GPMP2
 //! from a straight line cannot; in the closed loop, with the map built from
 //! the camera, the optimised head reaches both goals; a goal walled off in the
-//! known map ends the episode `unreachable`, not `timeout`.
+//! known map ends the episode `unreachable`, not `timeout`; with the body on
+//! the 3D field (#13) the robot passes under an overhang it clears.
 
 use std::sync::atomic::AtomicBool;
 
@@ -141,4 +142,33 @@ fn in_the_closed_loop_a_walled_off_goal_ends_unreachable_not_timeout() {
     assert!(summary.sim_time_s < scene.time_limit_s);
     let patience_checks = scene.planner.guide.unreachable_patience_s * scene.planner.replan_hz;
     assert!(summary.planner.failures as f64 >= patience_checks - 1.0, "{:?}", summary.planner);
+}
+
+/// The underpass (#13): the only gap in a wall across the room is bridged by
+/// a shelf board at 1.30 m, above the body. With the spheres on the 3D field
+/// the robot drives under it to the goal; on the 2D ground band (0.05–1.5 m)
+/// the board walls the gap off once the level camera has seen it. Both read
+/// the same frames (the constant head, level, sees the board from the start).
+#[test]
+fn under_a_board_the_body_clears_the_volume_field_gets_through_and_the_ground_band_does_not() {
+    use sightline_planner::ObstacleField;
+    let run = |field: ObstacleField| {
+        let mut loaded = Scene::load(&scene_path("underpass.ron")).unwrap();
+        loaded.scene.planner.obstacle_field = field;
+        // The volume run reaches the goal at 41 s; the ground run has no route by design.
+        loaded.scene.time_limit_s = 60.0;
+        let options = RunOptions { method: Some(GazeMethod::Constant), seed: None };
+        run_episode(&loaded, &options, &mut NoObserver, &AtomicBool::new(false), &mut |_| {}).unwrap()
+    };
+    let (ground, volume) = rayon::join(|| run(ObstacleField::Ground), || run(ObstacleField::Volume));
+    assert_eq!(volume.outcome, Outcome::Goal, "volume: {volume:?}");
+    assert!(volume.collisions.is_empty(), "volume: {:?}", volume.collisions);
+    assert!(volume.final_pose.x > 2.9, "through the gap at x = 0.6: {:?}", volume.final_pose);
+    assert_ne!(ground.outcome, Outcome::Goal, "ground: {ground:?}");
+    assert!(
+        ground.final_pose.x < 0.5,
+        "the ground band's robot stays west of the wall: {:?}",
+        ground.final_pose
+    );
+    assert!(ground.collisions.is_empty(), "ground: {:?}", ground.collisions);
 }

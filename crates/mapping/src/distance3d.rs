@@ -157,14 +157,52 @@ impl DistanceField3d {
     /// # Panics
     /// If the map's grid is not the one the field was made for.
     pub fn update(&mut self, map: &VoxelMap, region: &VoxelBox) -> bool {
-        let Some(changed) = self.read_voxels(map, region) else {
+        let changed = self.read_voxels(map, region);
+        if changed.is_empty() {
             return false;
-        };
-        // Voxels max_distance or more from every changed voxel keep their value.
-        let written = self.grown(&changed);
-        let read = self.grown(&written);
-        self.transform(read, written);
+        }
+        // Voxels max_distance or more from every changed voxel keep their
+        // value. Each box of changes is transformed over its own window, so
+        // that changes on walls far apart do not pay for the room between.
+        for changed in self.windows(changed) {
+            let written = self.grown(&changed);
+            let read = self.grown(&written);
+            self.transform(read, written);
+        }
         true
+    }
+
+    /// The voxels a transform of the changed box `b` reads.
+    fn read_volume(&self, b: &VoxelBox) -> u64 {
+        let read = self.grown(&self.grown(b));
+        (0..3).map(|a| (read.end[a] - read.min[a]) as u64).product()
+    }
+
+    /// Groups the changed boxes into the boxes to transform: two go together
+    /// when one window over both reads fewer voxels than two would.
+    fn windows(&self, changed: Vec<VoxelBox>) -> Vec<VoxelBox> {
+        let mut groups: Vec<VoxelBox> = Vec::new();
+        let mut pending = changed;
+        loop {
+            let before = pending.len();
+            for b in pending.drain(..) {
+                let saving = |g: &VoxelBox| {
+                    (self.read_volume(g) + self.read_volume(&b)) as i64
+                        - self.read_volume(&g.union(&b)) as i64
+                };
+                let best = groups.iter().enumerate().map(|(n, g)| (saving(g), n)).max();
+                match best {
+                    Some((saved, n)) if saved > 0 => groups[n] = groups[n].union(&b),
+                    _ => groups.push(b),
+                }
+            }
+            // A grown group may now be worth merging with another: go again
+            // until a pass merges nothing.
+            if groups.len() == before {
+                return groups;
+            }
+            pending = std::mem::take(&mut groups);
+        }
     }
 
     /// `b` grown on every side by the cells a value below `max_distance` can
@@ -180,8 +218,10 @@ impl DistanceField3d {
     }
 
     /// Re-reads the obstacle flags of the voxels of `region`; the bounding
-    /// box of the voxels whose flag changed, if one did.
-    fn read_voxels(&mut self, map: &VoxelMap, region: &VoxelBox) -> Option<VoxelBox> {
+    /// boxes of the voxels whose flag changed, one per xy tile of `reach`
+    /// cells that has any (a tile's window reaches 2·reach beyond it, so
+    /// finer tiles would not read less).
+    fn read_voxels(&mut self, map: &VoxelMap, region: &VoxelBox) -> Vec<VoxelBox> {
         self.check_grid(map);
         let grid = self.grid;
         let mut region =
@@ -190,37 +230,32 @@ impl DistanceField3d {
         region.min[2] = region.min[2].max(self.layers.start);
         region.end[2] = region.end[2].min(self.layers.end);
         if region.is_empty() {
-            return None;
+            return Vec::new();
         }
         let threshold = map.occupied_log_odds();
         let log_odds = map.log_odds();
+        let tile = self.reach.clamp(1, u32::MAX as i64) as u32;
+        let tiles_x = grid.nx.div_ceil(tile) as usize;
+        let mut tiles: std::collections::BTreeMap<usize, VoxelBox> = Default::default();
         let (i0, i1) = (region.min[0] as usize, region.end[0] as usize);
-        let mut changed: Option<VoxelBox> = None;
         for k in region.min[2]..region.end[2] {
             for j in region.min[1]..region.end[1] {
                 let start = grid.row_start(j, k);
                 let flags = &mut self.obstacle[start + i0..start + i1];
-                let mut first = None;
-                let mut last = 0;
                 // NaN (unknown) compares false: unknown is free.
                 for (u, (flag, &l)) in flags.iter_mut().zip(&log_odds[start + i0..start + i1]).enumerate() {
                     let occupied = l > threshold;
                     if *flag != occupied {
                         *flag = occupied;
-                        first.get_or_insert(u);
-                        last = u;
+                        let i = (i0 + u) as u32;
+                        let here = VoxelBox { min: [i, j, k], end: [i + 1, j + 1, k + 1] };
+                        let key = (i / tile) as usize + tiles_x * (j / tile) as usize;
+                        tiles.entry(key).and_modify(|b| *b = b.union(&here)).or_insert(here);
                     }
-                }
-                if let Some(first) = first {
-                    let here = VoxelBox {
-                        min: [(i0 + first) as u32, j, k],
-                        end: [(i0 + last + 1) as u32, j + 1, k + 1],
-                    };
-                    changed = Some(changed.map_or(here, |c| c.union(&here)));
                 }
             }
         }
-        changed
+        tiles.into_values().collect()
     }
 
     /// Reference for [`Self::rebuild`]: obstacle voxels from

@@ -34,6 +34,19 @@ pub struct BodySphere {
     pub radius: f64,
 }
 
+/// Which of the map's distance fields the body's spheres read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub enum ObstacleField {
+    /// The 2D ground field: every occupied voxel of the robot's height band
+    /// (0.05–1.5 m) blocks its whole column.
+    #[default]
+    Ground,
+    /// The 3D field of every occupied voxel above the floor: a sphere is as
+    /// far from an obstacle as it truly is, so the body may pass under an
+    /// overhang it clears (the guide's 2D search still reads the ground field).
+    Volume,
+}
+
 /// GPMP2 planner parameters; defaults are the reference code's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -61,6 +74,8 @@ pub struct PlannerConfig {
     pub goal_tolerance: BaseLimits,
     /// The body model for obstacle costs (base frame).
     pub body_spheres: Vec<BodySphere>,
+    /// The distance field the spheres read.
+    pub obstacle_field: ObstacleField,
     /// The global guide that GPMP2 starts from, and when the robot counts as stuck.
     pub guide: GuideConfig,
 }
@@ -148,6 +163,7 @@ impl Default for PlannerConfig {
                 s(-0.07, -0.07, 0.62, 0.27),
                 s(0.0, 0.0, 0.87, 0.27),
             ],
+            obstacle_field: ObstacleField::Ground,
             guide: GuideConfig::default(),
         }
     }

@@ -21,6 +21,13 @@ pub trait DistanceQuery {
     fn xy_bounds(&self) -> Option<([f64; 2], [f64; 2])> {
         None
     }
+
+    /// The clearance the guide's 2D search reads at a base position: the
+    /// distance from the point on the floor, which a ground field (or any
+    /// field of columns standing on the floor) gives for the whole column.
+    fn footprint_distance(&self, xy: [f64; 2]) -> f64 {
+        self.distance(&Point3::new(xy[0], xy[1], 0.0))
+    }
 }
 
 impl<T: DistanceQuery + ?Sized> DistanceQuery for &T {
@@ -34,6 +41,38 @@ impl<T: DistanceQuery + ?Sized> DistanceQuery for &T {
 
     fn xy_bounds(&self) -> Option<([f64; 2], [f64; 2])> {
         (**self).xy_bounds()
+    }
+
+    fn footprint_distance(&self, xy: [f64; 2]) -> f64 {
+        (**self).footprint_distance(xy)
+    }
+}
+
+/// The map's two fields as one: the body's spheres read the 3D field (an
+/// overhang above the body, or the space under a table top, is as far as it
+/// truly is), the guide's footprint search the ground band (a 2D route needs
+/// a column's worst case, which the 3D field read on the floor would miss).
+#[derive(Debug, Clone, Copy)]
+pub struct VolumeField<'a> {
+    pub volume: &'a sightline_mapping::DistanceField3d,
+    pub ground: &'a sightline_mapping::DistanceField,
+}
+
+impl DistanceQuery for VolumeField<'_> {
+    fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        self.volume.distance_and_gradient(p)
+    }
+
+    fn distance(&self, p: &Point3<f64>) -> f64 {
+        self.volume.distance(p)
+    }
+
+    fn xy_bounds(&self) -> Option<([f64; 2], [f64; 2])> {
+        self.ground.xy_bounds()
+    }
+
+    fn footprint_distance(&self, xy: [f64; 2]) -> f64 {
+        self.ground.footprint_distance(xy)
     }
 }
 

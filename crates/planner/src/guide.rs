@@ -15,8 +15,6 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
-use nalgebra::Point3;
-
 use crate::field::DistanceQuery;
 
 /// Most cells of one search grid: a larger area is searched on coarser cells.
@@ -145,7 +143,7 @@ fn distance(a: &[f64; 2], b: &[f64; 2]) -> f64 {
 }
 
 fn field_at(field: &(impl DistanceQuery + ?Sized), p: &[f64; 2]) -> f64 {
-    field.distance(&Point3::new(p[0], p[1], 0.0))
+    field.footprint_distance(*p)
 }
 
 /// The passability rule of one search: the footprint radius, relaxed next to

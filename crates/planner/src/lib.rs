@@ -29,10 +29,10 @@ mod trajectory;
 
 pub use config::{
     BodySphere, GuideConfig, MAX_BODY_EXTENT, MAX_BODY_SPHERES, MAX_HORIZON_INTERVALS, MAX_INTERPOLATION,
-    MAX_ITERATIONS, MAX_PATIENCE_S, MAX_STUCK_CHECKS, PlannerConfig, SUPPORT_DT_RANGE,
+    MAX_ITERATIONS, MAX_PATIENCE_S, MAX_STUCK_CHECKS, ObstacleField, PlannerConfig, SUPPORT_DT_RANGE,
 };
 pub use control::{BodyVelocity, TrackingGains, goal_reached, track, track_state};
-pub use field::{BoxField, BoxFootprint, DistanceQuery, SampledField};
+pub use field::{BoxField, BoxFootprint, DistanceQuery, SampledField, VolumeField};
 pub use guide::{Guide, GuideSearch, MAX_GUIDE_CELLS, find_guide};
 pub use planner::{Clearance, InitialPath, Plan, PlanError, PlanRequest, Planner, PlannerOptions};
 pub use receding::{RecedingHorizon, ReplanReason, Update};

@@ -226,6 +226,12 @@ impl Planner {
         widest + self.config.epsilon.max(self.options.min_clearance).max(0.0)
     }
 
+    /// The height of the body's top: the highest point of any body sphere
+    /// above the floor (m).
+    pub fn body_height(&self) -> f64 {
+        self.config.body_spheres.iter().map(|s| s.centre[2] + s.radius).fold(0.0, f64::max)
+    }
+
     /// The radius of the base's footprint: the largest horizontal reach of a
     /// body sphere from the base centre. Where the field at the base centre is
     /// at least this, every sphere is clear, whatever the heading.

@@ -10,8 +10,8 @@ use sightline_core::world::Driver;
 use sightline_core::{BasePose, wrap_angle};
 use sightline_gaze::GazeMethod;
 use sightline_gaze::{GazeContext, GazeController, HeadTarget, Observations, Rig};
-use sightline_mapping::{DistanceField, Frustum, HeightBand, VoxelBox, VoxelMap};
-use sightline_planner::{PlanError, Planner, RecedingHorizon, Update};
+use sightline_mapping::{DistanceField, DistanceField3d, Frustum, HeightBand, VoxelBox, VoxelMap};
+use sightline_planner::{ObstacleField, PlanError, Planner, RecedingHorizon, Update, VolumeField};
 use sightline_scene::Scene;
 use sightline_sim::HeadCommand;
 
@@ -61,6 +61,8 @@ pub struct Episode<'a, P, S> {
     sensor: S,
     map: VoxelMap,
     field: DistanceField,
+    /// The 3D field, when the planner's spheres read it (`planner.obstacle_field: Volume`).
+    volume: Option<DistanceField3d>,
     horizon: RecedingHorizon,
     gaze: Box<dyn GazeController>,
     metrics: Metrics,
@@ -95,11 +97,20 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
         let map = VoxelMap::with_params(&scene.workspace, scene.mapping).map_err(RunError::Mapping)?;
         let planner = Planner::new(scene.planner.clone()).map_err(RunError::Planner)?;
         // A one-layer map is a floor plan (the 2D benchmark): every cell of it is
-        // an obstacle. Otherwise the HSR's height band.
-        let band = if scene.workspace.nz == 1 { HeightBand::ALL } else { HeightBand::HSR };
+        // an obstacle. Otherwise the HSR's height band; or, where the spheres
+        // read the 3D field and the ground field only guides the route, the
+        // body's own height (an overhang above it leaves the way open).
+        let volume_spheres = scene.planner.obstacle_field == ObstacleField::Volume;
+        let band = match (scene.workspace.nz, volume_spheres) {
+            (1, _) => HeightBand::ALL,
+            (_, false) => HeightBand::HSR,
+            (_, true) => HeightBand { min_z: HeightBand::HSR.min_z, max_z: planner.body_height() },
+        };
         // Truncated where the planner stops telling distances apart: updates stay local.
-        let field = DistanceField::new(map.grid(), band)
-            .with_max_distance(planner.distance_range() + 2.0 * map.grid().voxel_size);
+        let reach = planner.distance_range() + 2.0 * map.grid().voxel_size;
+        let field = DistanceField::new(map.grid(), band).with_max_distance(reach);
+        let volume = volume_spheres
+            .then(|| DistanceField3d::new(map.grid(), HeightBand::ABOVE_FLOOR).with_max_distance(reach));
         let goal = scene.robot.goal;
         let horizon = RecedingHorizon::new(planner, goal);
         let rig = Rig {
@@ -119,6 +130,7 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
             robot,
             map,
             field,
+            volume,
             horizon,
             gaze,
             metrics: Metrics {
@@ -246,11 +258,17 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
         let timings = &mut self.metrics.timings;
         if !self.dirty.is_empty() {
             timings.time("distance_field", || self.field.update(&self.map, &self.dirty));
+            if let Some(volume) = &mut self.volume {
+                timings.time("distance_field_3d", || volume.update(&self.map, &self.dirty));
+            }
             self.dirty = VoxelBox { min: [0; 3], end: [0; 3] };
         }
         let state = self.plant.base_state();
         let time = self.plant.time_s();
-        let update = timings.time("planner", || self.horizon.update(time, &state, &self.field));
+        let update = timings.time("planner", || match &self.volume {
+            Some(volume) => self.horizon.update(time, &state, &VolumeField { volume, ground: &self.field }),
+            None => self.horizon.update(time, &state, &self.field),
+        });
         let stats = &mut self.metrics.planner;
         stats.checks += 1;
         let events = self.horizon.events();
