@@ -26,8 +26,8 @@ use sightline_core::field::{self, FieldError};
 use sightline_core::world::{Driver, Obstacle, RobotConfig, Room, Workspace};
 use sightline_core::{RobotError, RobotModel};
 use sightline_gaze::GazeConfig;
-use sightline_mapping::OccupancyParams;
-use sightline_planner::{MAX_HORIZON_INTERVALS, PlannerConfig};
+use sightline_mapping::{GridGeometry, HeightBand, OccupancyParams};
+use sightline_planner::{MAX_HORIZON_INTERVALS, ObstacleField, PlannerConfig};
 use sightline_sensor::SensorConfig;
 
 /// Fastest simulation tick rate (Hz).
@@ -304,7 +304,25 @@ impl Scene {
         self.driver.validate().map_err(|e| e.within("driver"))?;
         self.trial.validate().map_err(|e| e.within("trial"))?;
         self.validate_obstacles_against_robot(robot)?;
+        self.validate_obstacle_field()?;
         self.validate_horizon()
+    }
+
+    /// The 3D field counts the voxels above the floor's layer: a workspace
+    /// without any (a floor plan) would leave the body's spheres blind.
+    fn validate_obstacle_field(&self) -> Result<(), FieldError> {
+        let layers = HeightBand::ABOVE_FLOOR.layers(&GridGeometry::new(&self.workspace));
+        if self.planner.obstacle_field == ObstacleField::Volume && layers.is_empty() {
+            return Err(FieldError::new(
+                "planner.obstacle_field",
+                format!(
+                    "Volume needs voxel layers above the floor's (centres at z ≥ {} m), and this workspace \
+                     has none; use Ground",
+                    HeightBand::ABOVE_FLOOR.min_z
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// Unique names; a start clear of every obstacle and a goal clear of the static ones.
@@ -512,6 +530,10 @@ mod tests {
             (
                 "planner: (body_spheres: [(centre: (0, 0, 0.1), radius: 0.2), (centre: (0, 0, 0.5), radius: -1)])",
                 "planner.body_spheres[1].radius",
+            ),
+            (
+                "workspace: (nx: 128, ny: 128, nz: 1, voxel_size: 0.05), planner: (obstacle_field: Volume)",
+                "planner.obstacle_field",
             ),
             ("tick_hz: 1e12", "tick_hz"),
             ("time_limit_s: 1e12", "time_limit_s"),
