@@ -9,6 +9,8 @@ use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use nalgebra::{Isometry3, Point3, Vector3};
+use proptest::prelude::Rng;
+use proptest::test_runner::{RngAlgorithm, TestRng};
 use sightline_core::world::Workspace;
 use sightline_core::{BasePose, DepthFrame, DepthImage, JointState, PinholeCamera, RobotModel};
 use sightline_mapping::{
@@ -118,17 +120,18 @@ fn benches(c: &mut Criterion) {
     // scene's line while the head sweeps ±1 rad, 30 frames a second, over a
     // map that has seen the sequence before (most seen-through voxels sit at
     // the free clamp, as in a run).
-    let sequence = |width: u32, height: u32| -> Vec<DepthFrame> {
+    let drive = |width: u32, height: u32, head_tilt: f64| -> Vec<DepthFrame> {
         let camera = PinholeCamera::from_fov(width, height, 58f64.to_radians(), 45f64.to_radians(), 0.8, 7.0);
         (0..60)
             .map(|n| {
                 let s = n as f64 / 30.0;
                 let base = BasePose::new(-2.0 + 0.15 * s, 0.0, 0.0);
-                let joints = JointState { torso_lift: 0.0, head_pan: (s * 1.5).sin(), head_tilt: -0.5 };
+                let joints = JointState { torso_lift: 0.0, head_pan: (s * 1.5).sin(), head_tilt };
                 render_with(model.world_from_camera(&base, &joints), camera, &room(), Empty::AsTheSensor)
             })
             .collect()
     };
+    let sequence = |width: u32, height: u32| drive(width, height, -0.5);
     for (width, height) in [(160, 120), (640, 480)] {
         let frames = sequence(width, height);
         c.bench_function(&format!("sensor update {width}x{height}, head sweeping (steady state)"), |b| {
@@ -212,31 +215,29 @@ fn benches(c: &mut Criterion) {
         });
     }
     // Update: one 10 Hz check of the sweeping drive at 160 × 120 (three
-    // frames' regions), truncated at 0.87 m, in steady state.
-    let frames = sequence(160, 120);
-    c.bench_function("distance field 3D update per 10 Hz check, head sweeping (truncated at 0.87 m)", |b| {
-        let mut map = VoxelMap::new(&ws);
-        let mut field = DistanceField3d::new(map.grid(), HeightBand::ABOVE_FLOOR).with_max_distance(0.87);
-        // The map's part of a check: integrating its three frames.
-        let integrate = |map: &mut VoxelMap, frames: &[DepthFrame]| {
-            frames.iter().fold(VoxelBox { min: [0; 3], end: [0; 3] }, |r, f| {
-                r.union(&map.integrate(f).unwrap().region)
-            })
-        };
-        for chunk in frames.chunks(3).chain(frames.chunks(3)) {
-            let region = integrate(&mut map, chunk);
-            field.update(&map, &region);
+    // frames' regions), truncated at 0.87 m, in steady state; with the head
+    // tilted down as in the sensor bench, and level with structured-light
+    // noise (σ = 0.002·d², the shipped scenes'; the drive six times over,
+    // fresh noise each time), so that every check sees walls whose surface
+    // voxels flip, as in the episode.
+    let noisy = |mut frames: Vec<DepthFrame>| {
+        let mut rng = TestRng::from_seed(RngAlgorithm::ChaCha, &[7; 32]);
+        for depth in frames.iter_mut().flat_map(|f| f.image.depth.iter_mut()).filter(|d| d.is_finite()) {
+            // Box–Muller from two uniforms in (0, 1].
+            let mut uniform = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+            let (u1, u2) = (1.0 - uniform(), uniform());
+            let normal = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+            let d = *depth as f64;
+            *depth = (d + 0.002 * d * d * normal) as f32;
         }
-        let mut next = frames.chunks(3).cycle();
-        b.iter_batched_ref(
-            || {
-                let region = integrate(&mut map, next.next().unwrap());
-                (map.clone(), region)
-            },
-            |(map, region)| field.update(map, region),
-            criterion::BatchSize::LargeInput,
-        )
-    });
+        frames
+    };
+    for (name, frames) in [
+        ("head sweeping", sequence(160, 120)),
+        ("level head, noisy depth", noisy(std::iter::repeat_n(drive(160, 120, 0.0), 6).flatten().collect())),
+    ] {
+        update_per_check(c, &ws, name, &frames);
+    }
 
     // 40 plan states 0.5 s apart at 0.15 m/s, curving, head panning.
     let states: Vec<(BasePose, JointState)> = (0..40)
@@ -250,6 +251,37 @@ fn benches(c: &mut Criterion) {
         let mut swept = SweptVolume::new(&ws);
         b.iter(|| swept.compute(&model, &states, 3, Some(&states[0])).unwrap())
     });
+}
+
+/// The 3D field's update at each 10 Hz check of `frames` (three frames a
+/// check), truncated at 0.87 m, in steady state (the drive seen twice before).
+fn update_per_check(c: &mut Criterion, ws: &Workspace, name: &str, frames: &[DepthFrame]) {
+    c.bench_function(
+        &format!("distance field 3D update per 10 Hz check, {name} (truncated at 0.87 m)"),
+        |b| {
+            let mut map = VoxelMap::new(ws);
+            let mut field = DistanceField3d::new(map.grid(), HeightBand::ABOVE_FLOOR).with_max_distance(0.87);
+            // The map's part of a check: integrating its three frames.
+            let integrate = |map: &mut VoxelMap, frames: &[DepthFrame]| {
+                frames.iter().fold(VoxelBox { min: [0; 3], end: [0; 3] }, |r, f| {
+                    r.union(&map.integrate(f).unwrap().region)
+                })
+            };
+            for chunk in frames.chunks(3).chain(frames.chunks(3)) {
+                let region = integrate(&mut map, chunk);
+                field.update(&map, &region);
+            }
+            let mut next = frames.chunks(3).cycle();
+            b.iter_batched_ref(
+                || {
+                    let region = integrate(&mut map, next.next().unwrap());
+                    (map.clone(), region)
+                },
+                |(map, region)| field.update(map, region),
+                criterion::BatchSize::LargeInput,
+            )
+        },
+    );
 }
 
 criterion_group! {
