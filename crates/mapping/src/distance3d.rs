@@ -236,7 +236,7 @@ impl DistanceField3d {
         let log_odds = map.log_odds();
         let tile = self.reach.clamp(1, u32::MAX as i64) as u32;
         let tiles_x = grid.nx.div_ceil(tile) as usize;
-        let mut tiles: std::collections::BTreeMap<usize, VoxelBox> = Default::default();
+        let mut tiles: Vec<Option<VoxelBox>> = vec![None; tiles_x * grid.ny.div_ceil(tile) as usize];
         let (i0, i1) = (region.min[0] as usize, region.end[0] as usize);
         for k in region.min[2]..region.end[2] {
             for j in region.min[1]..region.end[1] {
@@ -250,12 +250,13 @@ impl DistanceField3d {
                         let i = (i0 + u) as u32;
                         let here = VoxelBox { min: [i, j, k], end: [i + 1, j + 1, k + 1] };
                         let key = (i / tile) as usize + tiles_x * (j / tile) as usize;
-                        tiles.entry(key).and_modify(|b| *b = b.union(&here)).or_insert(here);
+                        let tile = &mut tiles[key];
+                        *tile = Some(tile.map_or(here, |b| b.union(&here)));
                     }
                 }
             }
         }
-        tiles.into_values().collect()
+        tiles.into_iter().flatten().collect()
     }
 
     /// Reference for [`Self::rebuild`]: obstacle voxels from
