@@ -32,8 +32,9 @@ const MAX_REACH_CELLS: i64 = 46_000;
 /// exact integer transforms (one 1D lower envelope per line along x, then y,
 /// then z, in parallel) whose squared distances are capped just beyond
 /// `max_distance`, which changes no stored value. An update re-reads the
-/// voxels of a changed region and, if an obstacle voxel changed, recomputes
-/// the values within `max_distance` of the changed voxels' bounding box from
+/// voxels of a changed region and, where obstacle voxels changed, recomputes
+/// the values within `max_distance` of each group of them (their boxes, one
+/// per xy tile, merged where one window reads fewer voxels than two) from
 /// the voxels within twice that: its result is identical to a full rebuild.
 #[derive(Debug, Clone)]
 pub struct DistanceField3d {
@@ -53,9 +54,10 @@ pub struct DistanceField3d {
 /// transformed: `[to the nearest obstacle, to the nearest free voxel]`.
 #[derive(Debug, Clone, Default)]
 struct Scratch {
-    /// Window layout `u + nx·(v + ny·w)`, after the x and y passes.
+    /// After the x and y passes: `v + ny·(u + mu·w)`, for the window's rows
+    /// `v`, layers `w` and its `mu` written columns `u` (y's lines contiguous).
     layers: [Vec<i32>; 2],
-    /// Window layout `u + nx·(w + nz·v)` (one slab per `v`), after the z pass.
+    /// After the z pass: `v + ny·(w + nz·u)`, one slab per written column.
     slabs: [Vec<i32>; 2],
 }
 
