@@ -114,6 +114,21 @@ impl Envelope {
     }
 }
 
+/// Where a query falls between cell centres along one axis of `n` cells,
+/// from its continuous cell coordinate `t` (centres at whole numbers): the
+/// cells below and above, the fraction of the way between them (clamped to
+/// the outer centres), and whether the interpolation varies with `t` there
+/// (not beyond the outer centres, nor on a one-cell axis).
+pub(crate) fn between_centres(t: f64, n: u32) -> (u32, u32, f64, bool) {
+    if n == 1 {
+        return (0, 0, 0.0, false);
+    }
+    let top = (n - 1) as f64;
+    let c = t.clamp(0.0, top);
+    let base = (c.floor() as u32).min(n - 2);
+    (base, base + 1, c - base as f64, t > 0.0 && t < top)
+}
+
 /// A rectangle of xy cells: columns `i`, rows `j`.
 #[derive(Debug, Clone, PartialEq)]
 struct Window {
@@ -441,20 +456,8 @@ impl DistanceField {
         if !inside {
             return (0.0, Vector3::zeros());
         }
-        // Continuous cell coordinates: cell centres at whole numbers.
-        let axis = |t: f64, n: u32| -> (u32, f64, bool) {
-            if n == 1 {
-                return (0, 0.0, false);
-            }
-            let top = (n - 1) as f64;
-            let c = t.clamp(0.0, top);
-            let base = (c.floor() as u32).min(n - 2);
-            (base, c - base as f64, t > 0.0 && t < top)
-        };
-        let (i0, fx, vary_x) = axis((p.x - lo.x) / s - 0.5, g.nx);
-        let (j0, fy, vary_y) = axis((p.y - lo.y) / s - 0.5, g.ny);
-        let i1 = (i0 + 1).min(g.nx - 1);
-        let j1 = (j0 + 1).min(g.ny - 1);
+        let (i0, i1, fx, vary_x) = between_centres((p.x - lo.x) / s - 0.5, g.nx);
+        let (j0, j1, fy, vary_y) = between_centres((p.y - lo.y) / s - 0.5, g.ny);
         let (v00, v10) = (self.cell_distance(i0, j0), self.cell_distance(i1, j0));
         let (v01, v11) = (self.cell_distance(i0, j1), self.cell_distance(i1, j1));
         let value = (v00 * (1.0 - fx) + v10 * fx) * (1.0 - fy) + (v01 * (1.0 - fx) + v11 * fx) * fy;
@@ -465,7 +468,7 @@ impl DistanceField {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::frustum::tests::camera_pose;
     use crate::map::tests::{Aabb, render};
@@ -473,11 +476,29 @@ mod tests {
     use sightline_core::PinholeCamera;
     use sightline_core::world::Workspace;
 
-    /// A map whose voxels are set directly: `occupied` cells get hits, `free` misses.
-    fn map_with(ws: &Workspace, occupied: &[[u32; 3]], seen_free: &[[u32; 3]]) -> VoxelMap {
+    /// A map whose voxels are set directly: `occupied` voxels get hits, `free` misses.
+    pub(crate) fn map_with(ws: &Workspace, occupied: &[[u32; 3]], seen_free: &[[u32; 3]]) -> VoxelMap {
         let mut map = VoxelMap::new(ws);
         map.set_log_odds_for_tests(occupied, seen_free);
         map
+    }
+
+    /// Sets voxels (coordinates wrapped into the grid) occupied and free, and
+    /// returns the box of those it set: the region an update re-reads.
+    pub(crate) fn change_voxels(
+        map: &mut VoxelMap,
+        ws: &Workspace,
+        occupied: &[(u32, u32, u32)],
+        free: &[(u32, u32, u32)],
+    ) -> VoxelBox {
+        let clip = |v: &[(u32, u32, u32)]| -> Vec<[u32; 3]> {
+            v.iter().map(|&(i, j, k)| [i % ws.nx, j % ws.ny, k % ws.nz]).collect()
+        };
+        let (occupied, free) = (clip(occupied), clip(free));
+        map.set_log_odds_for_tests(&occupied, &free);
+        occupied.iter().chain(&free).fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, c| {
+            b.union(&VoxelBox { min: *c, end: c.map(|x| x + 1) })
+        })
     }
 
     #[test]
@@ -555,14 +576,7 @@ mod tests {
             prop_assert_eq!(fast.values(), reference.values());
 
             // Change a few voxels, update only their box, compare with a full rebuild.
-            let clip = |v: &[(u32, u32, u32)]| -> Vec<[u32; 3]> {
-                v.iter().map(|&(i, j, k)| [i % ws.nx, j % ws.ny, k % ws.nz]).collect()
-            };
-            let (more, cleared) = (clip(&more), clip(&cleared));
-            map.set_log_odds_for_tests(&more, &cleared);
-            let region = more.iter().chain(&cleared).fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, c| {
-                b.union(&VoxelBox { min: *c, end: c.map(|x| x + 1) })
-            });
+            let region = change_voxels(&mut map, &ws, &more, &cleared);
             fast.update(&map, &region);
             reference.rebuild_reference(&map);
             prop_assert_eq!(fast.obstacles(), reference.obstacles());

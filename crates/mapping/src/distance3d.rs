@@ -4,7 +4,7 @@
 use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
-use crate::distance::{Envelope, HeightBand};
+use crate::distance::{Envelope, HeightBand, between_centres};
 use crate::grid::{GridGeometry, VoxelBox};
 use crate::map::VoxelMap;
 
@@ -312,33 +312,28 @@ impl DistanceField3d {
             buffer.resize(len, 0);
         }
         let [to_obstacle, to_free] = layers;
-        let occupied_layers: Vec<bool> = (0..nz)
-            .map(|w| {
-                (0..ny).any(|v| {
-                    let start = grid.row_start((y0 + v) as u32, (z0 + w) as u32) + x0;
-                    obstacle[start..start + nx].contains(&true)
-                })
-            })
-            .collect();
-
         // x: per row, the 1D distance to the nearest target of each kind,
         // written transposed (layer w at u·ny + v, kept columns only) so that
-        // y's lines are contiguous.
-        to_obstacle[..len]
+        // y's lines are contiguous. A layer without an obstacle is constant
+        // (all at the cap, or all 0), and y skips it.
+        let row_flags = |v: usize, w: usize| {
+            let start = grid.row_start((y0 + v) as u32, (z0 + w) as u32) + x0;
+            &obstacle[start..start + nx]
+        };
+        let occupied_layers: Vec<bool> = to_obstacle[..len]
             .par_chunks_mut(mu * ny)
             .zip(to_free[..len].par_chunks_mut(mu * ny))
             .enumerate()
-            .for_each_init(
+            .map_init(
                 || vec![0i32; nx],
                 |row, (w, (near_obstacle, near_free))| {
-                    if !occupied_layers[w] {
+                    if !(0..ny).any(|v| row_flags(v, w).contains(&true)) {
                         near_obstacle.fill(cap);
                         near_free.fill(0);
-                        return;
+                        return false;
                     }
                     for v in 0..ny {
-                        let start = grid.row_start((y0 + v) as u32, (z0 + w) as u32) + x0;
-                        let flags = &obstacle[start..start + nx];
+                        let flags = row_flags(v, w);
                         let any = flags.contains(&true);
                         for (layer, target) in
                             [&mut *near_obstacle, &mut *near_free].into_iter().zip([true, false])
@@ -365,8 +360,10 @@ impl DistanceField3d {
                             }
                         }
                     }
+                    true
                 },
-            );
+            )
+            .collect();
 
         // y: per layer with an obstacle (the others are constant), along each
         // (contiguous) line of v.
@@ -460,19 +457,9 @@ impl DistanceField3d {
         if !inside {
             return (0.0, Vector3::zeros());
         }
-        // Continuous voxel coordinates: centres at whole numbers.
-        let axis = |t: f64, n: u32| -> (u32, u32, f64, bool) {
-            if n == 1 {
-                return (0, 0, 0.0, false);
-            }
-            let top = (n - 1) as f64;
-            let c = t.clamp(0.0, top);
-            let base = (c.floor() as u32).min(n - 2);
-            (base, base + 1, c - base as f64, t > 0.0 && t < top)
-        };
-        let (i0, i1, fx, vary_x) = axis((p.x - lo.x) / s - 0.5, g.nx);
-        let (j0, j1, fy, vary_y) = axis((p.y - lo.y) / s - 0.5, g.ny);
-        let (k0, k1, fz, vary_z) = axis((p.z - lo.z) / s - 0.5, g.nz);
+        let (i0, i1, fx, vary_x) = between_centres((p.x - lo.x) / s - 0.5, g.nx);
+        let (j0, j1, fy, vary_y) = between_centres((p.y - lo.y) / s - 0.5, g.ny);
+        let (k0, k1, fz, vary_z) = between_centres((p.z - lo.z) / s - 0.5, g.nz);
         let v = |i, j, k| self.voxel_distance(i, j, k);
         // Bilinear in x and y on the two layers, then linear in z.
         let layer = |k| {
@@ -513,15 +500,9 @@ fn signed(obstacle: bool, squared: i64, reach: i64, voxel_size: f64, max_distanc
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::distance::tests::{change_voxels, map_with};
     use proptest::prelude::*;
     use sightline_core::world::Workspace;
-
-    /// A map whose voxels are set directly: `occupied` voxels get hits, `free` misses.
-    fn map_with(ws: &Workspace, occupied: &[[u32; 3]], seen_free: &[[u32; 3]]) -> VoxelMap {
-        let mut map = VoxelMap::new(ws);
-        map.set_log_odds_for_tests(occupied, seen_free);
-        map
-    }
 
     #[test]
     fn distances_around_a_single_obstacle_voxel() {
@@ -595,14 +576,7 @@ mod tests {
             prop_assert_eq!(fast.values(), reference.values());
 
             // Change a few voxels, update only their box, compare with the reference.
-            let clip = |v: &[(u32, u32, u32)]| -> Vec<[u32; 3]> {
-                v.iter().map(|&(i, j, k)| [i % ws.nx, j % ws.ny, k % ws.nz]).collect()
-            };
-            let (more, cleared) = (clip(&more), clip(&cleared));
-            map.set_log_odds_for_tests(&more, &cleared);
-            let region = more.iter().chain(&cleared).fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, c| {
-                b.union(&VoxelBox { min: *c, end: c.map(|x| x + 1) })
-            });
+            let region = change_voxels(&mut map, &ws, &more, &cleared);
             pool.install(|| fast.update(&map, &region));
             reference.rebuild_reference(&map);
             prop_assert_eq!(fast.obstacles(), reference.obstacles());
