@@ -670,7 +670,7 @@ pub fn task(params: &ParamsDynamic, index: usize) -> Result<Task, BenchError> {
             goal: pose(route.goal),
             head_pan: 0.0,
             head_tilt: HEAD_TILT,
-            torso_lift: 0.0,
+            arm: Default::default(),
             max_velocity: RobotConfig::DEFAULT_MAX_VELOCITY,
             max_acceleration: RobotConfig::DEFAULT_MAX_ACCELERATION,
         },

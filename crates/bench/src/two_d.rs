@@ -379,7 +379,7 @@ pub fn scene(
             goal,
             head_pan: 0.0,
             head_tilt: 0.0,
-            torso_lift: 0.0,
+            arm: Default::default(),
             max_velocity: limits,
             max_acceleration: limits,
         },

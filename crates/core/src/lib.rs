@@ -20,4 +20,4 @@ pub mod world;
 pub use camera::{DepthFrame, DepthImage, PinholeCamera};
 pub use field::FieldError;
 pub use pose::{BasePose, wrap_angle};
-pub use robot::{CollisionShape, JointLimits, JointState, LinkCollision, RobotError, RobotModel};
+pub use robot::{ArmJoints, CollisionShape, JointLimits, JointState, LinkCollision, RobotError, RobotModel};

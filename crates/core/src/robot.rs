@@ -1,7 +1,8 @@
 //! The robot model: a URDF (parsed with urdf-rs) reduced to what Sightline
-//! needs — a kinematic tree with three actuated joints (torso lift, head pan,
-//! head tilt), the depth camera's optical frame, joint limits and velocities
-//! read from the file, and primitive collision shapes per link.
+//! needs — a kinematic tree with the HSR's actuated joints (the arm's lift,
+//! flex, roll, wrist flex and wrist roll; the torso lift, which mimics the arm
+//! lift; head pan and tilt), the depth camera's optical frame, joint limits and
+//! velocities read from the file, and primitive collision shapes per link.
 
 use std::path::{Path, PathBuf};
 
@@ -14,6 +15,9 @@ use crate::pose::BasePose;
 pub const BUILTIN_HSR_URDF: &str = include_str!("../../../assets/hsr/hsr.urdf");
 
 /// Names of the joints and the camera link the model must contain.
+pub const ARM_JOINTS: [&str; 5] =
+    ["arm_lift_joint", "arm_flex_joint", "arm_roll_joint", "wrist_flex_joint", "wrist_roll_joint"];
+/// Must `<mimic>` the arm lift (`ARM_JOINTS[0]`): it moves only with it.
 pub const TORSO_LIFT_JOINT: &str = "torso_lift_joint";
 pub const HEAD_PAN_JOINT: &str = "head_pan_joint";
 pub const HEAD_TILT_JOINT: &str = "head_tilt_joint";
@@ -59,15 +63,55 @@ impl JointLimits {
     }
 }
 
-/// The values of the robot's three actuated joints.
-#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+/// The arm's five joints, in the order of [`ARM_JOINTS`] (m for the lift, rad otherwise).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmJoints {
+    pub lift: f64,
+    pub flex: f64,
+    pub roll: f64,
+    pub wrist_flex: f64,
+    pub wrist_roll: f64,
+}
+
+impl ArmJoints {
+    /// Stowed: the arm folded up beside the body, the hand over the base.
+    pub const GO: Self = Self { lift: 0.0, flex: 0.0, roll: -1.57, wrist_flex: -1.57, wrist_roll: 0.0 };
+    /// The hand held forward at the shoulder's height.
+    pub const NEUTRAL: Self = Self { lift: 0.0, flex: 0.0, roll: 0.0, wrist_flex: -1.57, wrist_roll: 0.0 };
+
+    pub fn to_array(self) -> [f64; 5] {
+        [self.lift, self.flex, self.roll, self.wrist_flex, self.wrist_roll]
+    }
+
+    pub fn from_array([lift, flex, roll, wrist_flex, wrist_roll]: [f64; 5]) -> Self {
+        Self { lift, flex, roll, wrist_flex, wrist_roll }
+    }
+}
+
+/// The values of the robot's actuated joints (the torso lift follows the
+/// arm's lift: [`RobotModel::torso_lift`]).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct JointState {
-    /// Torso lift (m).
-    pub torso_lift: f64,
+    pub arm: ArmJoints,
     /// Head pan about the torso's z axis (rad, positive = left).
     pub head_pan: f64,
     /// Head tilt (rad, positive = look up).
     pub head_tilt: f64,
+}
+
+impl JointState {
+    /// The head at `pan`, `tilt` with the arm stowed ([`ArmJoints::GO`]).
+    pub fn head(head_pan: f64, head_tilt: f64) -> Self {
+        Self { arm: ArmJoints::GO, head_pan, head_tilt }
+    }
+}
+
+impl Default for JointState {
+    /// Head level and forward, arm stowed.
+    fn default() -> Self {
+        Self::head(0.0, 0.0)
+    }
 }
 
 /// A primitive collision shape, centred on its own frame; cylinders and
@@ -108,6 +152,22 @@ impl CollisionShape {
         }
     }
 
+    /// The axis-aligned box (min, max corners) around the shape placed at `pose`.
+    pub fn aabb(&self, pose: &Isometry3<f64>) -> (Point3<f64>, Point3<f64>) {
+        let r = pose.rotation.to_rotation_matrix();
+        let axis = r * Vector3::z();
+        let half = match *self {
+            CollisionShape::Box { half_extents } => r.matrix().abs() * half_extents,
+            CollisionShape::Cylinder { radius, half_height } => {
+                axis.map(|a| a.abs() * half_height + radius * (1.0 - a * a).max(0.0).sqrt())
+            }
+            CollisionShape::Capsule { radius, half_height } => axis.map(|a| a.abs() * half_height + radius),
+            CollisionShape::Sphere { radius } => Vector3::repeat(radius),
+        };
+        let centre = Point3::from(pose.translation.vector);
+        (centre - half, centre + half)
+    }
+
     /// Radius of a sphere around the shape's origin that contains it.
     pub fn bounding_radius(&self) -> f64 {
         match *self {
@@ -132,7 +192,13 @@ pub struct LinkCollision {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Actuation {
     Fixed,
-    Torso,
+    /// The arm joint at this index of [`ARM_JOINTS`].
+    Arm(usize),
+    /// `multiplier · arm lift + offset` (the URDF's `<mimic>`).
+    Torso {
+        multiplier: f64,
+        offset: f64,
+    },
     Pan,
     Tilt,
 }
@@ -156,7 +222,9 @@ pub struct RobotModel {
     parent_joint: Vec<Option<ParentJoint>>,
     collisions: Vec<LinkCollision>,
     camera_link: usize,
+    arm: [JointLimits; 5],
     torso_lift: JointLimits,
+    torso_mimic: (f64, f64),
     head_pan: JointLimits,
     head_tilt: JointLimits,
 }
@@ -195,7 +263,8 @@ impl RobotModel {
         let link_index = |name: &str| link_names.iter().position(|n| n == name);
 
         let mut parent_joint: Vec<Option<ParentJoint>> = vec![None; link_names.len()];
-        let mut limits = [None; 3];
+        // Slots: the five arm joints, then torso, pan, tilt.
+        let mut limits = [None; 8];
         for joint in &urdf.joints {
             let child = link_index(&joint.child.link).ok_or_else(|| {
                 invalid(format!("joint `{}` names unknown child link `{}`", joint.name, joint.child.link))
@@ -206,29 +275,45 @@ impl RobotModel {
             if parent_joint[child].is_some() {
                 return Err(invalid(format!("link `{}` has two parent joints", joint.child.link)));
             }
-            let actuation = match joint.name.as_str() {
-                TORSO_LIFT_JOINT => Actuation::Torso,
-                HEAD_PAN_JOINT => Actuation::Pan,
-                HEAD_TILT_JOINT => Actuation::Tilt,
-                _ => Actuation::Fixed,
+            let (actuation, slot) = match joint.name.as_str() {
+                TORSO_LIFT_JOINT => {
+                    let mimic = joint.mimic.as_ref().filter(|m| m.joint == ARM_JOINTS[0]).ok_or_else(|| {
+                        invalid(format!(
+                            "joint `{TORSO_LIFT_JOINT}` must <mimic joint=\"{}\"> (the torso rises with the arm)",
+                            ARM_JOINTS[0]
+                        ))
+                    })?;
+                    let (multiplier, offset) = (mimic.multiplier.unwrap_or(1.0), mimic.offset.unwrap_or(0.0));
+                    if !(multiplier.is_finite() && offset.is_finite()) {
+                        return Err(invalid(format!("joint `{TORSO_LIFT_JOINT}` has a non-finite mimic")));
+                    }
+                    (Actuation::Torso { multiplier, offset }, Some(5))
+                }
+                HEAD_PAN_JOINT => (Actuation::Pan, Some(6)),
+                HEAD_TILT_JOINT => (Actuation::Tilt, Some(7)),
+                name => match ARM_JOINTS.iter().position(|&n| n == name) {
+                    Some(k) => (Actuation::Arm(k), Some(k)),
+                    None => (Actuation::Fixed, None),
+                },
             };
             let prismatic = matches!(joint.joint_type, urdf_rs::JointType::Prismatic);
+            let wanted_prismatic = matches!(actuation, Actuation::Torso { .. } | Actuation::Arm(0));
             match (actuation, &joint.joint_type) {
                 (Actuation::Fixed, urdf_rs::JointType::Fixed) => {}
                 (Actuation::Fixed, other) => {
                     return Err(invalid(format!(
-                        "joint `{}` is {other:?}: only `{TORSO_LIFT_JOINT}`, `{HEAD_PAN_JOINT}` and \
-                         `{HEAD_TILT_JOINT}` may move, every other joint must be fixed",
+                        "joint `{}` is {other:?}: only {ARM_JOINTS:?}, `{TORSO_LIFT_JOINT}`, `{HEAD_PAN_JOINT}` \
+                         and `{HEAD_TILT_JOINT}` may move, every other joint must be fixed",
                         joint.name
                     )));
                 }
-                (Actuation::Torso, urdf_rs::JointType::Prismatic)
-                | (Actuation::Pan | Actuation::Tilt, urdf_rs::JointType::Revolute) => {}
+                (_, urdf_rs::JointType::Prismatic) if wanted_prismatic => {}
+                (_, urdf_rs::JointType::Revolute) if !wanted_prismatic => {}
                 (_, other) => {
                     return Err(invalid(format!("joint `{}` has the wrong type {other:?}", joint.name)));
                 }
             }
-            if actuation != Actuation::Fixed {
+            if let Some(slot) = slot {
                 let l = &joint.limit;
                 if !(l.lower.is_finite() && l.upper.is_finite() && l.velocity.is_finite())
                     || l.lower > l.upper
@@ -239,11 +324,6 @@ impl RobotModel {
                         joint.name, l.lower, l.upper, l.velocity
                     )));
                 }
-                let slot = match actuation {
-                    Actuation::Torso => 0,
-                    Actuation::Pan => 1,
-                    _ => 2,
-                };
                 limits[slot] = Some(JointLimits { lower: l.lower, upper: l.upper, velocity: l.velocity });
             }
             let axis = Vector3::from(joint.axis.xyz.0);
@@ -268,9 +348,31 @@ impl RobotModel {
 
         let take =
             |slot: usize, name: &str| limits[slot].ok_or_else(|| invalid(format!("missing joint `{name}`")));
-        let torso_lift = take(0, TORSO_LIFT_JOINT)?;
-        let head_pan = take(1, HEAD_PAN_JOINT)?;
-        let head_tilt = take(2, HEAD_TILT_JOINT)?;
+        let mut arm = [JointLimits { lower: 0.0, upper: 0.0, velocity: 1.0 }; 5];
+        for (k, name) in ARM_JOINTS.iter().enumerate() {
+            arm[k] = take(k, name)?;
+        }
+        let torso_lift = take(5, TORSO_LIFT_JOINT)?;
+        let head_pan = take(6, HEAD_PAN_JOINT)?;
+        let head_tilt = take(7, HEAD_TILT_JOINT)?;
+        let torso_mimic = parent_joint
+            .iter()
+            .flatten()
+            .find_map(|j| match j.actuation {
+                Actuation::Torso { multiplier, offset } => Some((multiplier, offset)),
+                _ => None,
+            })
+            .expect("the torso joint was found above");
+        // The mimic must keep the torso in its own range over the whole lift range.
+        for lift in [arm[0].lower, arm[0].upper] {
+            let torso = torso_mimic.0 * lift + torso_mimic.1;
+            if !(torso_lift.lower - 1e-9..=torso_lift.upper + 1e-9).contains(&torso) {
+                return Err(invalid(format!(
+                    "`{TORSO_LIFT_JOINT}` mimics the arm lift {lift} as {torso}, outside its range {}…{}",
+                    torso_lift.lower, torso_lift.upper
+                )));
+            }
+        }
         let camera_link =
             link_index(CAMERA_LINK).ok_or_else(|| invalid(format!("missing link `{CAMERA_LINK}`")))?;
 
@@ -295,7 +397,9 @@ impl RobotModel {
             parent_joint,
             collisions,
             camera_link,
+            arm,
             torso_lift,
+            torso_mimic,
             head_pan,
             head_tilt,
         })
@@ -309,8 +413,19 @@ impl RobotModel {
         &self.link_names
     }
 
+    /// The arm's joints, in the order of [`ARM_JOINTS`].
+    pub fn arm_limits(&self) -> [JointLimits; 5] {
+        self.arm
+    }
+
     pub fn torso_lift_limits(&self) -> JointLimits {
         self.torso_lift
+    }
+
+    /// The torso lift (m) the arm's lift gives (the URDF's mimic).
+    pub fn torso_lift(&self, joints: &JointState) -> f64 {
+        let (multiplier, offset) = self.torso_mimic;
+        self.torso_lift.clamp(multiplier * joints.arm.lift + offset)
     }
 
     pub fn head_pan_limits(&self) -> JointLimits {
@@ -323,8 +438,9 @@ impl RobotModel {
 
     /// Clamps each joint into its URDF range.
     pub fn clamp_joints(&self, joints: &JointState) -> JointState {
+        let arm = joints.arm.to_array();
         JointState {
-            torso_lift: self.torso_lift.clamp(joints.torso_lift),
+            arm: ArmJoints::from_array(std::array::from_fn(|k| self.arm[k].clamp(arm[k]))),
             head_pan: self.head_pan.clamp(joints.head_pan),
             head_tilt: self.head_tilt.clamp(joints.head_tilt),
         }
@@ -333,11 +449,13 @@ impl RobotModel {
     /// Every link's pose in the base frame (indexed like [`Self::link_names`]).
     pub fn base_from_links(&self, joints: &JointState) -> Vec<Isometry3<f64>> {
         let mut poses = vec![Isometry3::identity(); self.link_names.len()];
+        let arm = joints.arm.to_array();
         for &link in &self.topological_order {
             if let Some(joint) = &self.parent_joint[link] {
                 let q = match joint.actuation {
                     Actuation::Fixed => 0.0,
-                    Actuation::Torso => joints.torso_lift,
+                    Actuation::Arm(k) => arm[k],
+                    Actuation::Torso { .. } => self.torso_lift(joints),
                     Actuation::Pan => joints.head_pan,
                     Actuation::Tilt => joints.head_tilt,
                 };
@@ -459,6 +577,7 @@ fn topological_order(root: usize, parent_joint: &[Option<ParentJoint>]) -> Optio
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::FRAC_PI_2;
 
     fn hsr() -> RobotModel {
         RobotModel::builtin_hsr()
@@ -506,12 +625,60 @@ mod tests {
     }
 
     #[test]
-    fn torso_lift_raises_the_camera() {
+    fn the_arm_lift_raises_the_camera_by_half_through_the_torso() {
         let model = hsr();
         let low = model.base_from_camera(&JointState::default()).translation.z;
-        let high =
-            model.base_from_camera(&JointState { torso_lift: 0.2, ..Default::default() }).translation.z;
+        let lifted = JointState { arm: ArmJoints { lift: 0.4, ..ArmJoints::GO }, ..Default::default() };
+        assert!((model.torso_lift(&lifted) - 0.2).abs() < 1e-12);
+        let high = model.base_from_camera(&lifted).translation.z;
         assert!((high - low - 0.2).abs() < 1e-12);
+    }
+
+    fn arm_shapes(model: &RobotModel, joints: &JointState) -> Vec<(String, Point3<f64>, Point3<f64>)> {
+        let arm_links =
+            ["arm_lift_link", "arm_flex_link", "arm_roll_link", "wrist_roll_link", "hand_palm_link"];
+        model
+            .collisions()
+            .iter()
+            .zip(model.base_from_collisions(joints))
+            .filter(|(c, _)| arm_links.contains(&model.link_names()[c.link].as_str()))
+            .map(|(c, pose)| {
+                let (lo, hi) = c.shape.aabb(&pose);
+                (c.name.clone(), lo, hi)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_stowed_arm_stays_inside_the_published_envelope() {
+        let model = hsr();
+        let shapes = arm_shapes(&model, &JointState::default());
+        assert_eq!(shapes.len(), 5, "{shapes:?}");
+        let (lo, hi) = (Point3::new(0.047, -0.120, 0.200), Point3::new(0.206, 0.144, 0.732));
+        for (name, a, b) in &shapes {
+            for k in 0..3 {
+                assert!(a[k] >= lo[k] - 1e-9 && b[k] <= hi[k] + 1e-9, "{name}: {a:?}..{b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn in_neutral_the_hand_reaches_forward_and_the_lift_carries_it() {
+        let model = hsr();
+        let neutral = JointState { arm: ArmJoints::NEUTRAL, ..Default::default() };
+        let hand = arm_shapes(&model, &neutral).into_iter().find(|(n, ..)| n == "hand").unwrap();
+        // The published hand reach in neutral: x ≈ 0.344 m.
+        assert!((hand.2.x - 0.344).abs() < 0.005, "{hand:?}");
+        let raised = JointState { arm: ArmJoints { lift: 0.5, ..ArmJoints::NEUTRAL }, ..Default::default() };
+        let high = arm_shapes(&model, &raised).into_iter().find(|(n, ..)| n == "hand").unwrap();
+        assert!((high.1.z - hand.1.z - 0.5).abs() < 1e-12);
+        // Flexing the arm down to the horizontal (flex −π/2) puts the wrist forward of the shoulder.
+        let flexed =
+            JointState { arm: ArmJoints { flex: -FRAC_PI_2, ..ArmJoints::NEUTRAL }, ..Default::default() };
+        let wrist = model.base_from_links(&flexed)
+            [model.link_names().iter().position(|n| n == "arm_roll_link").unwrap()];
+        let expected = Vector3::new(0.141 + 0.345, 0.078, 0.340 - 0.005);
+        assert!((wrist.translation.vector - expected).norm() < 1e-9, "{:?}", wrist.translation);
     }
 
     #[test]
@@ -520,6 +687,12 @@ mod tests {
         assert_eq!(model.torso_lift_limits(), JointLimits { lower: 0.0, upper: 0.345, velocity: 0.1 });
         assert_eq!(model.head_pan_limits(), JointLimits { lower: -3.84, upper: 1.75, velocity: 1.0 });
         assert_eq!(model.head_tilt_limits(), JointLimits { lower: -1.57, upper: 0.52, velocity: 1.0 });
+        let arm = model.arm_limits();
+        assert_eq!(arm[0], JointLimits { lower: 0.0, upper: 0.69, velocity: 0.2 });
+        assert_eq!(arm[1], JointLimits { lower: -2.62, upper: 0.0, velocity: 1.2 });
+        assert_eq!(arm[2], JointLimits { lower: -2.09, upper: 3.84, velocity: 2.0 });
+        assert_eq!(arm[3], JointLimits { lower: -1.92, upper: 1.22, velocity: 1.5 });
+        assert_eq!(arm[4], JointLimits { lower: -1.92, upper: 3.67, velocity: 1.5 });
         let edited = BUILTIN_HSR_URDF.replace(r#"lower="-3.84" upper="1.75""#, r#"lower="-2.5" upper="2.5""#);
         let model = RobotModel::from_urdf_str(&edited, "edited").unwrap();
         assert_eq!(model.head_pan_limits().lower, -2.5);
@@ -554,9 +727,20 @@ mod tests {
         assert!(text.contains("renamed_joint") || text.contains("head_pan_joint"), "{text}");
 
         let mesh =
-            BUILTIN_HSR_URDF.replacen(r#"<box size="0.12 0.14 0.53"/>"#, r#"<mesh filename="arm.stl"/>"#, 1);
+            BUILTIN_HSR_URDF.replacen(r#"<box size="0.06 0.10 0.11"/>"#, r#"<mesh filename="arm.stl"/>"#, 1);
         let text = RobotModel::from_urdf_str(&mesh, "mesh.urdf").unwrap_err().to_string();
         assert!(text.contains("arm.stl") && text.contains("primitive"), "{text}");
+
+        let no_mimic =
+            BUILTIN_HSR_URDF.replace(r#"<mimic joint="arm_lift_joint" multiplier="0.5" offset="0.0"/>"#, "");
+        let text = RobotModel::from_urdf_str(&no_mimic, "no_mimic.urdf").unwrap_err().to_string();
+        assert!(text.contains("torso_lift_joint") && text.contains("mimic"), "{text}");
+        let too_far = BUILTIN_HSR_URDF.replace(r#"multiplier="0.5""#, r#"multiplier="1.0""#);
+        let text = RobotModel::from_urdf_str(&too_far, "too_far.urdf").unwrap_err().to_string();
+        assert!(text.contains("outside its range"), "{text}");
+        let no_wrist = BUILTIN_HSR_URDF.replace("wrist_roll_joint", "wrist_joint");
+        let text = RobotModel::from_urdf_str(&no_wrist, "no_wrist.urdf").unwrap_err().to_string();
+        assert!(text.contains("wrist_joint"), "{text}");
 
         let missing = RobotModel::from_urdf_file(Path::new("/nonexistent/robot.urdf")).unwrap_err();
         assert!(matches!(missing, RobotError::NotFound { .. }), "{missing}");

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::field::{self, FieldError};
 use crate::pose::BasePose;
-use crate::robot::{JointState, RobotModel};
+use crate::robot::{ArmJoints, JointState, RobotModel};
 
 /// Largest voxel count a workspace may have (the mapping crate indexes voxels with `u32`).
 pub const MAX_VOXELS: u64 = 1 << 31;
@@ -106,9 +106,10 @@ pub struct RobotConfig {
     /// Initial head tilt (rad, positive = up).
     #[serde(default)]
     pub head_tilt: f64,
-    /// Torso lift (m), held for the whole episode.
+    /// The arm at the start (the torso rises with its lift), held for the
+    /// episode: stowed (`Go`) unless said.
     #[serde(default)]
-    pub torso_lift: f64,
+    pub arm: ArmPose,
     #[serde(default = "default_max_velocity")]
     pub max_velocity: BaseLimits,
     #[serde(default = "default_max_acceleration")]
@@ -122,7 +123,28 @@ impl RobotConfig {
     pub const DEFAULT_MAX_ACCELERATION: BaseLimits = BaseLimits { x: 0.5, y: 0.5, theta: 1.5 };
 
     pub fn initial_joints(&self) -> JointState {
-        JointState { torso_lift: self.torso_lift, head_pan: self.head_pan, head_tilt: self.head_tilt }
+        JointState { arm: self.arm.joints(), head_pan: self.head_pan, head_tilt: self.head_tilt }
+    }
+}
+
+/// An arm pose in a scene: a named one or the five joints.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub enum ArmPose {
+    /// [`ArmJoints::GO`]: stowed.
+    #[default]
+    Go,
+    /// [`ArmJoints::NEUTRAL`]: the hand forward.
+    Neutral,
+    Joints(ArmJoints),
+}
+
+impl ArmPose {
+    pub fn joints(&self) -> ArmJoints {
+        match *self {
+            ArmPose::Go => ArmJoints::GO,
+            ArmPose::Neutral => ArmJoints::NEUTRAL,
+            ArmPose::Joints(joints) => joints,
+        }
     }
 }
 
@@ -406,11 +428,14 @@ impl RobotConfig {
         self.max_velocity.validate_positive().map_err(|e| e.within("max_velocity"))?;
         self.max_acceleration.validate_positive().map_err(|e| e.within("max_acceleration"))?;
         let joints = self.initial_joints();
-        for (value, limits, name) in [
-            (joints.torso_lift, robot.torso_lift_limits(), "torso_lift"),
+        let arm = joints.arm.to_array();
+        let arm_limits = robot.arm_limits();
+        let arm_names = ["arm.lift", "arm.flex", "arm.roll", "arm.wrist_flex", "arm.wrist_roll"];
+        let head = [
             (joints.head_pan, robot.head_pan_limits(), "head_pan"),
             (joints.head_tilt, robot.head_tilt_limits(), "head_tilt"),
-        ] {
+        ];
+        for (value, limits, name) in (0..5).map(|k| (arm[k], arm_limits[k], arm_names[k])).chain(head) {
             if !limits.contains(value) {
                 return Err(FieldError::new(
                     name,

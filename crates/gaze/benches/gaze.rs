@@ -43,11 +43,7 @@ fn stamped_map(
     let mut map = VoxelMap::new(ws);
     for n in 0..updates {
         let base = path[(n as usize / 20).min(path.len() - 1)];
-        let joints = JointState {
-            torso_lift: 0.0,
-            head_pan: 1.5 * (n as f64 * 0.05).sin(),
-            head_tilt: -0.6 + 0.4 * (n as f64 * 0.03).cos(),
-        };
+        let joints = JointState::head(1.5 * (n as f64 * 0.05).sin(), -0.6 + 0.4 * (n as f64 * 0.03).cos());
         map.stamp_frustum(&Frustum::new(robot.world_from_camera(&base, &joints), hfov, vfov, range));
     }
     map
@@ -84,7 +80,7 @@ fn case_3d() -> Case {
     let config = OptimisedConfig::from_config(&GazeConfig::default(), &camera, CameraPlacement::Robot);
     let plan = plan(BasePose::new(-2.0, 0.0, 0.0), 42);
     let map = stamped_map(&ws, &robot, &plan[..10], 400, config.hfov, config.vfov, config.view_range);
-    let joints = JointState { torso_lift: 0.0, head_pan: 0.2, head_tilt: -0.35 };
+    let joints = JointState::head(0.2, -0.35);
     Case { name: "3D 256x256x64, 144 candidates", map, robot, plan, joints, config }
 }
 
@@ -101,7 +97,7 @@ fn case_2d() -> Case {
     let mut map = map;
     for n in 0..400u32 {
         let base = plan[(n as usize / 20).min(9)];
-        let joints = JointState { torso_lift: 0.0, head_pan: 1.5 * (n as f64 * 0.05).sin(), head_tilt: 0.0 };
+        let joints = JointState::head(1.5 * (n as f64 * 0.05).sin(), 0.0);
         let pose = config.placement.world_from_camera(&robot, &base, &joints);
         map.stamp_frustum(&Frustum::new(pose, config.hfov, config.vfov, config.view_range));
     }

@@ -153,6 +153,7 @@ pub fn tilt_for_elevation(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sightline_core::ArmJoints;
 
     fn axis_miss_distance(
         placement: &CameraPlacement,
@@ -173,7 +174,8 @@ mod tests {
     fn aiming_puts_the_target_on_the_optical_axis() {
         let robot = RobotModel::builtin_hsr();
         let base = BasePose::new(0.3, -0.2, 0.7);
-        let start = JointState { torso_lift: 0.1, head_pan: 0.0, head_tilt: 0.0 };
+        let start =
+            JointState { arm: ArmJoints { lift: 0.2, ..ArmJoints::GO }, head_pan: 0.0, head_tilt: 0.0 };
         for target in [
             Point3::new(2.0, 1.0, 0.0),
             Point3::new(-1.5, -1.5, 0.0),
@@ -186,7 +188,7 @@ mod tests {
             for placement in [CameraPlacement::Robot, CameraPlacement::Planar { eye_height: 1.0 }] {
                 let aimed = aim_at(&placement, &robot, &base, &start, &target);
                 assert!(robot.head_pan_limits().contains(aimed.head_pan));
-                assert_eq!(aimed.torso_lift, start.torso_lift);
+                assert_eq!(aimed.arm, start.arm);
                 let miss = axis_miss_distance(&placement, &robot, &base, &aimed, &target);
                 assert!(miss < 1e-9, "{placement:?} {target:?}: misses by {miss}");
             }
@@ -207,7 +209,8 @@ mod tests {
     #[test]
     fn the_tilt_for_an_elevation_tilts_the_axis_by_it() {
         let robot = RobotModel::builtin_hsr();
-        let joints = JointState { torso_lift: 0.2, head_pan: 0.4, head_tilt: 0.0 };
+        let joints =
+            JointState { arm: ArmJoints { lift: 0.4, ..ArmJoints::GO }, head_pan: 0.4, head_tilt: 0.0 };
         for placement in [CameraPlacement::Robot, CameraPlacement::Planar { eye_height: 0.5 }] {
             let tilt = tilt_for_elevation(&placement, &robot, &joints, -crate::PANNING_FLOOR_ANGLE);
             // The HSR's optical axis is parallel to the tilt link's x axis.

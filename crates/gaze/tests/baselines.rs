@@ -4,7 +4,7 @@ mod common;
 
 use common::{context, room_workspace, straight_plan};
 use nalgebra::{Point3, Vector3};
-use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
+use sightline_core::{ArmJoints, BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::GazeConfig;
 use sightline_gaze::{
     CameraPlacement, Constant, GazeController, HeadTarget, LookAhead, Observations, PANNING_FLOOR_ANGLE,
@@ -25,10 +25,9 @@ fn constant_never_moves() {
     let head = HeadTarget { pan: 0.3, tilt: -0.4 };
     let mut gaze = Constant::new(head);
     let plan = straight_plan([-1.0, 0.5], 0.8, 0.1, 20, 0.8);
-    for (n, joints) in [(0, 0.0, 0.0), (5, 1.2, -1.0), (19, -2.0, 0.3)]
-        .into_iter()
-        .map(|(n, pan, tilt)| (n, JointState { torso_lift: 0.1, head_pan: pan, head_tilt: tilt }))
-    {
+    for (n, joints) in [(0, 0.0, 0.0), (5, 1.2, -1.0), (19, -2.0, 0.3)].into_iter().map(|(n, pan, tilt)| {
+        (n, JointState { arm: ArmJoints { lift: 0.2, ..ArmJoints::GO }, head_pan: pan, head_tilt: tilt })
+    }) {
         let decision = gaze.decide(&context(observations, &robot, &plan, n, joints));
         assert_eq!(decision.target, head);
         assert!(decision.candidates.is_empty() && decision.chosen.is_none());
@@ -84,7 +83,7 @@ fn panning_steps_at_its_rate_and_reverses_at_its_limits() {
 
     // The optical axis meets the floor at 30°, at any pan.
     for pan in [lo, 0.0, hi] {
-        let joints = JointState { head_pan: pan, head_tilt: gaze.tilt(), torso_lift: 0.0 };
+        let joints = JointState::head(pan, gaze.tilt());
         let axis = robot.world_from_camera(&BasePose::default(), &joints).rotation * Vector3::z();
         assert!((axis.z.asin() + PANNING_FLOOR_ANGLE).abs() < 1e-9, "{axis:?}");
     }
@@ -113,7 +112,8 @@ fn look_ahead_aims_at_the_planned_position_four_steps_ahead_on_the_floor() {
     let last = plan.len() - 1;
 
     for (current, expected) in [(0, 4), (5, 9), (10, last), (last, last)] {
-        let joints = JointState { torso_lift: 0.05, head_pan: 0.1, head_tilt: -0.2 };
+        let joints =
+            JointState { arm: ArmJoints { lift: 0.1, ..ArmJoints::GO }, head_pan: 0.1, head_tilt: -0.2 };
         let ctx = context(observations, &robot, &plan, current, joints);
         assert_eq!(gaze.target_index(&ctx), Some(expected));
         let decision = gaze.decide(&ctx);
@@ -132,7 +132,7 @@ fn look_ahead_aims_at_the_planned_position_four_steps_ahead_on_the_floor() {
     }
 
     // No plan: hold the head.
-    let joints = JointState { torso_lift: 0.0, head_pan: 0.4, head_tilt: -0.1 };
+    let joints = JointState::head(0.4, -0.1);
     let decision = gaze.decide(&context(observations, &robot, &[], 0, joints));
     assert_eq!(decision.target, HeadTarget { pan: 0.4, tilt: -0.1 });
 }

@@ -7,7 +7,7 @@ use common::{camera_pose, context};
 use nalgebra::Point3;
 use proptest::prelude::*;
 use sightline_core::world::Workspace;
-use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
+use sightline_core::{ArmJoints, BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::GazeConfig;
 use sightline_gaze::{
     CameraPlacement, GazeController, HeadTarget, Observations, Optimised, OptimisedConfig, RewardMap,
@@ -171,7 +171,7 @@ proptest! {
             config.placement = sightline_gaze::CameraPlacement::Planar { eye_height: 0.9 };
         }
         let current = current.min(plan.len() - 1);
-        let joints = JointState { torso_lift: torso, head_pan: pan, head_tilt: tilt };
+        let joints = JointState { arm: ArmJoints { lift: 2.0 * torso, ..ArmJoints::GO }, head_pan: pan, head_tilt: tilt };
         let ctx = context(Observations::new(grid, &stamps, update_count), &robot, &plan, current, joints);
 
         let mut reference = Optimised::new(config.clone()).unwrap();

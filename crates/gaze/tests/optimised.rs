@@ -62,7 +62,7 @@ fn chosen(decision: &GazeDecision) -> HeadTarget {
 fn an_unobserved_swept_corridor_to_one_side_draws_the_gaze_to_it() {
     let grid = GridGeometry::new(&room_workspace());
     let robot = RobotModel::builtin_hsr();
-    let joints = JointState { torso_lift: 0.0, head_pan: 0.0, head_tilt: -0.4 };
+    let joints = JointState::head(0.0, -0.4);
     for (direction, left) in [(std::f64::consts::FRAC_PI_2, true), (-std::f64::consts::FRAC_PI_2, false)] {
         // The base drives sideways, facing +x throughout.
         let plan = straight_plan([0.0, 0.0], direction, 0.075, 30, 0.0);
@@ -88,7 +88,7 @@ fn an_unobserved_swept_corridor_to_one_side_draws_the_gaze_to_it() {
 fn with_the_near_sweep_recently_observed_it_looks_at_the_far_part() {
     let grid = GridGeometry::new(&room_workspace());
     let robot = RobotModel::builtin_hsr();
-    let joints = JointState { torso_lift: 0.0, head_pan: 0.0, head_tilt: -0.4 };
+    let joints = JointState::head(0.0, -0.4);
     let plan = straight_plan([-1.5, 0.0], 0.0, 0.075, 42, 0.0);
     let fresh = vec![NOW; grid.len()];
     let ctx = context(Observations::new(grid, &fresh, NOW), &robot, &plan, 0, joints);
@@ -132,7 +132,7 @@ fn out_of_range_candidates_are_never_chosen() {
     let robot = RobotModel::builtin_hsr();
     // Near the pan range's upper end; the corridor lies behind on the left, where
     // only pans beyond the candidate range would look.
-    let joints = JointState { torso_lift: 0.0, head_pan: 1.5, head_tilt: 0.0 };
+    let joints = JointState::head(1.5, 0.0);
     let plan = straight_plan([0.0, 0.0], 2.6, 0.075, 30, 0.0);
     let fresh = vec![NOW; grid.len()];
     let ctx = context(Observations::new(grid, &fresh, NOW), &robot, &plan, 0, joints);
@@ -191,7 +191,7 @@ fn swept_time_indices_count_plan_steps_from_the_sweep_start() {
     let ctx = context(Observations::new(grid, &stamps, NOW), &robot, &plan, 9, JointState::default());
     assert_eq!(gaze.decide(&ctx).view_index, Some(9));
     // And an empty plan holds the head.
-    let joints = JointState { torso_lift: 0.0, head_pan: 0.3, head_tilt: -0.2 };
+    let joints = JointState::head(0.3, -0.2);
     let held = gaze.decide(&context(Observations::new(grid, &stamps, NOW), &robot, &[], 0, joints));
     assert_eq!(held, GazeDecision::hold(&joints));
 }

@@ -96,10 +96,7 @@ fn xtion() -> PinholeCamera {
 }
 
 fn start_view(model: &RobotModel) -> Isometry3<f64> {
-    model.world_from_camera(
-        &BasePose::new(-2.0, 0.0, 0.0),
-        &JointState { torso_lift: 0.0, head_pan: 0.2, head_tilt: -0.35 },
-    )
+    model.world_from_camera(&BasePose::new(-2.0, 0.0, 0.0), &JointState::head(0.2, -0.35))
 }
 
 fn benches(c: &mut Criterion) {
@@ -126,7 +123,7 @@ fn benches(c: &mut Criterion) {
             .map(|n| {
                 let s = n as f64 / 30.0;
                 let base = BasePose::new(-2.0 + 0.15 * s, 0.0, 0.0);
-                let joints = JointState { torso_lift: 0.0, head_pan: (s * 1.5).sin(), head_tilt };
+                let joints = JointState::head((s * 1.5).sin(), head_tilt);
                 render_with(model.world_from_camera(&base, &joints), camera, &room(), Empty::AsTheSensor)
             })
             .collect()
@@ -201,7 +198,7 @@ fn benches(c: &mut Criterion) {
             0.3 * n as f64 - 1.0,
             n as f64 * std::f64::consts::FRAC_PI_4,
         );
-        let joints = JointState { torso_lift: 0.0, head_pan: 0.0, head_tilt: -0.3 };
+        let joints = JointState::head(0.0, -0.3);
         room_map.integrate(&render(model.world_from_camera(&base, &joints), xtion(), &room())).unwrap();
     }
     for (name, max_distance) in [("", None), (", truncated at 0.87 m", Some(0.87))] {
@@ -244,7 +241,7 @@ fn benches(c: &mut Criterion) {
         .map(|n| {
             let s = n as f64 * 0.075;
             let pose = BasePose::new(-2.0 + s, 0.4 * (s / 1.5).sin(), 0.25 * (s / 1.5).cos());
-            (pose, JointState { torso_lift: 0.0, head_pan: 0.5 * (n as f64 * 0.3).sin(), head_tilt: -0.4 })
+            (pose, JointState::head(0.5 * (n as f64 * 0.3).sin(), -0.4))
         })
         .collect();
     c.bench_function("swept volume 40 states (default map)", |b| {

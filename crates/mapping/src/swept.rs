@@ -277,8 +277,10 @@ mod tests {
         Workspace { nx: n(2.4), ny: n(2.4), nz: n(1.6), voxel_size, origin: Some([-1.2, -1.2, 0.0]) }
     }
 
-    fn state(x: f64, y: f64, theta: f64, pan: f64, tilt: f64, lift: f64) -> (BasePose, JointState) {
-        (BasePose::new(x, y, theta), JointState { torso_lift: lift, head_pan: pan, head_tilt: tilt })
+    /// The arm stowed, lifted so that the torso rises by `torso_lift`.
+    fn state(x: f64, y: f64, theta: f64, pan: f64, tilt: f64, torso_lift: f64) -> (BasePose, JointState) {
+        let arm = sightline_core::ArmJoints { lift: 2.0 * torso_lift, ..sightline_core::ArmJoints::GO };
+        (BasePose::new(x, y, theta), JointState { arm, head_pan: pan, head_tilt: tilt })
     }
 
     #[test]

@@ -114,7 +114,7 @@ impl Plant for SimPlant {
             }
             BaseAct::StraightTo(goal) => self.driver.command(&pose, &goal),
         };
-        let contact = self.world.step(&Command { base, head: Some(act.head) }).first()?.clone();
+        let contact = self.world.step(&Command { base, head: Some(act.head), arm: None }).first()?.clone();
         let obstacle = &self.world.obstacles()[contact.obstacle];
         Some(CollisionRecord {
             tick: contact.tick,

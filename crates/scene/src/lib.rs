@@ -554,6 +554,24 @@ mod tests {
     }
 
     #[test]
+    fn the_arm_is_stowed_unless_named_or_given_joint_by_joint_within_the_urdf() {
+        use sightline_core::ArmJoints;
+        let arm = |pose: &str| MINIMAL.replace("goal:", &format!("arm: {pose}, goal:"));
+        assert_eq!(load(MINIMAL).unwrap().scene.robot.initial_joints().arm, ArmJoints::GO);
+        assert_eq!(load(&arm("Neutral")).unwrap().scene.robot.initial_joints().arm, ArmJoints::NEUTRAL);
+        let given = "Joints((lift: 0.3, flex: -0.5, roll: 0.0, wrist_flex: -1.0, wrist_roll: 0.2))";
+        let joints = load(&arm(given)).unwrap().scene.robot.initial_joints().arm;
+        assert_eq!(joints, ArmJoints { lift: 0.3, flex: -0.5, roll: 0.0, wrist_flex: -1.0, wrist_roll: 0.2 });
+        let err = invalid_field(&arm(&given.replace("flex: -0.5", "flex: 0.5")));
+        assert_eq!(err.field, "robot.arm.flex");
+        assert!(err.problem.contains("outside the joint range -2.62…0"), "{err}");
+        let err = invalid_field(&arm(&given.replace("lift: 0.3", "lift: NaN")));
+        assert_eq!(err.field, "robot.arm.lift");
+        let (_, message) = error(&MINIMAL.replace("goal:", "torso_lift: 0.1, goal:"));
+        assert!(message.contains("torso_lift") && message.contains("arm"), "{message}");
+    }
+
+    #[test]
     fn a_horizon_too_long_for_the_planner_is_rejected() {
         let err = invalid_field(&MINIMAL.replace("(robot:", "(planner: (horizon_speed: 1e-6), robot:"));
         assert_eq!(err.field, "planner.horizon_speed");

@@ -3,9 +3,11 @@
 //! It owns the rapier3d collision world holding the robot's links and the
 //! scene's obstacles (static, or moving exactly along their waypoints), the
 //! kinematic holonomic base (body-frame velocity commands under velocity and
-//! acceleration limits), the pan/tilt head (position targets under the URDF's
-//! ranges and speeds), the ground-truth contact check between robot and
-//! obstacles, and a ray-cast query that never sees the robot itself.
+//! acceleration limits), the pan/tilt head and the arm (position targets under
+//! the URDF's ranges and speeds; the torso follows the arm's lift), the
+//! ground-truth contact check between every robot link (base, body, arm, hand,
+//! head) and the obstacles, and a ray-cast query that never sees the robot
+//! itself.
 //! Nothing here reads the wall clock.
 //!
 //! Every collider is parentless and placed directly each tick; the robot's
@@ -20,7 +22,7 @@ use rapier3d::prelude::{
 use rapier3d::{glamx, math};
 use sightline_core::BasePose;
 use sightline_core::pose::wrap_angle;
-use sightline_core::robot::{CollisionShape, JointState, RobotModel};
+use sightline_core::robot::{ArmJoints, CollisionShape, JointState, RobotModel};
 use sightline_core::world::{BaseLimits, Driver, Obstacle, RobotConfig, Shape};
 
 const ROBOT_GROUP: Group = Group::GROUP_1;
@@ -53,6 +55,8 @@ pub struct Command {
     pub base: BaseVelocity,
     /// `None` holds the head where it is.
     pub head: Option<HeadCommand>,
+    /// Arm joint targets, each approached at its URDF speed; `None` holds the arm.
+    pub arm: Option<ArmJoints>,
 }
 
 /// Ground truth: a robot collider touching or intersecting an obstacle.
@@ -182,6 +186,14 @@ impl World {
                 tilt.clamp(head.tilt),
                 head.tilt_speed.min(tilt.velocity) * dt,
             );
+        }
+        if let Some(target) = command.arm {
+            let (now, target) = (self.joints.arm.to_array(), target.to_array());
+            let limits = self.robot.arm_limits();
+            self.joints.arm = ArmJoints::from_array(std::array::from_fn(|k| {
+                let wanted = if target[k].is_finite() { limits[k].clamp(target[k]) } else { now[k] };
+                approach(now[k], wanted, limits[k].velocity * dt)
+            }));
         }
 
         self.tick += 1;
@@ -424,7 +436,7 @@ mod tests {
             goal: BasePose::new(3.0, 0.0, 0.0),
             head_pan: 0.0,
             head_tilt: 0.0,
-            torso_lift: 0.0,
+            arm: Default::default(),
             max_velocity: BaseLimits { x: 0.2, y: 0.2, theta: 1.0 },
             max_acceleration: BaseLimits { x: 0.5, y: 0.5, theta: 1.5 },
         };
@@ -448,7 +460,7 @@ mod tests {
     fn driving_into_a_wall_is_detected() {
         let mut world = world(vec![wall()]);
         assert!(world.contacts().is_empty());
-        let command = Command { base: BaseVelocity { vx: 0.2, ..Default::default() }, head: None };
+        let command = Command { base: BaseVelocity { vx: 0.2, ..Default::default() }, ..Default::default() };
         let mut first = None;
         for _ in 0..600 {
             if let Some(contact) = world.step(&command).first() {
@@ -477,7 +489,7 @@ mod tests {
     #[test]
     fn velocity_and_acceleration_limits_hold() {
         let mut world = world(Vec::new());
-        let command = Command { base: BaseVelocity { vx: 5.0, vy: 0.0, omega: 10.0 }, head: None };
+        let command = Command { base: BaseVelocity { vx: 5.0, vy: 0.0, omega: 10.0 }, ..Default::default() };
         world.step(&command);
         let v = world.base_velocity();
         assert!((v.vx - 0.5 / 30.0).abs() < 1e-12, "acceleration-limited: {v:?}");
@@ -501,6 +513,58 @@ mod tests {
         }
         assert_eq!(world.joints().head_pan, world.robot().head_pan_limits().upper);
         assert_eq!(world.joints().head_tilt, world.robot().head_tilt_limits().lower);
+    }
+
+    #[test]
+    fn the_arm_moves_at_its_joint_speeds_and_the_torso_follows_the_lift() {
+        let mut world = world(Vec::new());
+        let target = ArmJoints { lift: 5.0, flex: -1.0, roll: 0.0, wrist_flex: f64::NAN, wrist_roll: 0.0 };
+        world.step(&Command { arm: Some(target), ..Default::default() });
+        let arm = world.joints().arm;
+        assert!((arm.lift - 0.2 / 30.0).abs() < 1e-12, "lift at 0.2 m/s: {arm:?}");
+        assert!((arm.flex + 1.2 / 30.0).abs() < 1e-12, "flex at 1.2 rad/s: {arm:?}");
+        assert!((arm.roll - (-1.57 + 2.0 / 30.0)).abs() < 1e-12, "roll at 2 rad/s: {arm:?}");
+        assert_eq!(arm.wrist_flex, ArmJoints::GO.wrist_flex, "a NaN target holds the joint");
+        for _ in 0..150 {
+            world.step(&Command { arm: Some(target), ..Default::default() });
+        }
+        let arm = world.joints().arm;
+        assert_eq!((arm.lift, arm.flex, arm.roll), (0.69, -1.0, 0.0), "clamped to the URDF range, then held");
+        assert!((world.robot().torso_lift(&world.joints()) - 0.345).abs() < 1e-12);
+        // The camera rose with the torso.
+        assert!((world.world_from_camera().translation.z - (0.9672 + 0.345)).abs() < 1e-9);
+        world.step(&Command::default());
+        assert_eq!(world.joints().arm, arm, "no arm command holds the arm");
+    }
+
+    #[test]
+    fn the_arm_touching_a_table_top_is_a_contact_and_never_seen_by_rays() {
+        // A table top at z 0.72–0.76 from x 0.25: clear of the base (r 0.225), of the stowed arm
+        // (x ≤ 0.206) and of the hand swinging forward at the shoulder's height (z ≤ 0.703).
+        let table = obstacle("table", Shape::Box { half_extents: [0.3, 0.5, 0.02] }, [0.55, 0.0, 0.74], None);
+        let mut world = world(vec![table]);
+        for _ in 0..30 {
+            world.step(&Command::default());
+        }
+        assert!(world.contacts().is_empty(), "stowed, the arm clears the table");
+        // Hand forward (neutral), then the lift brings it up into the top.
+        let raise = ArmJoints { lift: 0.1, ..ArmJoints::NEUTRAL };
+        let contact = (0..300)
+            .find_map(|_| world.step(&Command { arm: Some(raise), ..Default::default() }).first().cloned());
+        let contact = contact.expect("the raised hand meets the table top");
+        let shape = &world.robot().collisions()[contact.robot_shape];
+        assert_eq!(shape.name, "hand");
+        assert_eq!(world.obstacles()[contact.obstacle].name, "table");
+        // At the target, a ray from inside the hand towards the table's underside sees the table, not the hand.
+        for _ in 0..60 {
+            world.step(&Command { arm: Some(raise), ..Default::default() });
+        }
+        assert_eq!(world.joints().arm, raise);
+        let hand =
+            world.robot().base_from_collisions(&world.joints())[contact.robot_shape].translation.vector;
+        let hit =
+            world.cast_ray(&Point3::from(hand - Vector3::new(0.0, 0.0, 0.1)), &Vector3::z(), 1.0).unwrap();
+        assert_eq!(world.obstacles()[hit.obstacle].name, "table");
     }
 
     #[test]
@@ -542,7 +606,7 @@ mod tests {
         let driver = StraightLineDriver { speed: 0.15, max_omega: 0.5 };
         for _ in 0..(30 * 30) {
             let base = driver.command(&world.base_pose(), &goal);
-            world.step(&Command { base, head: None });
+            world.step(&Command { base, ..Default::default() });
         }
         let pose = world.base_pose();
         assert!(pose.distance_to(&goal) < 0.01 && (pose.theta - 1.0).abs() < 0.01, "{pose:?}");
