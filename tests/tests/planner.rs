@@ -9,6 +9,7 @@ use std::sync::atomic::AtomicBool;
 
 use rayon::prelude::*;
 use sightline_core::world::{Obstacle, Shape};
+use sightline_core::{JointState, RobotModel};
 use sightline_gaze::GazeMethod;
 use sightline_planner::{BaseState, BoxField, BoxFootprint, PlanRequest, Planner, RecedingHorizon, Update};
 use sightline_runner::{NoObserver, Outcome, RunOptions, Summary, run_episode};
@@ -38,7 +39,8 @@ fn drive_known(scene: &str) -> Result<f64, String> {
     let loaded = Scene::load(&scene_path(scene)).unwrap();
     let scene = &loaded.scene;
     let field = known_field(&scene.all_obstacles());
-    let planner = Planner::new(scene.planner.clone()).unwrap();
+    let planner =
+        Planner::new(scene.planner.clone(), &RobotModel::builtin_hsr(), &JointState::default()).unwrap();
     let mut horizon = RecedingHorizon::new(planner.clone(), scene.robot.goal);
     let mut state = BaseState::at_rest(scene.robot.start);
     let dt = 1.0 / scene.planner.replan_hz;
@@ -64,7 +66,8 @@ fn straight_line_plan_fails(scene: &str) -> bool {
     let loaded = Scene::load(&scene_path(scene)).unwrap();
     let scene = &loaded.scene;
     let field = known_field(&scene.all_obstacles());
-    let planner = Planner::new(scene.planner.clone()).unwrap();
+    let planner =
+        Planner::new(scene.planner.clone(), &RobotModel::builtin_hsr(), &JointState::default()).unwrap();
     let request = PlanRequest::new(0.0, BaseState::at_rest(scene.robot.start), scene.robot.goal);
     planner.plan(&field, &request).is_err()
 }
@@ -115,7 +118,10 @@ fn a_goal_walled_off_in_the_known_map_has_no_route_and_costs_no_optimisation() {
     let loaded = Scene::load_str(WALLED_OFF, std::path::Path::new("walled_off.ron")).unwrap();
     let scene = &loaded.scene;
     let field = known_field(&scene.all_obstacles());
-    let mut horizon = RecedingHorizon::new(Planner::new(scene.planner.clone()).unwrap(), scene.robot.goal);
+    let mut horizon = RecedingHorizon::new(
+        Planner::new(scene.planner.clone(), &RobotModel::builtin_hsr(), &JointState::default()).unwrap(),
+        scene.robot.goal,
+    );
     let state = BaseState::at_rest(scene.robot.start);
     for k in 0..3 {
         let update = horizon.update(k as f64 * 0.1, &state, &field);

@@ -288,10 +288,10 @@ impl Default for ParamsDynamic {
 /// planner's body spheres' (m).
 pub fn robot_footprint(robot: &RobotModel) -> f64 {
     // The default configuration is the one every scene validates against.
-    let planner = Planner::new(PlannerConfig::default()).expect("the default planner configuration is valid");
-    robot
-        .footprint_radius(&JointState { head_tilt: HEAD_TILT, ..JointState::default() })
-        .max(planner.footprint_radius())
+    let joints = JointState { head_tilt: HEAD_TILT, ..JointState::default() };
+    let planner = Planner::new(PlannerConfig::default(), robot, &joints)
+        .expect("the default planner configuration is valid");
+    robot.footprint_radius(&joints).max(planner.footprint_radius())
 }
 
 fn robot_clearance(robot: &RobotModel, params: &ParamsDynamic) -> f64 {

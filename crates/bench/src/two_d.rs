@@ -344,7 +344,7 @@ pub fn planner_config(radius: f64, eye_height: f64) -> PlannerConfig {
         horizon_speed: HORIZON_SPEED,
         max_velocity: BaseLimits { x: SPEED, y: SPEED, theta: SPEED },
         epsilon: EPSILON,
-        body_spheres: vec![BodySphere { centre: [0.0, 0.0, eye_height], radius }],
+        body_spheres: vec![BodySphere::on_base([0.0, 0.0, eye_height], radius)],
         ..PlannerConfig::default()
     }
 }

@@ -413,6 +413,11 @@ impl RobotModel {
         &self.link_names
     }
 
+    /// The index of the link called `name` in [`Self::link_names`].
+    pub fn link_index(&self, name: &str) -> Option<usize> {
+        self.link_names.iter().position(|n| n == name)
+    }
+
     /// The arm's joints, in the order of [`ARM_JOINTS`].
     pub fn arm_limits(&self) -> [JointLimits; 5] {
         self.arm
@@ -474,6 +479,42 @@ impl RobotModel {
             }
         }
         poses
+    }
+
+    /// How a point fixed on `link` moves with the arm: the derivative of its
+    /// base-frame position with respect to each arm joint (in the order of
+    /// [`ARM_JOINTS`]), the torso's share of the lift included. `point_in_base`
+    /// is where the point is and `base_from_links` the links' poses, both at
+    /// the same joints (from [`Self::base_from_links`]).
+    pub fn arm_jacobian(
+        &self,
+        link: usize,
+        point_in_base: &Point3<f64>,
+        base_from_links: &[Isometry3<f64>],
+    ) -> [Vector3<f64>; 5] {
+        let mut jacobian = [Vector3::zeros(); 5];
+        let mut child = link;
+        while let Some(joint) = &self.parent_joint[child] {
+            let (slot, share) = match joint.actuation {
+                Actuation::Arm(k) => (k, 1.0),
+                Actuation::Torso { multiplier, .. } => (0, multiplier),
+                Actuation::Fixed | Actuation::Pan | Actuation::Tilt => {
+                    child = joint.parent_link;
+                    continue;
+                }
+            };
+            // The joint's frame moves with its child link; its axis is fixed in that frame.
+            let frame = &base_from_links[child];
+            let axis = frame.rotation * joint.axis.into_inner();
+            let motion = if joint.prismatic {
+                axis
+            } else {
+                axis.cross(&(point_in_base - Point3::from(frame.translation.vector)))
+            };
+            jacobian[slot] += share * motion;
+            child = joint.parent_link;
+        }
+        jacobian
     }
 
     /// The camera's optical frame (z forward, x right, y down) in the base frame.
@@ -679,6 +720,35 @@ mod tests {
             [model.link_names().iter().position(|n| n == "arm_roll_link").unwrap()];
         let expected = Vector3::new(0.141 + 0.345, 0.078, 0.340 - 0.005);
         assert!((wrist.translation.vector - expected).norm() < 1e-9, "{:?}", wrist.translation);
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn the_arm_jacobian_matches_finite_differences_of_the_kinematics(
+            arm in proptest::array::uniform5(-1.5..1.5f64),
+            link in 0usize..64,
+            offset in proptest::array::uniform3(-0.2..0.2f64),
+        ) {
+            let model = hsr();
+            let link = link % model.link_names().len();
+            // Inside the lift's range, where the torso's mimic is not clamped.
+            let mut arm = arm;
+            arm[0] = 0.01 + (arm[0] + 1.5) / 3.0 * 0.67;
+            let joints = JointState { arm: ArmJoints::from_array(arm), head_pan: 0.3, head_tilt: -0.2 };
+            let point = |joints: &JointState| model.base_from_links(joints)[link] * Point3::from(offset);
+            let jacobian = model.arm_jacobian(link, &point(&joints), &model.base_from_links(&joints));
+            let h = 1e-6;
+            for (k, column) in jacobian.iter().enumerate() {
+                let nudged = |delta: f64| {
+                    let mut a = arm;
+                    a[k] += delta;
+                    JointState { arm: ArmJoints::from_array(a), ..joints }
+                };
+                let numeric = (point(&nudged(h)) - point(&nudged(-h))) / (2.0 * h);
+                proptest::prop_assert!((numeric - column).norm() < 1e-6,
+                    "link {} joint {k}: {numeric:?} vs {column:?}", model.link_names()[link]);
+            }
+        }
     }
 
     #[test]

@@ -11,7 +11,7 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use sightline_core::BasePose;
+use sightline_core::{BasePose, JointState, RobotModel};
 use sightline_planner::PlannerConfig;
 use sightline_planner::{
     BaseState, BoxField, BoxFootprint, DistanceQuery, PlanRequest, Planner, SampledField,
@@ -59,7 +59,8 @@ fn report(name: &str, planner: &Planner, field: &(impl DistanceQuery + ?Sized), 
 }
 
 fn bench(c: &mut Criterion) {
-    let planner = Planner::new(PlannerConfig::default()).expect("default configuration is valid");
+    let planner = Planner::new(PlannerConfig::default(), &RobotModel::builtin_hsr(), &JointState::default())
+        .expect("default configuration is valid");
     let exact = room();
     let sampled = SampledField::sample(&exact, [-6.4, -6.4], 0.05, 257, 257, 3.0);
     let cold = request();

@@ -4,7 +4,8 @@ use serde::{Deserialize, Serialize};
 use sightline_core::field::{self, FieldError};
 use sightline_core::world::BaseLimits;
 
-use sightline_core::{BasePose, wrap_angle};
+use nalgebra::Point3;
+use sightline_core::{BasePose, JointState, RobotModel, wrap_angle};
 
 use crate::PlannerOptions;
 
@@ -26,12 +27,62 @@ pub const MAX_BODY_EXTENT: f64 = 10.0;
 /// Most support intervals in one plan: the horizon is allocated and solved as one banded system.
 pub const MAX_HORIZON_INTERVALS: usize = 2000;
 
-/// A sphere of the planner's body model, in the base frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// A sphere of the planner's body model, fixed on one of the robot's links.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct BodySphere {
+    /// The URDF link it rides on (the base unless said): a sphere on the arm
+    /// or the torso moves with their joints.
+    #[serde(default = "base_link")]
+    pub link: String,
+    /// In the link's frame.
     pub centre: [f64; 3],
     pub radius: f64,
+}
+
+fn base_link() -> String {
+    BodySphere::BASE_LINK.to_owned()
+}
+
+impl BodySphere {
+    pub const BASE_LINK: &str = "base_link";
+
+    /// A sphere on the base.
+    pub fn on_base(centre: [f64; 3], radius: f64) -> Self {
+        Self { link: base_link(), centre, radius }
+    }
+}
+
+/// A body sphere placed in the base frame at the robot's joints.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SphereInBase {
+    pub centre: [f64; 3],
+    pub radius: f64,
+}
+
+/// Places every sphere in the base frame by the robot's forward kinematics at
+/// `joints`; a sphere on a link the robot does not have is an error at
+/// `body_spheres[i].link`.
+pub fn place_spheres(
+    spheres: &[BodySphere],
+    robot: &RobotModel,
+    joints: &JointState,
+) -> Result<Vec<SphereInBase>, FieldError> {
+    let base_from_links = robot.base_from_links(joints);
+    spheres
+        .iter()
+        .enumerate()
+        .map(|(i, sphere)| {
+            let link = robot.link_index(&sphere.link).ok_or_else(|| {
+                FieldError::new(
+                    format!("body_spheres[{i}].link"),
+                    format!("`{}` is not a link of the robot `{}`", sphere.link, robot.name()),
+                )
+            })?;
+            let centre = base_from_links[link] * Point3::from(sphere.centre);
+            Ok(SphereInBase { centre: centre.coords.into(), radius: sphere.radius })
+        })
+        .collect()
 }
 
 /// Which of the map's distance fields the body's spheres read.
@@ -137,7 +188,7 @@ impl GuideConfig {
 
 impl Default for PlannerConfig {
     fn default() -> Self {
-        let s = |x: f64, y: f64, z: f64, radius: f64| BodySphere { centre: [x, y, z], radius };
+        let s = |x: f64, y: f64, z: f64, radius: f64| BodySphere::on_base([x, y, z], radius);
         Self {
             support_dt: 0.5,
             horizon_speed: 0.12,
@@ -251,6 +302,39 @@ mod tests {
 
     fn field_of(config: PlannerConfig) -> String {
         config.validate().expect_err("a bad value").field
+    }
+
+    #[test]
+    fn spheres_ride_on_their_links_at_the_held_joints() {
+        use sightline_core::ArmJoints;
+        let robot = RobotModel::builtin_hsr();
+        let hand = BodySphere { link: "hand_palm_link".into(), centre: [0.0, 0.0, 0.0], radius: 0.05 };
+        let spheres = [BodySphere::on_base([0.1, 0.0, 0.2], 0.2), hand];
+        let at = |arm: ArmJoints| {
+            place_spheres(&spheres, &robot, &JointState { arm, ..JointState::default() }).unwrap()
+        };
+        let (stowed, forward) = (at(ArmJoints::GO), at(ArmJoints::NEUTRAL));
+        assert_eq!(
+            stowed[0],
+            SphereInBase { centre: [0.1, 0.0, 0.2], radius: 0.2 },
+            "on the base it stays put"
+        );
+        assert_eq!(forward[0], stowed[0]);
+        // The palm: 0.1405 m out from the wrist, beside the body stowed, ahead of the shoulder in neutral.
+        let [x, y, z] = forward[1].centre;
+        // (Neutral bends the wrist by 1.57 rad, a hair short of π/2.)
+        assert!(
+            (x - 0.2865).abs() < 1e-3 && (y - 0.078).abs() < 1e-9 && (z - 0.673).abs() < 1e-3,
+            "{forward:?}"
+        );
+        assert!(stowed[1].centre[0] < 0.15 && stowed[1].centre[1] < 0.0, "{stowed:?}");
+        let raised = at(ArmJoints { lift: 0.3, ..ArmJoints::NEUTRAL });
+        assert!((raised[1].centre[2] - z - 0.3).abs() < 1e-12);
+
+        let unknown = BodySphere { link: "gripper".into(), ..spheres[1].clone() };
+        let err = place_spheres(&[spheres[0].clone(), unknown], &robot, &JointState::default()).unwrap_err();
+        assert_eq!(err.field, "body_spheres[1].link");
+        assert!(err.problem.contains("`gripper`") && err.problem.contains("hsr"), "{err}");
     }
 
     #[test]

@@ -30,6 +30,7 @@ mod trajectory;
 pub use config::{
     BodySphere, GuideConfig, MAX_BODY_EXTENT, MAX_BODY_SPHERES, MAX_HORIZON_INTERVALS, MAX_INTERPOLATION,
     MAX_ITERATIONS, MAX_PATIENCE_S, MAX_STUCK_CHECKS, ObstacleField, PlannerConfig, SUPPORT_DT_RANGE,
+    SphereInBase, place_spheres,
 };
 pub use control::{BodyVelocity, TrackingGains, goal_reached, track, track_state};
 pub use field::{BoxField, BoxFootprint, DistanceQuery, SampledField, VolumeField};

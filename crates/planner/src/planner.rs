@@ -5,9 +5,9 @@ use std::f64::consts::TAU;
 
 use nalgebra::{Point3, Vector6};
 use sightline_core::world::BaseLimits;
-use sightline_core::{BasePose, FieldError, wrap_angle};
+use sightline_core::{BasePose, FieldError, JointState, RobotModel, wrap_angle};
 
-use crate::config::{MAX_HORIZON_INTERVALS, PlannerConfig};
+use crate::config::{MAX_HORIZON_INTERVALS, PlannerConfig, SphereInBase, place_spheres};
 
 use crate::field::DistanceQuery;
 use crate::guide::{Guide, GuideSearch};
@@ -169,17 +169,27 @@ pub struct Clearance {
 pub struct Planner {
     config: PlannerConfig,
     options: PlannerOptions,
+    /// The configuration's spheres placed on the robot at its held joints.
+    body: Vec<SphereInBase>,
 }
 
 impl Planner {
-    pub fn new(config: PlannerConfig) -> Result<Self, PlanError> {
-        Self::with_options(config, PlannerOptions::default())
+    /// The planner for `robot` holding `joints` (its arm and torso carried as they are).
+    pub fn new(config: PlannerConfig, robot: &RobotModel, joints: &JointState) -> Result<Self, PlanError> {
+        Self::with_options(config, PlannerOptions::default(), robot, joints)
     }
 
-    /// Checks the configuration ([`PlannerConfig::validate_with`]) and the
-    /// options (errors name them `options.fix_sigma`, ...).
-    pub fn with_options(config: PlannerConfig, options: PlannerOptions) -> Result<Self, PlanError> {
+    /// Checks the configuration ([`PlannerConfig::validate_with`]), places its
+    /// spheres ([`place_spheres`]) and checks the options (errors name them
+    /// `options.fix_sigma`, ...).
+    pub fn with_options(
+        config: PlannerConfig,
+        options: PlannerOptions,
+        robot: &RobotModel,
+        joints: &JointState,
+    ) -> Result<Self, PlanError> {
         config.validate_with(&options)?;
+        let body = place_spheres(&config.body_spheres, robot, joints)?;
         let positive = [
             ("fix_sigma", options.fix_sigma),
             ("velocity_limit_sigma", options.velocity_limit_sigma),
@@ -195,11 +205,16 @@ impl Planner {
             )
             .into());
         }
-        Ok(Self { config, options })
+        Ok(Self { config, options, body })
     }
 
     pub fn config(&self) -> &PlannerConfig {
         &self.config
+    }
+
+    /// The body's spheres in the base frame.
+    pub fn body(&self) -> &[SphereInBase] {
+        &self.body
     }
 
     pub fn options(&self) -> &PlannerOptions {
@@ -222,21 +237,21 @@ impl Planner {
     /// beyond). A bilinearly interpolated field needs its cells exact up to
     /// this plus √2 cells.
     pub fn distance_range(&self) -> f64 {
-        let widest = self.config.body_spheres.iter().map(|s| s.radius).fold(0.0, f64::max);
+        let widest = self.body.iter().map(|s| s.radius).fold(0.0, f64::max);
         widest + self.config.epsilon.max(self.options.min_clearance).max(0.0)
     }
 
     /// The height of the body's top: the highest point of any body sphere
     /// above the floor (m).
     pub fn body_height(&self) -> f64 {
-        self.config.body_spheres.iter().map(|s| s.centre[2] + s.radius).fold(0.0, f64::max)
+        self.body.iter().map(|s| s.centre[2] + s.radius).fold(0.0, f64::max)
     }
 
     /// The radius of the base's footprint: the largest horizontal reach of a
     /// body sphere from the base centre. Where the field at the base centre is
     /// at least this, every sphere is clear, whatever the heading.
     pub fn footprint_radius(&self) -> f64 {
-        self.config.body_spheres.iter().map(|s| s.centre[0].hypot(s.centre[1]) + s.radius).fold(0.0, f64::max)
+        self.body.iter().map(|s| s.centre[0].hypot(s.centre[1]) + s.radius).fold(0.0, f64::max)
     }
 
     /// The guide search from `start` to `goal` on `field`: over the field's
@@ -278,8 +293,7 @@ impl Planner {
     /// The smallest distance from a body sphere's surface to an obstacle at `pose`.
     pub fn pose_clearance(&self, field: &(impl DistanceQuery + ?Sized), pose: &BasePose) -> f64 {
         let world_from_base = pose.world_from_base();
-        self.config
-            .body_spheres
+        self.body
             .iter()
             .map(|s| field.distance(&(world_from_base * Point3::from(s.centre))) - s.radius)
             .fold(f64::INFINITY, f64::min)
@@ -357,7 +371,7 @@ impl Planner {
         start: Vector6<f64>,
         goal: Vector6<f64>,
     ) -> Problem<'a, F> {
-        Problem::new(field, &self.config.body_spheres, self.weights(), dt, states, start, goal)
+        Problem::new(field, &self.body, self.weights(), dt, states, start, goal)
     }
 
     fn settings(&self) -> LmSettings {

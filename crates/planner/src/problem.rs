@@ -14,7 +14,7 @@
 //! the rows feeds the cost, the normal equations and (in tests) a dense
 //! Jacobian, so they cannot disagree.
 
-use crate::BodySphere;
+use crate::SphereInBase;
 use nalgebra::{Matrix2, Point3, Vector3, Vector6};
 
 use crate::banded::NormalEquations;
@@ -115,7 +115,7 @@ pub(crate) struct Weights {
 #[derive(Debug)]
 pub(crate) struct Problem<'a, F: ?Sized> {
     field: &'a F,
-    spheres: &'a [BodySphere],
+    spheres: &'a [SphereInBase],
     weights: Weights,
     start: Vector6<f64>,
     goal: Vector6<f64>,
@@ -129,7 +129,7 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
     /// A problem over `states ≥ 2` support states `dt` apart.
     pub(crate) fn new(
         field: &'a F,
-        spheres: &'a [BodySphere],
+        spheres: &'a [SphereInBase],
         weights: Weights,
         dt: f64,
         states: usize,
@@ -411,6 +411,12 @@ mod tests {
         }
     }
 
+    /// The default body on the built-in robot.
+    fn body(config: &PlannerConfig) -> Vec<SphereInBase> {
+        let robot = sightline_core::RobotModel::builtin_hsr();
+        crate::place_spheres(&config.body_spheres, &robot, &Default::default()).unwrap()
+    }
+
     fn field() -> BoxField {
         BoxField::new(vec![BoxFootprint { centre: [1.0, 0.45], half_extents: [0.2, 0.15], yaw: 0.4 }])
     }
@@ -442,7 +448,8 @@ mod tests {
             let field = field();
             let x = states(&noise);
             let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
-            let problem = Problem::new(&field, &config.body_spheres, weights(&config), 0.5, x.len(), x[0] * 0.9, goal);
+            let body = body(&config);
+            let problem = Problem::new(&field, &body, weights(&config), 0.5, x.len(), x[0] * 0.9, goal);
             let (r, j) = dense(&problem, &x);
             prop_assert!(r.iter().filter(|&&v| v != 0.0).count() > 50, "too few active rows");
             let h = 1e-6;
@@ -475,7 +482,8 @@ mod tests {
             let field = field();
             let x = states(&noise);
             let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
-            let problem = Problem::new(&field, &config.body_spheres, weights(&config), 0.5, x.len(), x[0], goal);
+            let body = body(&config);
+            let problem = Problem::new(&field, &body, weights(&config), 0.5, x.len(), x[0], goal);
             let (r, j) = dense(&problem, &x);
             prop_assert!((problem.cost(&x) - 0.5 * r.norm_squared()).abs() <= 1e-9 * (1.0 + problem.cost(&x)));
             let mut eq = NormalEquations::zeros(x.len());
@@ -503,7 +511,8 @@ mod tests {
             let field = field();
             let x = states(&noise);
             let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
-            let problem = Problem::new(&field, &config.body_spheres, weights(&config), 0.5, x.len(), x[0], goal);
+            let body = body(&config);
+            let problem = Problem::new(&field, &body, weights(&config), 0.5, x.len(), x[0], goal);
             let mut answers = FieldAnswers::default();
             let cost = problem.cost_recording(&x, &mut answers);
             prop_assert_eq!(cost.to_bits(), problem.cost(&x).to_bits());
@@ -532,7 +541,8 @@ mod tests {
         w.fix_sigma = 1e12;
         w.velocity_sigma = 1e12;
         w.qc = 1e30;
-        let problem = Problem::new(&field, &config.body_spheres, w, 0.5, x.len(), x[0], x[7]);
+        let body = body(&config);
+        let problem = Problem::new(&field, &body, w, 0.5, x.len(), x[0], x[7]);
         let by_interval = problem.obstacle_cost_by_interval(&x);
         assert_eq!(by_interval.len(), 7);
         assert!(by_interval.iter().any(|&c| c > 1.0));

@@ -3,14 +3,15 @@
 mod common;
 
 use common::{cluttered_room, first_collision, max_body_speeds, room_walls};
-use sightline_core::BasePose;
+use sightline_core::{BasePose, JointState, RobotModel};
 use sightline_planner::PlannerConfig;
 use sightline_planner::{
     BaseState, BoxField, BoxFootprint, DistanceQuery, PlanError, PlanRequest, Planner, SampledField,
 };
 
 fn planner() -> Planner {
-    Planner::new(PlannerConfig::default()).expect("default configuration is valid")
+    Planner::new(PlannerConfig::default(), &RobotModel::builtin_hsr(), &JointState::default())
+        .expect("default configuration is valid")
 }
 
 #[test]
@@ -154,7 +155,7 @@ fn a_wall_across_the_room_leaves_no_collision_free_plan() {
 #[test]
 fn an_exhausted_iteration_budget_is_not_converging() {
     let config = PlannerConfig { max_iterations: 2, ..PlannerConfig::default() };
-    let planner = Planner::new(config).unwrap();
+    let planner = Planner::new(config, &RobotModel::builtin_hsr(), &JointState::default()).unwrap();
     let error = planner.plan(&cluttered_room(), &clutter_request()).unwrap_err();
     assert!(matches!(error, PlanError::NotConverged { iterations: 2, .. }), "{error}");
 }
@@ -162,9 +163,15 @@ fn an_exhausted_iteration_budget_is_not_converging() {
 #[test]
 fn invalid_configuration_and_requests_are_errors() {
     let bad = PlannerConfig { qc: 0.0, ..PlannerConfig::default() };
-    assert!(matches!(Planner::new(bad), Err(PlanError::InvalidConfig(_))));
+    assert!(matches!(
+        Planner::new(bad, &RobotModel::builtin_hsr(), &JointState::default()),
+        Err(PlanError::InvalidConfig(_))
+    ));
     let bad = PlannerConfig { body_spheres: Vec::new(), ..PlannerConfig::default() };
-    assert!(matches!(Planner::new(bad), Err(PlanError::InvalidConfig(_))));
+    assert!(matches!(
+        Planner::new(bad, &RobotModel::builtin_hsr(), &JointState::default()),
+        Err(PlanError::InvalidConfig(_))
+    ));
     let planner = planner();
     let request = PlanRequest { goal: BasePose::new(f64::NAN, 0.0, 0.0), ..clutter_request() };
     assert!(matches!(planner.plan(&cluttered_room(), &request), Err(PlanError::InvalidRequest(_))));

@@ -4,7 +4,7 @@ mod common;
 
 use common::{cluttered_room, first_collision, room_walls};
 use nalgebra::{Point3, Vector3};
-use sightline_core::BasePose;
+use sightline_core::{BasePose, JointState, RobotModel};
 use sightline_planner::PlannerConfig;
 use sightline_planner::{
     BaseState, BoxField, BoxFootprint, PlanError, Planner, PlannerOptions, RecedingHorizon, ReplanReason,
@@ -15,7 +15,10 @@ const START: BasePose = BasePose::new(-2.0, 0.0, 0.0);
 const GOAL: BasePose = BasePose::new(2.5, 0.3, 0.0);
 
 fn receding() -> RecedingHorizon {
-    RecedingHorizon::new(Planner::new(PlannerConfig::default()).unwrap(), GOAL)
+    RecedingHorizon::new(
+        Planner::new(PlannerConfig::default(), &RobotModel::builtin_hsr(), &JointState::default()).unwrap(),
+        GOAL,
+    )
 }
 
 /// The state a perfectly tracking base would have at `time`.
@@ -72,8 +75,16 @@ fn an_obstacle_appearing_on_the_plan_triggers_a_replan_that_avoids_it() {
 fn a_collision_on_the_updated_field_replans_even_when_the_cost_did_not_rise() {
     // With the cost check switched off, the collision check alone must catch the box.
     let options = PlannerOptions { cost_rise_tolerance: f64::INFINITY, ..PlannerOptions::default() };
-    let mut rh =
-        RecedingHorizon::new(Planner::with_options(PlannerConfig::default(), options).unwrap(), GOAL);
+    let mut rh = RecedingHorizon::new(
+        Planner::with_options(
+            PlannerConfig::default(),
+            options,
+            &RobotModel::builtin_hsr(),
+            &JointState::default(),
+        )
+        .unwrap(),
+        GOAL,
+    );
     rh.update(0.0, &BaseState::at_rest(START), &BoxField::new(room_walls()));
     let plan = rh.trajectory().unwrap().clone();
     let ahead = plan.pose_at(15.0);

@@ -95,7 +95,9 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
     /// and sensor built for that scene.
     pub fn new(scene: &'a Scene, robot: &'a RobotModel, plant: P, sensor: S) -> Result<Self, RunError> {
         let map = VoxelMap::with_params(&scene.workspace, scene.mapping).map_err(RunError::Mapping)?;
-        let planner = Planner::new(scene.planner.clone()).map_err(RunError::Planner)?;
+        // The arm and torso are held as they start: the body is placed on the robot once.
+        let planner =
+            Planner::new(scene.planner.clone(), robot, &plant.joints()).map_err(RunError::Planner)?;
         // A one-layer map is a floor plan (the 2D benchmark): every cell of it is
         // an obstacle. Otherwise the HSR's height band; or, where the spheres
         // read the 3D field and the ground field only guides the route, the

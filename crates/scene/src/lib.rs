@@ -301,6 +301,9 @@ impl Scene {
         self.mapping.validate().map_err(|e| e.within("mapping"))?;
         self.gaze.validate().map_err(|e| e.within("gaze"))?;
         self.planner.validate().map_err(|e| e.within("planner"))?;
+        // The spheres ride on links the robot must have.
+        sightline_planner::place_spheres(&self.planner.body_spheres, robot, &self.robot.initial_joints())
+            .map_err(|e| e.within("planner"))?;
         self.driver.validate().map_err(|e| e.within("driver"))?;
         self.trial.validate().map_err(|e| e.within("trial"))?;
         self.validate_obstacles_against_robot(robot)?;
@@ -530,6 +533,10 @@ mod tests {
             (
                 "planner: (body_spheres: [(centre: (0, 0, 0.1), radius: 0.2), (centre: (0, 0, 0.5), radius: -1)])",
                 "planner.body_spheres[1].radius",
+            ),
+            (
+                "planner: (body_spheres: [(centre: (0, 0, 0.1), radius: 0.2), (link: \"arm\", centre: (0, 0, 0), radius: 0.1)])",
+                "planner.body_spheres[1].link",
             ),
             (
                 "workspace: (nx: 128, ny: 128, nz: 1, voxel_size: 0.05), planner: (obstacle_field: Volume)",
