@@ -318,9 +318,50 @@ mod tests {
     }
 
     fn trajectory() -> impl Strategy<Value = Vec<(BasePose, JointState)>> {
-        let s = (-1.0f64..1.0, -1.0f64..1.0, -3.2f64..3.2, -3.0f64..1.7, -1.2f64..0.5, 0.0f64..0.345)
-            .prop_map(|(x, y, theta, pan, tilt, lift)| state(x, y, theta, pan, tilt, lift));
+        // Half the states stowed, half with the arm anywhere in its URDF ranges.
+        let arm = prop_oneof![
+            Just(None),
+            (0.0f64..0.69, -2.62f64..0.0, -2.09f64..3.84, -1.92f64..1.22, -1.92f64..3.67).prop_map(
+                |(lift, flex, roll, wrist_flex, wrist_roll)| Some(sightline_core::ArmJoints {
+                    lift,
+                    flex,
+                    roll,
+                    wrist_flex,
+                    wrist_roll
+                })
+            ),
+        ];
+        let s = (-1.0f64..1.0, -1.0f64..1.0, -3.2f64..3.2, -3.0f64..1.7, -1.2f64..0.5, 0.0f64..0.345, arm)
+            .prop_map(|(x, y, theta, pan, tilt, lift, arm)| {
+                let (pose, joints) = state(x, y, theta, pan, tilt, lift);
+                (pose, JointState { arm: arm.unwrap_or(joints.arm), ..joints })
+            });
         prop::collection::vec(s, 0..6)
+    }
+
+    #[test]
+    fn the_arm_held_out_sweeps_where_it_reaches_and_stowed_it_does_not() {
+        let model = RobotModel::builtin_hsr();
+        let workspace = small_workspace(0.05);
+        let sweep = |arm: sightline_core::ArmJoints| {
+            let states: Vec<_> = (0..4)
+                .map(|n| {
+                    let (pose, joints) = state(-0.6 + 0.1 * n as f64, 0.0, 0.0, 0.0, 0.0, 0.0);
+                    (pose, JointState { arm, ..joints })
+                })
+                .collect();
+            let mut swept = SweptVolume::new(&workspace);
+            swept.compute(&model, &states, 1, None).unwrap();
+            swept
+        };
+        let (stowed, forward) =
+            (sweep(sightline_core::ArmJoints::GO), sweep(sightline_core::ArmJoints::NEUTRAL));
+        let grid = *stowed.grid();
+        // Ahead of the last base (x = −0.3) by the neutral hand's reach (0.29–0.34 m), at its height (0.67 m).
+        let hand = grid.index_of(&Point3::new(0.025, 0.075, 0.675)).unwrap();
+        assert_eq!(stowed.time_index(hand), 0, "stowed, the arm never reaches there");
+        assert_eq!(forward.time_index(hand), 4, "held forward, the hand sweeps it at the last state");
+        assert!(forward.swept_count() > stowed.swept_count());
     }
 
     proptest! {
