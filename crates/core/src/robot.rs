@@ -481,6 +481,18 @@ impl RobotModel {
         poses
     }
 
+    /// Whether `link` moves with the head's pan or tilt (the camera, the head).
+    pub fn moves_with_head(&self, link: usize) -> bool {
+        let mut child = link;
+        while let Some(joint) = &self.parent_joint[child] {
+            if matches!(joint.actuation, Actuation::Pan | Actuation::Tilt) {
+                return true;
+            }
+            child = joint.parent_link;
+        }
+        false
+    }
+
     /// How a point fixed on `link` moves with the arm: the derivative of its
     /// base-frame position with respect to each arm joint (in the order of
     /// [`ARM_JOINTS`]), the torso's share of the lift included. `point_in_base`
@@ -749,6 +761,16 @@ mod tests {
                     "link {} joint {k}: {numeric:?} vs {column:?}", model.link_names()[link]);
             }
         }
+    }
+
+    #[test]
+    fn only_the_head_and_the_camera_move_with_the_head() {
+        let model = hsr();
+        let moving: Vec<&str> = (0..model.link_names().len())
+            .filter(|&l| model.moves_with_head(l))
+            .map(|l| model.link_names()[l].as_str())
+            .collect();
+        assert_eq!(moving, ["head_pan_link", "head_tilt_link", "head_rgbd_sensor_link"]);
     }
 
     #[test]

@@ -61,7 +61,8 @@ pub struct SphereInBase {
 }
 
 /// Places every sphere in the base frame by the robot's forward kinematics at
-/// `joints`; a sphere on a link the robot does not have is an error at
+/// `joints`. A sphere on a link the robot does not have, or on one that moves
+/// with the head (which the planner neither plans nor follows), is an error at
 /// `body_spheres[i].link`.
 pub fn place_spheres(
     spheres: &[BodySphere],
@@ -73,12 +74,23 @@ pub fn place_spheres(
         .iter()
         .enumerate()
         .map(|(i, sphere)| {
+            let field = || format!("body_spheres[{i}].link");
             let link = robot.link_index(&sphere.link).ok_or_else(|| {
                 FieldError::new(
-                    format!("body_spheres[{i}].link"),
+                    field(),
                     format!("`{}` is not a link of the robot `{}`", sphere.link, robot.name()),
                 )
             })?;
+            if robot.moves_with_head(link) {
+                return Err(FieldError::new(
+                    field(),
+                    format!(
+                        "`{}` moves with the head, which the planner does not follow: put the sphere on the \
+                         link under the head (e.g. torso_lift_link) large enough for every pan and tilt",
+                        sphere.link
+                    ),
+                ));
+            }
             let centre = base_from_links[link] * Point3::from(sphere.centre);
             Ok(SphereInBase { centre: centre.coords.into(), radius: sphere.radius })
         })
@@ -335,6 +347,10 @@ mod tests {
         let err = place_spheres(&[spheres[0].clone(), unknown], &robot, &JointState::default()).unwrap_err();
         assert_eq!(err.field, "body_spheres[1].link");
         assert!(err.problem.contains("`gripper`") && err.problem.contains("hsr"), "{err}");
+        let on_head = BodySphere { link: "head_tilt_link".into(), ..spheres[1].clone() };
+        let err = place_spheres(&[on_head], &robot, &JointState::default()).unwrap_err();
+        assert_eq!(err.field, "body_spheres[0].link");
+        assert!(err.problem.contains("moves with the head"), "{err}");
     }
 
     #[test]
