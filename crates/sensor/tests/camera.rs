@@ -11,12 +11,16 @@ use sightline_sensor::{DepthCamera, points_in_world};
 use sightline_sensor::{DepthNoise, SensorConfig};
 use sightline_sim::{Command, World};
 
-/// A world with the robot at the origin facing +x, the given obstacles and head tilt.
+/// A world with the robot at the origin facing +x, the given obstacles and head tilt, the arm stowed.
 fn world(obstacles: &str, head_tilt: f64) -> World {
+    world_with_arm(obstacles, head_tilt, "Go")
+}
+
+fn world_with_arm(obstacles: &str, head_tilt: f64, arm: &str) -> World {
     let text = format!(
         // The world is built at the exact start (no trial's offset), so obstacles may stand close.
-        "(obstacles: [{obstacles}], robot: (start: (x: 0.0, y: 0.0, theta: 0.0), goal: (x: -2.0, y: 2.0, theta: 0.0), head_tilt: {head_tilt}), \
-          trial: (start_xy_m: 0.0))"
+        "(obstacles: [{obstacles}], robot: (start: (x: 0.0, y: 0.0, theta: 0.0), goal: (x: -2.0, y: 2.0, theta: 0.0), \
+          head_tilt: {head_tilt}, arm: {arm}), trial: (start_xy_m: 0.0))"
     );
     let loaded = Scene::load_str(&text, Path::new("test.ron")).unwrap();
     World::new(&loaded.robot, &loaded.scene.robot, loaded.scene.all_obstacles(), loaded.scene.dt())
@@ -171,6 +175,42 @@ fn looking_straight_down_the_robot_never_sees_itself() {
         assert!(points.len() > 100, "the slab is seen");
         for p in points {
             let inside = (p.x - 0.5).abs() < 0.151 && p.y.abs() < 0.501 && (0.0..0.051).contains(&p.z);
+            assert!(inside, "a return at {p} is not on the slab");
+        }
+    }
+}
+
+#[test]
+fn the_arm_held_in_view_is_never_seen() {
+    // The hand held forward (neutral, palm at x ≈ 0.29, z ≈ 0.67), the head tilted down onto it;
+    // behind it along those rays, a slab on the floor.
+    let slab = boxed("slab", [0.5, 0.6, 0.025], [1.2, 0.0, 0.025], 0.0);
+    let world = world_with_arm(&slab, -0.8, "Neutral");
+    let camera = camera_with(SensorConfig { min_range: 0.0, ..SensorConfig::default() });
+    let pose = world.world_from_camera();
+    let robot = world.robot();
+    let hand = robot.collisions().iter().position(|c| c.name == "hand").unwrap();
+    let hand_pose = robot.base_from_collisions(&world.joints())[hand];
+    let shape = robot.collisions()[hand].shape;
+    // Pixels whose ray passes through the hand's box on its way out.
+    let model = camera.model();
+    let origin = Point3::from(pose.translation.vector);
+    let through_hand = (0..model.height)
+        .flat_map(|v| (0..model.width).map(move |u| (u, v)))
+        .filter(|&(u, v)| {
+            let ray = pose.rotation * model.ray_in_camera(u, v);
+            (1..200).any(|n| {
+                let p = origin + ray * (n as f64 * 0.005);
+                shape.contains_local_point(&hand_pose.inverse_transform_point(&p))
+            })
+        })
+        .count();
+    assert!(through_hand > 100, "{through_hand} pixels look through the hand");
+    for frame in [camera.capture(&world), camera.capture_reference(&world)] {
+        let points = points_in_world(&frame);
+        assert!(points.len() > 100, "the slab is seen");
+        for p in points {
+            let inside = (p.x - 1.2).abs() < 0.501 && p.y.abs() < 0.601 && (0.0..0.051).contains(&p.z);
             assert!(inside, "a return at {p} is not on the slab");
         }
     }
