@@ -526,7 +526,10 @@ mod tests {
             }
         }
 
-        /// Every point of a found guide is passable (to within a cell), and it counts as clear.
+        /// Every point of a found guide is passable to within a cell and a
+        /// quarter: the guide's segments are checked to within a cell at
+        /// samples half a cell apart, and between two samples the (1-Lipschitz)
+        /// field can dip by a quarter cell more. And it counts as clear.
         #[test]
         fn a_guide_keeps_the_footprint_clear(boxes in boxes(), gx in 1.0..2.8f64, gy in -2.8..2.8f64) {
             let field = BoxField::new(boxes);
@@ -538,7 +541,7 @@ mod tests {
                 for k in 0..=400 {
                     let p = guide.point_at(guide.length() * k as f64 / 400.0);
                     let d = field_at(&field, &p);
-                    prop_assert!(limits.passable(&p, d + s.cell), "{:?} at {}", p, d);
+                    prop_assert!(limits.passable(&p, d + 1.25 * s.cell), "{:?} at {}", p, d);
                 }
                 // A fresh guide is clear: it is not recomputed at the next check.
                 prop_assert!(guide.is_clear(&field, &s, start));

@@ -20,6 +20,7 @@ use nalgebra::{Matrix2, Point3, Vector3, Vector6};
 use crate::banded::NormalEquations;
 use crate::field::DistanceQuery;
 use crate::gp::{self, Interpolation};
+use crate::solver::LeastSquares;
 
 /// Receives residual rows: residual `r`, Jacobian `first` on state `i` and,
 /// for two-state factors, `second` on state `i + 1`.
@@ -144,42 +145,10 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
         Self { field, spheres, weights, start, goal, states, dt, whiten, interpolations }
     }
 
-    pub(crate) fn states(&self) -> usize {
-        self.states
-    }
-
     pub(crate) fn cost(&self, x: &[Vector6<f64>]) -> f64 {
         let mut sink = CostSink::default();
         self.visit(x, &mut sink, &mut Source::Ask);
         sink.0
-    }
-
-    /// [`Problem::cost`], keeping the field's answers at `x` in `answers`.
-    pub(crate) fn cost_recording(&self, x: &[Vector6<f64>], answers: &mut FieldAnswers) -> f64 {
-        answers.x.clear();
-        answers.x.extend_from_slice(x);
-        answers.answers.clear();
-        let mut sink = CostSink::default();
-        self.visit(x, &mut sink, &mut Source::Record(&mut answers.answers));
-        sink.0
-    }
-
-    /// The normal equations at `x`. With `answers` recorded at these very
-    /// states they are replayed (half the field queries); otherwise, the
-    /// reference, every distance is asked of the field. Both give the same
-    /// bits (tested).
-    pub(crate) fn linearize_with(
-        &self,
-        x: &[Vector6<f64>],
-        eq: &mut NormalEquations,
-        answers: &FieldAnswers,
-    ) {
-        eq.clear();
-        if answers.x == x {
-            self.visit(x, eq, &mut Source::Replay(answers.answers.iter()));
-        } else {
-            self.visit(x, eq, &mut Source::Ask);
-        }
     }
 
     /// The obstacle cost attributed to each interval: interval `i` holds the
@@ -348,6 +317,37 @@ pub(crate) fn interpolated_state(a: &Vector6<f64>, b: &Vector6<f64>, at: &Interp
             + at.psi[(m, 0)] * b[k]
             + at.psi[(m, 1)] * b[k + 3]
     })
+}
+
+impl<F: DistanceQuery + ?Sized> LeastSquares<6> for Problem<'_, F> {
+    type Memo = FieldAnswers;
+
+    fn states(&self) -> usize {
+        self.states
+    }
+
+    /// [`Problem::cost`], keeping the field's answers at `x` in `answers`.
+    fn cost_recording(&self, x: &[Vector6<f64>], answers: &mut FieldAnswers) -> f64 {
+        answers.x.clear();
+        answers.x.extend_from_slice(x);
+        answers.answers.clear();
+        let mut sink = CostSink::default();
+        self.visit(x, &mut sink, &mut Source::Record(&mut answers.answers));
+        sink.0
+    }
+
+    /// The normal equations at `x`. With `answers` recorded at these very
+    /// states they are replayed (half the field queries); otherwise, the
+    /// reference, every distance is asked of the field. Both give the same
+    /// bits (tested).
+    fn linearize_with(&self, x: &[Vector6<f64>], eq: &mut NormalEquations, answers: &FieldAnswers) {
+        eq.clear();
+        if answers.x == x {
+            self.visit(x, eq, &mut Source::Replay(answers.answers.iter()));
+        } else {
+            self.visit(x, eq, &mut Source::Ask);
+        }
+    }
 }
 
 /// Chains a Jacobian `j` with respect to an interpolated state through the

@@ -4,11 +4,25 @@
 //! decrease, on λ passing its upper bound (no step decreases the cost), or
 //! after the iteration budget.
 
-use nalgebra::Vector6;
+use nalgebra::SVector;
 
 use crate::banded::NormalEquations;
-use crate::field::DistanceQuery;
-use crate::problem::{FieldAnswers, Problem};
+
+/// A sum of squared residuals over support states of `S` values, each
+/// residual touching one state or two consecutive ones.
+pub(crate) trait LeastSquares<const S: usize> {
+    /// What evaluating the cost at some states keeps for the linearization at
+    /// the same states.
+    type Memo: Default;
+
+    fn states(&self) -> usize;
+
+    /// The cost at `x`, keeping in `memo` what the linearization there reuses.
+    fn cost_recording(&self, x: &[SVector<f64, S>], memo: &mut Self::Memo) -> f64;
+
+    /// The normal equations at `x` (`memo` from the last cost evaluation, at `x` or not).
+    fn linearize_with(&self, x: &[SVector<f64, S>], eq: &mut NormalEquations<S>, memo: &Self::Memo);
+}
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct LmSettings {
@@ -34,8 +48,8 @@ pub(crate) enum Stop {
 }
 
 #[derive(Debug, Clone, PartialEq)]
-pub(crate) struct LmOutcome {
-    pub(crate) x: Vec<Vector6<f64>>,
+pub(crate) struct LmOutcome<const S: usize = 6> {
+    pub(crate) x: Vec<SVector<f64, S>>,
     pub(crate) iterations: u32,
     pub(crate) initial_cost: f64,
     pub(crate) cost: f64,
@@ -45,16 +59,16 @@ pub(crate) struct LmOutcome {
 /// `acceptable` vets a solution that meets the stopping thresholds; while it
 /// refuses, the optimiser keeps going (up to the iteration budget). The
 /// planner uses it to not stop on a slow step through an obstacle.
-pub(crate) fn levenberg_marquardt<F: DistanceQuery + ?Sized>(
-    problem: &Problem<'_, F>,
-    mut x: Vec<Vector6<f64>>,
+pub(crate) fn levenberg_marquardt<const S: usize, P: LeastSquares<S>>(
+    problem: &P,
+    mut x: Vec<SVector<f64, S>>,
     settings: &LmSettings,
-    acceptable: impl Fn(&[Vector6<f64>]) -> bool,
-) -> LmOutcome {
-    // Every cost evaluation keeps the field's answers; the linearization at
-    // the states they were asked for (the start, then each accepted trial)
-    // replays them instead of asking again.
-    let mut answers = FieldAnswers::default();
+    acceptable: impl Fn(&[SVector<f64, S>]) -> bool,
+) -> LmOutcome<S> {
+    // Every cost evaluation keeps what it learnt (the planner's problem: the
+    // field's answers); the linearization at the states it was evaluated at
+    // (the start, then each accepted trial) reuses it.
+    let mut answers = P::Memo::default();
     let mut cost = problem.cost_recording(&x, &mut answers);
     let initial_cost = cost;
     let outcome = |x, iterations, cost, stop| LmOutcome { x, iterations, initial_cost, cost, stop };
