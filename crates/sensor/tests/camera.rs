@@ -170,11 +170,16 @@ fn looking_straight_down_the_robot_never_sees_itself() {
         .count();
     assert!(crosses_base > 100, "{crosses_base} pixels look at the base");
 
-    for frame in [camera.capture(&world), camera.capture_reference(&world)] {
+    only_the_slab_returns(&camera, &world, [0.5, 0.0, 0.025], [0.15, 0.5, 0.025]);
+}
+
+/// Both casters see the slab (`centre`, `half` extents, axis-aligned), and nothing else.
+fn only_the_slab_returns(camera: &DepthCamera, world: &World, centre: [f64; 3], half: [f64; 3]) {
+    for frame in [camera.capture(world), camera.capture_reference(world)] {
         let points = points_in_world(&frame);
         assert!(points.len() > 100, "the slab is seen");
         for p in points {
-            let inside = (p.x - 0.5).abs() < 0.151 && p.y.abs() < 0.501 && (0.0..0.051).contains(&p.z);
+            let inside = (0..3).all(|k| (p[k] - centre[k]).abs() < half[k] + 0.001);
             assert!(inside, "a return at {p} is not on the slab");
         }
     }
@@ -206,14 +211,7 @@ fn the_arm_held_in_view_is_never_seen() {
         })
         .count();
     assert!(through_hand > 100, "{through_hand} pixels look through the hand");
-    for frame in [camera.capture(&world), camera.capture_reference(&world)] {
-        let points = points_in_world(&frame);
-        assert!(points.len() > 100, "the slab is seen");
-        for p in points {
-            let inside = (p.x - 1.2).abs() < 0.501 && p.y.abs() < 0.601 && (0.0..0.051).contains(&p.z);
-            assert!(inside, "a return at {p} is not on the slab");
-        }
-    }
+    only_the_slab_returns(&camera, &world, [1.2, 0.0, 0.025], [0.5, 0.6, 0.025]);
 }
 
 fn noisy(sigma_per_m2: f64, dropout: f64) -> SensorConfig {
