@@ -224,7 +224,9 @@ impl Default for PlannerConfig {
                 s(-0.07, -0.07, 0.35, 0.27),
                 s(-0.07, 0.07, 0.62, 0.27),
                 s(-0.07, -0.07, 0.62, 0.27),
-                s(0.0, 0.0, 0.87, 0.27),
+                // The head rides on the torso, which rises with the arm's lift: at
+                // z 0.752 + 0.118 = 0.87 m with the lift down.
+                BodySphere { link: "torso_lift_link".into(), centre: [0.0, 0.0, 0.118], radius: 0.27 },
             ],
             obstacle_field: ObstacleField::Ground,
             guide: GuideConfig::default(),
@@ -342,6 +344,15 @@ mod tests {
         assert!(stowed[1].centre[0] < 0.15 && stowed[1].centre[1] < 0.0, "{stowed:?}");
         let raised = at(ArmJoints { lift: 0.3, ..ArmJoints::NEUTRAL });
         assert!((raised[1].centre[2] - z - 0.3).abs() < 1e-12);
+
+        // The default head sphere rises with the torso, by half the lift.
+        let default = PlannerConfig::default().body_spheres;
+        let head = |lift: f64| {
+            let arm = ArmJoints { lift, ..ArmJoints::GO };
+            place_spheres(&default, &robot, &JointState { arm, ..JointState::default() }).unwrap()[8]
+        };
+        assert_eq!(head(0.0), SphereInBase { centre: [0.0, 0.0, 0.87], radius: 0.27 });
+        assert!((head(0.4).centre[2] - 1.07).abs() < 1e-12);
 
         let unknown = BodySphere { link: "gripper".into(), ..spheres[1].clone() };
         let err = place_spheres(&[spheres[0].clone(), unknown], &robot, &JointState::default()).unwrap_err();
