@@ -152,22 +152,6 @@ impl CollisionShape {
         }
     }
 
-    /// The axis-aligned box (min, max corners) around the shape placed at `pose`.
-    pub fn aabb(&self, pose: &Isometry3<f64>) -> (Point3<f64>, Point3<f64>) {
-        let r = pose.rotation.to_rotation_matrix();
-        let axis = r * Vector3::z();
-        let half = match *self {
-            CollisionShape::Box { half_extents } => r.matrix().abs() * half_extents,
-            CollisionShape::Cylinder { radius, half_height } => {
-                axis.map(|a| a.abs() * half_height + radius * (1.0 - a * a).max(0.0).sqrt())
-            }
-            CollisionShape::Capsule { radius, half_height } => axis.map(|a| a.abs() * half_height + radius),
-            CollisionShape::Sphere { radius } => Vector3::repeat(radius),
-        };
-        let centre = Point3::from(pose.translation.vector);
-        (centre - half, centre + half)
-    }
-
     /// Radius of a sphere around the shape's origin that contains it.
     pub fn bounding_radius(&self) -> f64 {
         match *self {
@@ -687,6 +671,22 @@ mod tests {
         assert!((high - low - 0.2).abs() < 1e-12);
     }
 
+    /// The axis-aligned box (min, max corners) around `shape` placed at `pose`.
+    fn aabb(shape: &CollisionShape, pose: &Isometry3<f64>) -> (Point3<f64>, Point3<f64>) {
+        let r = pose.rotation.to_rotation_matrix();
+        let axis = r * Vector3::z();
+        let half = match *shape {
+            CollisionShape::Box { half_extents } => r.matrix().abs() * half_extents,
+            CollisionShape::Cylinder { radius, half_height } => {
+                axis.map(|a| a.abs() * half_height + radius * (1.0 - a * a).max(0.0).sqrt())
+            }
+            CollisionShape::Capsule { radius, half_height } => axis.map(|a| a.abs() * half_height + radius),
+            CollisionShape::Sphere { radius } => Vector3::repeat(radius),
+        };
+        let centre = Point3::from(pose.translation.vector);
+        (centre - half, centre + half)
+    }
+
     fn arm_shapes(model: &RobotModel, joints: &JointState) -> Vec<(String, Point3<f64>, Point3<f64>)> {
         let arm_links =
             ["arm_lift_link", "arm_flex_link", "arm_roll_link", "wrist_roll_link", "hand_palm_link"];
@@ -696,7 +696,7 @@ mod tests {
             .zip(model.base_from_collisions(joints))
             .filter(|(c, _)| arm_links.contains(&model.link_names()[c.link].as_str()))
             .map(|(c, pose)| {
-                let (lo, hi) = c.shape.aabb(&pose);
+                let (lo, hi) = aabb(&c.shape, &pose);
                 (c.name.clone(), lo, hi)
             })
             .collect()
