@@ -187,7 +187,7 @@ enum Actuation {
     Tilt,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 struct ParentJoint {
     parent_link: usize,
     parent_from_joint: Isometry3<f64>,
@@ -197,7 +197,7 @@ struct ParentJoint {
 }
 
 /// A robot model loaded from a URDF.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RobotModel {
     name: String,
     link_names: Vec<String>,

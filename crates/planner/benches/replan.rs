@@ -2,7 +2,10 @@
 //! in the reference's room with a few boxes, on the exact field and on a
 //! 5 cm grid sampling of it read back bilinearly (the voxel map's cost).
 //! Prints the Levenberg–Marquardt iterations of each case, so that the time
-//! per iteration can be read off the median.
+//! per iteration can be read off the median. The whole body's replan (8 DoF,
+//! 22 spheres more on the arm and torso) is timed on the same room built of
+//! cuboids (the exact 3D field), from the stowed arm to one raised and
+//! reaching forward, against the base's on the exact field.
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -11,10 +14,11 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use sightline_core::{BasePose, JointState, RobotModel};
+use sightline_core::{ArmJoints, BasePose, JointState, RobotModel};
 use sightline_planner::PlannerConfig;
 use sightline_planner::{
-    BaseState, BoxField, BoxFootprint, DistanceQuery, PlanRequest, Planner, SampledField,
+    ArmRequest, ArmState, BaseState, BoxField, BoxFootprint, Cuboid, CuboidField, DistanceQuery, PlanRequest,
+    Planner, SampledField,
 };
 
 /// 39 intervals: 40 support states, the horizon of a 2.3 m move at 0.12 m/s.
@@ -35,6 +39,18 @@ fn room() -> BoxField {
     BoxField::new(boxes)
 }
 
+/// The room as the whole body sees it: walls and boxes 1 m tall (the walls 2 m).
+fn room_cuboids() -> CuboidField {
+    let walls = common::room_walls().len();
+    let room = room();
+    let cuboids = room.boxes().iter().enumerate().map(|(i, &footprint)| Cuboid {
+        footprint,
+        bottom: 0.0,
+        top: if i < walls { 2.0 } else { 1.0 },
+    });
+    CuboidField { cuboids: cuboids.collect() }
+}
+
 fn request() -> PlanRequest<'static> {
     PlanRequest {
         intervals: Some(INTERVALS),
@@ -49,8 +65,9 @@ fn request() -> PlanRequest<'static> {
 fn report(name: &str, planner: &Planner, field: &(impl DistanceQuery + ?Sized), request: &PlanRequest<'_>) {
     let plan = planner.plan(field, request).expect("the bench scene plans");
     eprintln!(
-        "{name}: {} support states, {} iterations, cost {:.1} -> {:.2}, clearance {:.3} m",
+        "{name}: {} support states{}, {} iterations, cost {:.1} -> {:.2}, clearance {:.3} m",
         plan.trajectory.len(),
+        if plan.trajectory.arm_states().is_some() { " of the whole body" } else { "" },
         plan.iterations,
         plan.initial_cost,
         plan.cost,
@@ -81,12 +98,22 @@ fn bench(c: &mut Criterion) {
     report("cold, exact field", &planner, &exact, &cold);
     report("cold, sampled field", &planner, &sampled, &cold);
     report("warm, sampled field", &planner, &sampled, &warm);
+    let cuboids = room_cuboids();
+    let reach = ArmJoints { lift: 0.3, flex: -1.0, roll: 0.0, wrist_flex: -0.5, wrist_roll: 0.0 };
+    let whole_body = PlanRequest {
+        arm: Some(ArmRequest { start: ArmState::at_rest(ArmJoints::GO), goal: reach }),
+        ..cold
+    };
+    report("whole body, cold, exact field", &planner, &cuboids, &whole_body);
 
     let mut group = c.benchmark_group("replan_40_states");
     group.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3)).sample_size(30);
     group.bench_function("cold_exact", |b| b.iter(|| planner.plan(black_box(&exact), black_box(&cold))));
     group.bench_function("cold_sampled", |b| b.iter(|| planner.plan(black_box(&sampled), black_box(&cold))));
     group.bench_function("warm_sampled", |b| b.iter(|| planner.plan(black_box(&sampled), black_box(&warm))));
+    group.bench_function("whole_body_cold_exact", |b| {
+        b.iter(|| planner.plan(black_box(&cuboids), black_box(&whole_body)))
+    });
     group.finish();
 
     // The guide across the whole 12.8 m map (128 × 128 cells of 0.1 m), corner

@@ -60,21 +60,27 @@ pub struct SphereInBase {
     pub radius: f64,
 }
 
-/// Places every sphere in the base frame by the robot's forward kinematics at
-/// `joints`. A sphere on a link the robot does not have, or on one that moves
-/// with the head (which the planner neither plans nor follows), is an error at
-/// `body_spheres[i].link`.
-pub fn place_spheres(
+/// A body sphere fixed on one of the robot's links (by index), in the link's frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct LinkSphere {
+    pub(crate) link: usize,
+    pub(crate) centre: Point3<f64>,
+    pub(crate) radius: f64,
+}
+
+/// Finds every sphere's link on the robot. A sphere on a link the robot does
+/// not have, or on one that moves with the head (which the planner neither
+/// plans nor follows), is an error at `{list}[i].link`.
+pub(crate) fn link_spheres(
+    list: &str,
     spheres: &[BodySphere],
     robot: &RobotModel,
-    joints: &JointState,
-) -> Result<Vec<SphereInBase>, FieldError> {
-    let base_from_links = robot.base_from_links(joints);
+) -> Result<Vec<LinkSphere>, FieldError> {
     spheres
         .iter()
         .enumerate()
         .map(|(i, sphere)| {
-            let field = || format!("body_spheres[{i}].link");
+            let field = || format!("{list}[{i}].link");
             let link = robot.link_index(&sphere.link).ok_or_else(|| {
                 FieldError::new(
                     field(),
@@ -91,10 +97,27 @@ pub fn place_spheres(
                     ),
                 ));
             }
-            let centre = base_from_links[link] * Point3::from(sphere.centre);
-            Ok(SphereInBase { centre: centre.coords.into(), radius: sphere.radius })
+            Ok(LinkSphere { link, centre: Point3::from(sphere.centre), radius: sphere.radius })
         })
         .collect()
+}
+
+/// Places every sphere in the base frame by the robot's forward kinematics at
+/// `joints`; an unknown link, or one that moves with the head, is an error at
+/// `body_spheres[i].link`.
+pub fn place_spheres(
+    spheres: &[BodySphere],
+    robot: &RobotModel,
+    joints: &JointState,
+) -> Result<Vec<SphereInBase>, FieldError> {
+    let base_from_links = robot.base_from_links(joints);
+    Ok(link_spheres("body_spheres", spheres, robot)?
+        .into_iter()
+        .map(|s| SphereInBase {
+            centre: (base_from_links[s.link] * s.centre).coords.into(),
+            radius: s.radius,
+        })
+        .collect())
 }
 
 /// Which of the map's distance fields the body's spheres read.
@@ -135,8 +158,20 @@ pub struct PlannerConfig {
     pub replan_hz: f64,
     /// Goal tolerance: |x|, |y| (m) and |θ| (rad).
     pub goal_tolerance: BaseLimits,
-    /// The body model for obstacle costs (base frame).
+    /// The body model for obstacle costs: spheres on the base, the torso or
+    /// any link below the head, placed at the robot's held joints for a
+    /// base-only plan.
     pub body_spheres: Vec<BodySphere>,
+    /// The arm's spheres, which a whole-body plan adds to the body's and
+    /// moves with the arm joints (a base-only plan has the arm held inside
+    /// the body's spheres).
+    pub arm_spheres: Vec<BodySphere>,
+    /// A whole-body plan's speed limits on the arm joints (lift m/s, the rest
+    /// rad/s), enforced by a cost.
+    pub max_arm_velocity: [f64; 5],
+    /// A whole-body goal is reached once every arm joint is within this of
+    /// its goal (m, rad), and the base within `goal_tolerance`.
+    pub arm_goal_tolerance: f64,
     /// The distance field the spheres read.
     pub obstacle_field: ObstacleField,
     /// The global guide that GPMP2 starts from, and when the robot counts as stuck.
@@ -228,6 +263,33 @@ impl Default for PlannerConfig {
                 // z 0.752 + 0.118 = 0.87 m with the lift down.
                 BodySphere { link: "torso_lift_link".into(), centre: [0.0, 0.0, 0.118], radius: 0.27 },
             ],
+            // The reference's arm and torso radii (FACTS.md), placed along this
+            // URDF's links so that they cover its collision shapes: the
+            // torso column on the lift carriage, the shoulder box (which the
+            // reference lacks), the upper arm, the elbow, the wrist and the
+            // fingers (tested to hold every point of the arm's shapes).
+            arm_spheres: [
+                ("arm_lift_link", [0.0, 0.0, 0.10], 0.11),
+                ("arm_lift_link", [0.0, 0.0, 0.20], 0.11),
+                ("arm_lift_link", [0.0, 0.0, 0.30], 0.11),
+                ("arm_lift_link", [0.12, 0.075, -0.04], 0.14),
+                ("arm_flex_link", [0.005, 0.0, 0.0], 0.11),
+                ("arm_flex_link", [0.005, 0.0, 0.12], 0.11),
+                ("arm_flex_link", [0.005, 0.0, 0.22], 0.11),
+                ("arm_roll_link", [0.0, 0.0, 0.0], 0.10),
+                ("hand_palm_link", [0.0, 0.0, -0.04], 0.09),
+                ("hand_palm_link", [0.0, 0.04, 0.01], 0.04),
+                ("hand_palm_link", [0.0, -0.04, 0.01], 0.04),
+                ("hand_palm_link", [0.0, 0.04, 0.05], 0.04),
+                ("hand_palm_link", [0.0, -0.04, 0.05], 0.04),
+                // Between the fingers: this URDF's hand is a solid block.
+                ("hand_palm_link", [0.0, 0.0, 0.03], 0.06),
+            ]
+            .into_iter()
+            .map(|(link, centre, radius)| BodySphere { link: link.into(), centre, radius })
+            .collect(),
+            max_arm_velocity: [0.1, 0.3, 1.0, 1.0, 1.0],
+            arm_goal_tolerance: 0.02,
             obstacle_field: ObstacleField::Ground,
             guide: GuideConfig::default(),
         }
@@ -298,14 +360,38 @@ impl PlannerConfig {
                 format!("must hold 1 to {MAX_BODY_SPHERES} spheres, got {}", self.body_spheres.len()),
             ));
         }
-        for (i, sphere) in self.body_spheres.iter().enumerate() {
-            let within = |e: FieldError| e.within(format!("body_spheres[{i}]"));
-            for (k, &c) in sphere.centre.iter().enumerate() {
-                field::within(&format!("centre[{k}]"), c, -MAX_BODY_EXTENT, MAX_BODY_EXTENT)
-                    .map_err(within)?;
-            }
-            field::positive_at_most("radius", sphere.radius, MAX_BODY_EXTENT).map_err(within)?;
+        if self.body_spheres.len() + self.arm_spheres.len() > MAX_BODY_SPHERES {
+            return Err(FieldError::new(
+                "arm_spheres",
+                format!(
+                    "the body and the arm hold at most {MAX_BODY_SPHERES} spheres together, got {} + {}",
+                    self.body_spheres.len(),
+                    self.arm_spheres.len()
+                ),
+            ));
         }
+        for (name, spheres) in [("body_spheres", &self.body_spheres), ("arm_spheres", &self.arm_spheres)] {
+            for (i, sphere) in spheres.iter().enumerate() {
+                let within = |e: FieldError| e.within(format!("{name}[{i}]"));
+                for (k, &c) in sphere.centre.iter().enumerate() {
+                    field::within(&format!("centre[{k}]"), c, -MAX_BODY_EXTENT, MAX_BODY_EXTENT)
+                        .map_err(within)?;
+                }
+                field::positive_at_most("radius", sphere.radius, MAX_BODY_EXTENT).map_err(within)?;
+            }
+        }
+        for (k, &limit) in self.max_arm_velocity.iter().enumerate() {
+            if !(limit > options.velocity_limit_margin && limit.is_finite()) {
+                return Err(FieldError::new(
+                    format!("max_arm_velocity[{k}]"),
+                    format!(
+                        "must be finite and exceed the velocity-limit margin {}, got {limit}",
+                        options.velocity_limit_margin
+                    ),
+                ));
+            }
+        }
+        field::positive("arm_goal_tolerance", self.arm_goal_tolerance)?;
         self.guide.validate().map_err(|e| e.within("guide"))
     }
 }
@@ -364,6 +450,45 @@ mod tests {
         assert!(err.problem.contains("moves with the head"), "{err}");
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(16))]
+
+        /// The default arm spheres (with the body's) hold every point of the
+        /// arm's collision shapes, wherever the arm is in its ranges.
+        #[test]
+        fn the_default_spheres_cover_the_arms_shapes(s in proptest::collection::vec(0.0..1.0f64, 5)) {
+            use sightline_core::ArmJoints;
+            let robot = RobotModel::builtin_hsr();
+            let limits = robot.arm_limits();
+            let arm = ArmJoints::from_array(std::array::from_fn(|k| limits[k].lower + s[k] * (limits[k].upper - limits[k].lower)));
+            let joints = JointState { arm, ..JointState::default() };
+            let config = PlannerConfig::default();
+            let mut spheres = config.body_spheres.clone();
+            spheres.extend(config.arm_spheres.iter().cloned());
+            let placed = place_spheres(&spheres, &robot, &joints).unwrap();
+            let arm_links = ["arm_lift_link", "arm_flex_link", "arm_roll_link", "wrist_roll_link", "hand_palm_link"];
+            let step = 0.01;
+            let mut checked = 0;
+            for (collision, pose) in robot.collisions().iter().zip(robot.base_from_collisions(&joints)) {
+                if !arm_links.contains(&robot.link_names()[collision.link].as_str()) {
+                    continue;
+                }
+                let reach = (collision.shape.bounding_radius() / step).ceil() as i32;
+                for (i, j, k) in (-reach..=reach).flat_map(|i| (-reach..=reach).flat_map(move |j| (-reach..=reach).map(move |k| (i, j, k)))) {
+                    let local = Point3::new(f64::from(i), f64::from(j), f64::from(k)) * step;
+                    if !collision.shape.contains_local_point(&local) {
+                        continue;
+                    }
+                    let p = pose * local;
+                    checked += 1;
+                    let covered = placed.iter().any(|s| (p - Point3::from(s.centre)).norm() <= s.radius);
+                    proptest::prop_assert!(covered, "{} point {p} at {arm:?} is outside every sphere", collision.name);
+                }
+            }
+            proptest::prop_assert!(checked > 1000, "{checked} points");
+        }
+    }
+
     #[test]
     fn the_default_is_valid_and_every_bad_value_is_named() {
         let d = PlannerConfig::default();
@@ -385,6 +510,11 @@ mod tests {
         assert_eq!(with(&|c| c.body_spheres.clear()), "body_spheres");
         assert_eq!(with(&|c| c.body_spheres[2].radius = -1.0), "body_spheres[2].radius");
         assert_eq!(with(&|c| c.body_spheres[8].centre[1] = f64::INFINITY), "body_spheres[8].centre[1]");
+        assert_eq!(with(&|c| c.arm_spheres[3].radius = 0.0), "arm_spheres[3].radius");
+        assert_eq!(with(&|c| c.arm_spheres = vec![c.arm_spheres[0].clone(); 60]), "arm_spheres");
+        assert_eq!(with(&|c| c.max_arm_velocity[1] = f64::NAN), "max_arm_velocity[1]");
+        assert_eq!(with(&|c| c.max_arm_velocity[4] = 0.0), "max_arm_velocity[4]");
+        assert_eq!(with(&|c| c.arm_goal_tolerance = -0.1), "arm_goal_tolerance");
         assert_eq!(with(&|c| c.guide.cell_m = 0.0), "guide.cell_m");
         assert_eq!(with(&|c| c.guide.stuck_checks = 0), "guide.stuck_checks");
         assert_eq!(with(&|c| c.guide.unreachable_patience_s = -1.0), "guide.unreachable_patience_s");

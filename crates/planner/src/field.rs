@@ -166,6 +166,55 @@ impl DistanceQuery for BoxField {
     }
 }
 
+/// A box between two heights: its footprint from `bottom` to `top` (m above
+/// the floor), such as a table top or a shelf.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cuboid {
+    pub footprint: BoxFootprint,
+    pub bottom: f64,
+    pub top: f64,
+}
+
+impl Cuboid {
+    /// Exact signed distance from `p` to the box and its gradient.
+    pub fn signed_distance(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        let (across, g) = self.footprint.signed_distance(p.x, p.y);
+        let middle = 0.5 * (self.bottom + self.top);
+        let up = (p.z - middle).abs() - 0.5 * (self.top - self.bottom);
+        let gz = (p.z - middle).signum();
+        if across > 0.0 || up > 0.0 {
+            let (a, u) = (across.max(0.0), up.max(0.0));
+            let d = a.hypot(u);
+            (d, Vector3::new(g[0] * a / d, g[1] * a / d, gz * u / d))
+        } else if across > up {
+            (across, Vector3::new(g[0], g[1], 0.0))
+        } else {
+            (up, Vector3::new(0.0, 0.0, gz))
+        }
+    }
+}
+
+/// The exact 3D distance field of a set of cuboids (the minimum of their
+/// signed distances), for whole-body tests and benches: a sphere is as far
+/// from a table top as it truly is. Infinite, with zero gradient, when empty.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct CuboidField {
+    pub cuboids: Vec<Cuboid>,
+}
+
+impl DistanceQuery for CuboidField {
+    fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        let mut best = (f64::INFINITY, Vector3::zeros());
+        for cuboid in &self.cuboids {
+            let answer = cuboid.signed_distance(p);
+            if answer.0 < best.0 {
+                best = answer;
+            }
+        }
+        best
+    }
+}
+
 /// A field sampled on a regular xy grid and read back by bilinear
 /// interpolation, as a voxel map's ESDF is. Values are capped at
 /// `max_distance`; outside the grid the nearest edge value is used.
@@ -299,6 +348,39 @@ mod tests {
             let gy = (fd(Point3::new(x, y + e, 0.0)) - fd(Point3::new(x, y - e, 0.0))) / (2.0 * e);
             prop_assert!((gy - g.y).abs() < 1e-4);
             prop_assert!((gx - g.x).abs() < 1e-4);
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn a_cuboids_distance_is_the_clamped_nearest_points(
+            x in -1.5..1.5f64, y in -1.5..1.5f64, z in -0.5..1.5f64,
+        ) {
+            let cuboid = Cuboid { footprint: rotated_box(), bottom: 0.6, top: 0.75 };
+            let p = Point3::new(x, y, z);
+            let (d, g) = cuboid.signed_distance(&p);
+            // The reference: in the box's frame, the nearest point outside is
+            // the clamped point; inside, the nearest face.
+            let (s, c) = cuboid.footprint.yaw.sin_cos();
+            let (dx, dy) = (x - cuboid.footprint.centre[0], y - cuboid.footprint.centre[1]);
+            let local = [c * dx + s * dy, -s * dx + c * dy, z - 0.675];
+            let half = [cuboid.footprint.half_extents[0], cuboid.footprint.half_extents[1], 0.075];
+            let outside: f64 = (0..3).map(|k| (local[k].abs() - half[k]).max(0.0).powi(2)).sum::<f64>().sqrt();
+            let reference = if outside > 0.0 {
+                outside
+            } else {
+                (0..3).map(|k| local[k].abs() - half[k]).fold(f64::NEG_INFINITY, f64::max)
+            };
+            prop_assert!((d - reference).abs() < 1e-12, "{d} vs {reference}");
+            prop_assert!((g.norm() - 1.0).abs() < 1e-9);
+            let e = 1e-7;
+            let fd = |q: Vector3<f64>| (cuboid.signed_distance(&(p + q)).0 - cuboid.signed_distance(&(p - q)).0) / (2.0 * e);
+            let numeric = Vector3::new(fd(Vector3::x() * e), fd(Vector3::y() * e), fd(Vector3::z() * e));
+            // Away from the medial surfaces, where the nearest face switches.
+            prop_assume!((numeric.norm() - 1.0).abs() < 1e-3);
+            prop_assert!((numeric - g).norm() < 1e-4, "{numeric} vs {g}");
+            let field = CuboidField { cuboids: vec![cuboid, Cuboid { bottom: 5.0, top: 5.5, ..cuboid }] };
+            prop_assert_eq!(field.distance_and_gradient(&p), (d, g));
         }
     }
 }

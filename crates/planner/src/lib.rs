@@ -16,6 +16,7 @@
 //! are map-free fields for tests, benches and scripted scenes.
 
 mod banded;
+mod body;
 mod config;
 mod control;
 mod field;
@@ -33,8 +34,10 @@ pub use config::{
     SphereInBase, place_spheres,
 };
 pub use control::{BodyVelocity, TrackingGains, goal_reached, track, track_state};
-pub use field::{BoxField, BoxFootprint, DistanceQuery, SampledField, VolumeField};
+pub use field::{BoxField, BoxFootprint, Cuboid, CuboidField, DistanceQuery, SampledField, VolumeField};
 pub use guide::{Guide, GuideSearch, MAX_GUIDE_CELLS, find_guide};
-pub use planner::{Clearance, InitialPath, Plan, PlanError, PlanRequest, Planner, PlannerOptions};
+pub use planner::{
+    ArmRequest, Clearance, InitialPath, Plan, PlanError, PlanRequest, Planner, PlannerOptions,
+};
 pub use receding::{RecedingHorizon, ReplanReason, Update};
-pub use trajectory::{BaseState, Trajectory};
+pub use trajectory::{ArmState, BaseState, Trajectory};

@@ -3,17 +3,17 @@
 
 use std::f64::consts::TAU;
 
-use nalgebra::{Point3, Vector6};
+use nalgebra::{Point3, SVector};
 use sightline_core::world::BaseLimits;
-use sightline_core::{BasePose, FieldError, JointState, RobotModel, wrap_angle};
+use sightline_core::{ArmJoints, BasePose, FieldError, JointState, RobotModel, wrap_angle};
 
-use crate::config::{MAX_HORIZON_INTERVALS, PlannerConfig, SphereInBase, place_spheres};
-
+use crate::body::{Body, WholeBody};
+use crate::config::{MAX_HORIZON_INTERVALS, PlannerConfig, SphereInBase, link_spheres, place_spheres};
 use crate::field::DistanceQuery;
 use crate::guide::{Guide, GuideSearch};
 use crate::problem::{Problem, Weights};
 use crate::solver::{LmSettings, Stop, levenberg_marquardt};
-use crate::trajectory::{BaseState, Trajectory};
+use crate::trajectory::{ArmState, BaseState, Trajectory};
 
 /// Planner knobs that the scene's [`PlannerConfig`] does not carry. The
 /// defaults follow GPMP2 and GTSAM where those have one.
@@ -26,6 +26,13 @@ pub struct PlannerOptions {
     /// The velocity hinge starts this far inside the limits, so that the soft
     /// cost keeps the optimum within them.
     pub velocity_limit_margin: f64,
+    /// σ of the whole body's arm-speed hinges (m/s, rad/s) and joint-limit
+    /// hinges (m, rad): ten times tighter than the base's, since two dozen
+    /// spheres on the arm push against them where the base has nine.
+    pub arm_velocity_limit_sigma: f64,
+    pub joint_limit_sigma: f64,
+    /// The joint-limit hinge starts this far inside each arm joint's URDF range (m, rad).
+    pub joint_limit_margin: f64,
     /// Apply the velocity limits to the GP mean at the interpolated collision
     /// checks as well as at the support states (the reference: supports only).
     /// Without it the optimiser can satisfy the limits at the supports while
@@ -33,8 +40,12 @@ pub struct PlannerOptions {
     pub interpolated_velocity_limits: bool,
     /// Levenberg–Marquardt: λ is multiplied or divided by this (GTSAM: 10)…
     pub lambda_factor: f64,
-    /// …and the optimiser gives up improving once λ exceeds this (GTSAM: 1e5).
+    /// …and the optimiser gives up improving once λ exceeds this (GTSAM: 1e5)…
     pub lambda_upper_bound: f64,
+    /// …or this for a whole-body plan: its arm hinges' σ is a tenth of the
+    /// base's, their curvature a hundred times, and so is the damping that
+    /// bounds a step (at 1e5 the overhang test stalls after two steps).
+    pub whole_body_lambda_upper_bound: f64,
     pub lambda_lower_bound: f64,
     /// Stop once the cost, or its decrease in one step, is below this (GTSAM: 1e-5).
     pub absolute_threshold: f64,
@@ -57,9 +68,13 @@ impl Default for PlannerOptions {
             fix_sigma: 1e-4,
             velocity_limit_sigma: 1e-2,
             velocity_limit_margin: 0.01,
+            arm_velocity_limit_sigma: 1e-3,
+            joint_limit_sigma: 1e-3,
+            joint_limit_margin: 0.01,
             interpolated_velocity_limits: true,
             lambda_factor: 10.0,
             lambda_upper_bound: 1e5,
+            whole_body_lambda_upper_bound: 1e7,
             lambda_lower_bound: 0.0,
             absolute_threshold: 1e-5,
             // Within the velocity limits no body sphere centre moves more than 1 cm between checks.
@@ -92,12 +107,22 @@ pub enum PlanError {
     NoRoute,
 }
 
+/// The arm's part of a whole-body plan: where it is and where it is to come to rest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmRequest {
+    pub start: ArmState,
+    pub goal: ArmJoints,
+}
+
 /// What to plan: from `start` at `time` to `goal` at rest.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlanRequest<'a> {
     pub time: f64,
     pub start: BaseState,
     pub goal: BasePose,
+    /// A whole-body plan, the arm's joints planned with the base (8 DoF);
+    /// without it the arm is held as the planner was made with (3 DoF).
+    pub arm: Option<ArmRequest>,
     /// Support intervals; by default distance / horizon speed in support steps.
     pub intervals: Option<usize>,
     /// A previous plan to start the optimisation from first.
@@ -116,7 +141,16 @@ pub struct PlanRequest<'a> {
 
 impl PlanRequest<'_> {
     pub fn new(time: f64, start: BaseState, goal: BasePose) -> Self {
-        Self { time, start, goal, intervals: None, warm_start: None, guide: None, guide_first: false }
+        Self {
+            time,
+            start,
+            goal,
+            arm: None,
+            intervals: None,
+            warm_start: None,
+            guide: None,
+            guide_first: false,
+        }
     }
 }
 
@@ -138,6 +172,8 @@ pub enum InitialPath {
 pub struct Plan {
     pub trajectory: Trajectory,
     pub goal: BasePose,
+    /// The arm's goal, for a whole-body plan.
+    pub goal_arm: Option<ArmJoints>,
     /// Levenberg–Marquardt iterations (linearisations).
     pub iterations: u32,
     pub initial_cost: f64,
@@ -164,13 +200,15 @@ pub struct Clearance {
     pub time: f64,
 }
 
-/// The GPMP2 planner for the holonomic base.
+/// The GPMP2 planner for the holonomic base, or for the whole body (base and arm).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Planner {
     config: PlannerConfig,
     options: PlannerOptions,
-    /// The configuration's spheres placed on the robot at its held joints.
+    /// The configuration's body spheres placed on the robot at its held joints.
     body: Vec<SphereInBase>,
+    /// The body's and the arm's spheres on their links, for whole-body plans.
+    whole_body: WholeBody,
 }
 
 impl Planner {
@@ -180,7 +218,8 @@ impl Planner {
     }
 
     /// Checks the configuration ([`PlannerConfig::validate_with`]), places its
-    /// spheres ([`place_spheres`]) and checks the options (errors name them
+    /// spheres ([`place_spheres`]; an arm sphere's unknown link is an error at
+    /// `arm_spheres[i].link`) and checks the options (errors name them
     /// `options.fix_sigma`, ...).
     pub fn with_options(
         config: PlannerConfig,
@@ -190,14 +229,30 @@ impl Planner {
     ) -> Result<Self, PlanError> {
         config.validate_with(&options)?;
         let body = place_spheres(&config.body_spheres, robot, joints)?;
+        let mut spheres = link_spheres("body_spheres", &config.body_spheres, robot)?;
+        spheres.extend(link_spheres("arm_spheres", &config.arm_spheres, robot)?);
+        let margin = options.velocity_limit_margin;
+        let whole_body = WholeBody {
+            robot: robot.clone(),
+            spheres,
+            ranges: robot.arm_limits().map(|l| {
+                let margin = options.joint_limit_margin.min(0.5 * (l.upper - l.lower));
+                [l.lower + margin, l.upper - margin]
+            }),
+            velocity_limits: config.max_arm_velocity.map(|v| v - margin),
+        };
         let positive = [
             ("fix_sigma", options.fix_sigma),
             ("velocity_limit_sigma", options.velocity_limit_sigma),
+            ("arm_velocity_limit_sigma", options.arm_velocity_limit_sigma),
+            ("joint_limit_sigma", options.joint_limit_sigma),
             ("collision_check_dt", options.collision_check_dt),
         ];
         for (name, value) in positive {
             sightline_core::field::positive(name, value).map_err(|e| e.within("options"))?;
         }
+        sightline_core::field::non_negative("joint_limit_margin", options.joint_limit_margin)
+            .map_err(|e| e.within("options"))?;
         if options.lambda_factor.is_nan() || options.lambda_factor <= 1.0 {
             return Err(FieldError::new(
                 "options.lambda_factor",
@@ -205,7 +260,7 @@ impl Planner {
             )
             .into());
         }
-        Ok(Self { config, options, body })
+        Ok(Self { config, options, body, whole_body })
     }
 
     pub fn config(&self) -> &PlannerConfig {
@@ -231,13 +286,27 @@ impl Planner {
         crate::control::goal_reached(pose, goal, &self.config.goal_tolerance)
     }
 
+    /// Whether a whole-body goal is reached: the base within the goal
+    /// tolerance and every arm joint within `arm_goal_tolerance` of its goal.
+    pub fn whole_body_goal_reached(
+        &self,
+        pose: &BasePose,
+        arm: &ArmJoints,
+        goal: &BasePose,
+        goal_arm: &ArmJoints,
+    ) -> bool {
+        let (arm, goal_arm) = (arm.to_array(), goal_arm.to_array());
+        self.goal_reached(pose, goal)
+            && arm.iter().zip(&goal_arm).all(|(q, g)| (q - g).abs() <= self.config.arm_goal_tolerance)
+    }
+
     /// The largest distance (metres) the planner's costs and collision checks
     /// tell apart: a field whose values are exact up to here gives the same
     /// plans as an exact one (its hinge costs are zero, and its checks pass,
     /// beyond). A bilinearly interpolated field needs its cells exact up to
     /// this plus √2 cells.
     pub fn distance_range(&self) -> f64 {
-        let widest = self.body.iter().map(|s| s.radius).fold(0.0, f64::max);
+        let widest = self.whole_body.spheres.iter().map(|s| s.radius).fold(0.0, f64::max);
         widest + self.config.epsilon.max(self.options.min_clearance).max(0.0)
     }
 
@@ -299,6 +368,38 @@ impl Planner {
             .fold(f64::INFINITY, f64::min)
     }
 
+    /// The smallest distance from a sphere's surface to an obstacle with the
+    /// whole body at `pose` and the arm at `arm` (each joint stopped at its range).
+    pub fn whole_body_clearance(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        pose: &BasePose,
+        arm: &ArmJoints,
+    ) -> f64 {
+        let robot = &self.whole_body.robot;
+        let base_from_links = robot
+            .base_from_links(&robot.clamp_joints(&JointState { arm: *arm, ..JointState::head(0.0, 0.0) }));
+        let world_from_base = pose.world_from_base();
+        self.whole_body
+            .spheres
+            .iter()
+            .map(|s| field.distance(&(world_from_base * (base_from_links[s.link] * s.centre))) - s.radius)
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The clearance of support state `x`: the base's held body, or the whole body's.
+    fn state_clearance<const S: usize>(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        x: &SVector<f64, S>,
+    ) -> f64 {
+        let state = base_of(x);
+        match arm_of(x) {
+            None => self.pose_clearance(field, &state.pose),
+            Some(arm) => self.whole_body_clearance(field, &state.pose, &arm.joints),
+        }
+    }
+
     /// Whether a clearance counts as a collision (NaN does).
     pub fn collides(&self, clearance: f64) -> bool {
         clearance.is_nan() || clearance < self.options.min_clearance
@@ -320,7 +421,11 @@ impl Planner {
             .chain((0..trajectory.len()).map(|i| trajectory.time_at_index(i)).filter(|&t| t >= from));
         let mut worst = Clearance { clearance: f64::INFINITY, time: from };
         for time in times {
-            let clearance = self.pose_clearance(field, &trajectory.pose_at(time));
+            let pose = trajectory.pose_at(time);
+            let clearance = match trajectory.arm_at(time) {
+                None => self.pose_clearance(field, &pose),
+                Some(arm) => self.whole_body_clearance(field, &pose, &arm.joints),
+            };
             // A NaN clearance (a broken field) counts as the worst.
             if clearance.is_nan() || clearance < worst.clearance {
                 worst = Clearance { clearance, time };
@@ -339,7 +444,21 @@ impl Planner {
         if trajectory.len() < 2 {
             return Vec::new();
         }
-        let x: Vec<_> = trajectory.states().iter().map(|s| s.to_vector()).collect();
+        match trajectory.arm_states() {
+            None => self.costs_by_interval::<6>(field, trajectory),
+            Some(_) => self.costs_by_interval::<16>(field, trajectory),
+        }
+    }
+
+    fn costs_by_interval<const S: usize>(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        trajectory: &Trajectory,
+    ) -> Vec<f64> {
+        let arm = trajectory.arm_states();
+        let x: Vec<SVector<f64, S>> = (0..trajectory.len())
+            .map(|i| support_state(trajectory.state_at_index(i), arm.map(|a| &a[i])))
+            .collect();
         let problem = self.problem(field, trajectory.support_dt(), x.len(), x[0], x[x.len() - 1]);
         problem.obstacle_cost_by_interval(&x)
     }
@@ -360,26 +479,31 @@ impl Planner {
             ],
             interpolated_velocity_limits: self.options.interpolated_velocity_limits,
             interpolation: c.interpolation as usize,
+            arm_velocity_sigma: self.options.arm_velocity_limit_sigma,
+            joint_limit_sigma: self.options.joint_limit_sigma,
         }
     }
 
-    pub(crate) fn problem<'a, F: DistanceQuery + ?Sized>(
+    /// The problem over support states of `S`: the base's (6) or the whole body's (16).
+    pub(crate) fn problem<'a, F: DistanceQuery + ?Sized, const S: usize>(
         &'a self,
         field: &'a F,
         dt: f64,
         states: usize,
-        start: Vector6<f64>,
-        goal: Vector6<f64>,
-    ) -> Problem<'a, F> {
-        Problem::new(field, &self.body, self.weights(), dt, states, start, goal)
+        start: SVector<f64, S>,
+        goal: SVector<f64, S>,
+    ) -> Problem<'a, F, S> {
+        let body = if S == 6 { Body::Base(&self.body) } else { Body::WholeBody(&self.whole_body) };
+        Problem::new(field, body, self.weights(), dt, states, start, goal)
     }
 
-    fn settings(&self) -> LmSettings {
+    /// The optimiser's settings for support states of `S`.
+    fn settings<const S: usize>(&self) -> LmSettings {
         let (c, o) = (&self.config, &self.options);
         LmSettings {
             initial_lambda: c.initial_lambda,
             lambda_factor: o.lambda_factor,
-            lambda_upper_bound: o.lambda_upper_bound,
+            lambda_upper_bound: if S == 6 { o.lambda_upper_bound } else { o.whole_body_lambda_upper_bound },
             lambda_lower_bound: o.lambda_lower_bound,
             relative_threshold: c.relative_threshold,
             absolute_threshold: o.absolute_threshold,
@@ -399,24 +523,46 @@ impl Planner {
         if request.intervals == Some(0) {
             return Err(PlanError::InvalidRequest("a plan needs at least one support interval".into()));
         }
+        match &request.arm {
+            None => self.plan_as::<6>(field, request),
+            Some(arm) if arm.start.is_finite() && ArmState::at_rest(arm.goal).is_finite() => {
+                self.plan_as::<16>(field, request)
+            }
+            Some(_) => Err(PlanError::InvalidRequest("the arm's start and goal must be finite".into())),
+        }
+    }
+
+    /// [`Self::plan`] over support states of `S`: the base's 6, or the whole body's 16.
+    fn plan_as<const S: usize>(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        request: &PlanRequest<'_>,
+    ) -> Result<Plan, PlanError> {
         let start_pose = request.start.pose;
         // The goal heading nearest the start's, so the plan turns the short way.
         let goal_pose = BasePose {
             theta: start_pose.theta + wrap_angle(request.goal.theta - start_pose.theta),
             ..request.goal
         };
-        let clearance = self.pose_clearance(field, &start_pose);
+        let arm = request.arm.as_ref();
+        let start: SVector<f64, S> = support_state(&request.start, arm.map(|a| &a.start));
+        let goal_arm = arm.map(|a| ArmState::at_rest(a.goal));
+        let goal: SVector<f64, S> = support_state(&BaseState::at_rest(goal_pose), goal_arm.as_ref());
+        let clearance = self.state_clearance(field, &start);
         if self.collides(clearance) {
             return Err(PlanError::StartInCollision { clearance });
         }
-        let clearance = self.pose_clearance(field, &goal_pose);
+        let clearance = self.state_clearance(field, &goal);
         if self.collides(clearance) {
             return Err(PlanError::GoalInCollision { clearance });
         }
 
-        // The reference's horizon for its own starts; the guide's length at the
-        // horizon speed (at least that) for the guide's.
-        let intervals = request.intervals.unwrap_or_else(|| self.horizon_intervals(&start_pose, &goal_pose));
+        // The reference's horizon for its own starts (and time for the arm's
+        // joints to get to theirs); the guide's length at the horizon speed
+        // (at least that) for the guide's.
+        let intervals = request
+            .intervals
+            .unwrap_or_else(|| self.horizon_intervals(&start_pose, &goal_pose).max(self.arm_intervals(arm)));
         let guide = request.guide.filter(|path| path.len() >= 2).map(|path| Guide::through(path.to_vec()));
         let guide_intervals = match &guide {
             Some(guide) => request.intervals.unwrap_or_else(|| {
@@ -432,8 +578,6 @@ impl Planner {
             }
         }
         let dt = self.config.support_dt;
-        let start = request.start.to_vector();
-        let goal = BaseState::at_rest(goal_pose).to_vector();
         let guide_offset = guide
             .as_ref()
             .map_or(0.0, |g| g.max_offset([start_pose.x, start_pose.y], [goal_pose.x, goal_pose.y]));
@@ -445,7 +589,7 @@ impl Planner {
         };
         let reference = (!(request.guide_first && guided.is_some())).then_some(reference);
         let mut error = None;
-        let mut attempt = |initial: InitialPath, x: Vec<Vector6<f64>>, intervals: usize| match self
+        let mut attempt = |initial: InitialPath, x: Vec<SVector<f64, S>>, intervals: usize| match self
             .solve(field, request, dt, intervals, &start, &goal, x, initial)
         {
             Ok(plan) => Some(Ok(plan)),
@@ -461,7 +605,7 @@ impl Planner {
         let detour_reach = DETOUR_OFFSETS.iter().fold(0.0, |reach: f64, offset| reach.max(offset.abs()));
         let guide_beyond_detours = guide_offset > detour_reach;
         let tried_reference = reference.is_some();
-        let detours = |attempt: &mut dyn FnMut(InitialPath, Vec<Vector6<f64>>, usize) -> Option<_>| {
+        let detours = |attempt: &mut dyn FnMut(InitialPath, Vec<SVector<f64, S>>, usize) -> Option<_>| {
             // A start can sit on a symmetric saddle (an obstacle dead ahead
             // pushes neither left nor right): retry from paths bowed to either side.
             DETOUR_OFFSETS.iter().find_map(|&offset| {
@@ -496,26 +640,33 @@ impl Planner {
         Err(error.expect("at least one optimisation ran"))
     }
 
+    /// The time the arm's joints need to reach their goal at their speed
+    /// limits, in whole support steps (none without an arm request).
+    fn arm_intervals(&self, arm: Option<&ArmRequest>) -> usize {
+        let Some(arm) = arm else { return 0 };
+        let (from, to) = (arm.start.joints.to_array(), arm.goal.to_array());
+        let slowest =
+            (0..5).map(|k| (to[k] - from[k]).abs() / self.whole_body.velocity_limits[k]).fold(0.0, f64::max);
+        (slowest / self.config.support_dt).ceil() as usize
+    }
+
     #[allow(clippy::too_many_arguments)]
-    fn solve(
+    fn solve<const S: usize>(
         &self,
         field: &(impl DistanceQuery + ?Sized),
         request: &PlanRequest<'_>,
         dt: f64,
         intervals: usize,
-        start: &Vector6<f64>,
-        goal: &Vector6<f64>,
-        x: Vec<Vector6<f64>>,
+        start: &SVector<f64, S>,
+        goal: &SVector<f64, S>,
+        x: Vec<SVector<f64, S>>,
         initial: InitialPath,
     ) -> Result<Plan, PlanError> {
         let problem = self.problem(field, dt, intervals + 1, *start, *goal);
-        let collision_free = |x: &[Vector6<f64>]| {
-            let states = x.iter().map(BaseState::from_vector).collect();
-            !self.collides(
-                self.clearance(field, &Trajectory::new(request.time, dt, states), request.time).clearance,
-            )
+        let collision_free = |x: &[SVector<f64, S>]| {
+            !self.collides(self.clearance(field, &trajectory_of(request.time, dt, x), request.time).clearance)
         };
-        let outcome = levenberg_marquardt(&problem, x, &self.settings(), collision_free);
+        let outcome = levenberg_marquardt(&problem, x, &self.settings::<S>(), collision_free);
         if matches!(outcome.stop, Stop::MaxIterations | Stop::NonFinite) || !outcome.cost.is_finite() {
             return Err(PlanError::NotConverged { iterations: outcome.iterations, cost: outcome.cost });
         }
@@ -527,14 +678,14 @@ impl Planner {
     /// holds the optimisation's iterations and initial and final costs, else
     /// they are `x`'s own cost and no iteration.
     #[allow(clippy::too_many_arguments)]
-    fn accept(
+    fn accept<const S: usize>(
         &self,
         field: &(impl DistanceQuery + ?Sized),
         request: &PlanRequest<'_>,
         dt: f64,
-        start: &Vector6<f64>,
-        goal: &Vector6<f64>,
-        x: Vec<Vector6<f64>>,
+        start: &SVector<f64, S>,
+        goal: &SVector<f64, S>,
+        x: Vec<SVector<f64, S>>,
         optimised: Option<(u32, f64, f64)>,
         initial: InitialPath,
     ) -> Result<Plan, PlanError> {
@@ -544,8 +695,7 @@ impl Planner {
             (0, cost, cost)
         });
         let obstacle_cost_by_interval = problem.obstacle_cost_by_interval(&x);
-        let states = x.iter().map(BaseState::from_vector).collect();
-        let trajectory = Trajectory::new(request.time, dt, states);
+        let trajectory = trajectory_of(request.time, dt, &x);
         let worst = self.clearance(field, &trajectory, request.time);
         if self.collides(worst.clearance) {
             return Err(PlanError::NoCollisionFreePlan { time: worst.time, clearance: worst.clearance });
@@ -553,6 +703,7 @@ impl Planner {
         Ok(Plan {
             trajectory,
             goal: request.goal,
+            goal_arm: request.arm.map(|a| a.goal),
             iterations,
             initial_cost,
             cost,
@@ -566,9 +717,60 @@ impl Planner {
 /// Lateral offsets (m, left positive) of the detour starts tried when the first start fails.
 const DETOUR_OFFSETS: [f64; 4] = [0.75, -0.75, 1.5, -1.5];
 
+/// The support state of `S` values: the base's pose and velocity and, for
+/// the whole body (S = 16), the arm's joints and speeds after the pose's and
+/// the velocity's (the arm at rest at zero if not given).
+fn support_state<const S: usize>(base: &BaseState, arm: Option<&ArmState>) -> SVector<f64, S> {
+    let dof = S / 2;
+    let v = base.to_vector();
+    let mut x = SVector::zeros();
+    for k in 0..3 {
+        x[k] = v[k];
+        x[dof + k] = v[3 + k];
+    }
+    if let Some(arm) = arm.filter(|_| dof == 8) {
+        let joints = arm.joints.to_array();
+        for k in 0..5 {
+            x[3 + k] = joints[k];
+            x[dof + 3 + k] = arm.velocity[k];
+        }
+    }
+    x
+}
+
+/// The base's part of a support state.
+fn base_of<const S: usize>(x: &SVector<f64, S>) -> BaseState {
+    let dof = S / 2;
+    BaseState::new(BasePose::new(x[0], x[1], x[2]), nalgebra::Vector3::new(x[dof], x[dof + 1], x[dof + 2]))
+}
+
+/// The arm's part of a whole-body support state (none of a base state).
+fn arm_of<const S: usize>(x: &SVector<f64, S>) -> Option<ArmState> {
+    let dof = S / 2;
+    (dof == 8).then(|| ArmState {
+        joints: ArmJoints::from_array(std::array::from_fn(|k| x[3 + k])),
+        velocity: std::array::from_fn(|k| x[dof + 3 + k]),
+    })
+}
+
+/// The trajectory through support states `x`, the arm's with them for the whole body.
+fn trajectory_of<const S: usize>(time: f64, dt: f64, x: &[SVector<f64, S>]) -> Trajectory {
+    let trajectory = Trajectory::new(time, dt, x.iter().map(base_of).collect());
+    match x.iter().map(arm_of).collect::<Option<Vec<_>>>() {
+        Some(arm) => trajectory.with_arm(arm),
+        None => trajectory,
+    }
+}
+
 /// `path` displaced sideways (perpendicular to its start–goal line) by
 /// `offset · sin(π s)` at progress `s`, with the matching velocities; the ends stay put.
-fn bowed(path: &[Vector6<f64>], offset: f64, intervals: usize, dt: f64) -> Vec<Vector6<f64>> {
+fn bowed<const S: usize>(
+    path: &[SVector<f64, S>],
+    offset: f64,
+    intervals: usize,
+    dt: f64,
+) -> Vec<SVector<f64, S>> {
+    let dof = S / 2;
     let (first, last) = (path[0], path[intervals]);
     let along = nalgebra::Vector2::new(last[0] - first[0], last[1] - first[1]);
     let Some(along) = along.try_normalize(1e-9) else { return path.to_vec() };
@@ -581,40 +783,42 @@ fn bowed(path: &[Vector6<f64>], offset: f64, intervals: usize, dt: f64) -> Vec<V
         let rate = offset * std::f64::consts::PI / duration * (std::f64::consts::PI * s).cos();
         state[0] += normal.x * lateral;
         state[1] += normal.y * lateral;
-        state[3] += normal.x * rate;
-        state[4] += normal.y * rate;
+        state[dof] += normal.x * rate;
+        state[dof + 1] += normal.y * rate;
     }
     x
 }
 
 /// The support states along `path` (from the start's position to the goal's)
-/// at constant speed, the heading turning at a constant rate from the start's
-/// to the goal's; velocities by central differences. The end states are the
-/// start and the goal themselves.
-fn along_path(
+/// at constant speed, the heading (and the arm's joints) turning at a
+/// constant rate from the start's to the goal's; velocities by central
+/// differences. The end states are the start and the goal themselves.
+fn along_path<const S: usize>(
     guide: &Guide,
-    start: &Vector6<f64>,
-    goal: &Vector6<f64>,
+    start: &SVector<f64, S>,
+    goal: &SVector<f64, S>,
     intervals: usize,
     dt: f64,
-) -> Vec<Vector6<f64>> {
-    let pose = |k: usize| {
+) -> Vec<SVector<f64, S>> {
+    let dof = S / 2;
+    let configuration = |k: usize| {
         let s = k as f64 / intervals as f64;
         let [x, y] = guide.point_at(s * guide.length());
-        [x, y, start[2] + s * (goal[2] - start[2])]
+        let mut q = [0.0; 8];
+        q[0] = x;
+        q[1] = y;
+        for j in 2..dof {
+            q[j] = start[j] + s * (goal[j] - start[j]);
+        }
+        q
     };
     let mut x: Vec<_> = (0..=intervals)
         .map(|k| {
-            let (before, after) = (pose(k.saturating_sub(1)), pose((k + 1).min(intervals)));
+            let (before, after) = (configuration(k.saturating_sub(1)), configuration((k + 1).min(intervals)));
             let span = ((k + 1).min(intervals) - k.saturating_sub(1)) as f64 * dt;
-            let [px, py, pt] = pose(k);
-            Vector6::new(
-                px,
-                py,
-                pt,
-                (after[0] - before[0]) / span,
-                (after[1] - before[1]) / span,
-                (after[2] - before[2]) / span,
+            let q = configuration(k);
+            SVector::from_fn(
+                |row, _| if row < dof { q[row] } else { (after[row - dof] - before[row - dof]) / span },
             )
         })
         .collect();
@@ -625,13 +829,22 @@ fn along_path(
 
 /// Constant velocity from the start to the goal; the end states keep their
 /// own velocities (the measured one, and rest).
-fn straight_line(start: &Vector6<f64>, goal: &Vector6<f64>, intervals: usize, dt: f64) -> Vec<Vector6<f64>> {
-    let delta = goal.fixed_rows::<3>(0) - start.fixed_rows::<3>(0);
-    let velocity = delta / (intervals as f64 * dt);
+fn straight_line<const S: usize>(
+    start: &SVector<f64, S>,
+    goal: &SVector<f64, S>,
+    intervals: usize,
+    dt: f64,
+) -> Vec<SVector<f64, S>> {
+    let dof = S / 2;
+    let duration = intervals as f64 * dt;
     let mut x: Vec<_> = (0..=intervals)
         .map(|k| {
-            let pose = start.fixed_rows::<3>(0) + delta * (k as f64 / intervals as f64);
-            Vector6::new(pose.x, pose.y, pose.z, velocity.x, velocity.y, velocity.z)
+            let s = k as f64 / intervals as f64;
+            SVector::from_fn(|row, _| {
+                let j = row % dof;
+                let delta = goal[j] - start[j];
+                if row < dof { start[j] + delta * s } else { delta / duration }
+            })
         })
         .collect();
     x[0] = *start;
@@ -641,23 +854,30 @@ fn straight_line(start: &Vector6<f64>, goal: &Vector6<f64>, intervals: usize, dt
 
 /// The remaining part of `old` from `time`, stretched over the new horizon,
 /// with its headings shifted onto the start's branch and the start replaced
-/// by the current state.
-fn warm_start(
+/// by the current state. For the whole body, the arm follows `old`'s arm (or
+/// is held at the start's where `old` has none).
+fn warm_start<const S: usize>(
     old: &Trajectory,
     time: f64,
-    start: &Vector6<f64>,
+    start: &SVector<f64, S>,
     intervals: usize,
     dt: f64,
-) -> Vec<Vector6<f64>> {
+) -> Vec<SVector<f64, S>> {
     let remaining = old.end_time() - time;
     let scale = remaining / (intervals as f64 * dt);
     let turns = ((start[2] - old.pose_at(time).theta) / TAU).round();
+    let held = arm_of(start).map(|a| ArmState::at_rest(a.joints));
     let mut x: Vec<_> = (0..=intervals)
         .map(|k| {
-            let mut s = old.state_at(time + k as f64 * dt * scale);
+            let at = time + k as f64 * dt * scale;
+            let mut s = old.state_at(at);
             s.pose.theta += turns * TAU;
             s.velocity_in_world *= scale;
-            s.to_vector()
+            let arm = old.arm_at(at).map(|mut a| {
+                a.velocity = a.velocity.map(|v| v * scale);
+                a
+            });
+            support_state(&s, arm.or(held).as_ref())
         })
         .collect();
     x[0] = *start;

@@ -1,41 +1,46 @@
 //! The GPMP2 factor graph over the support states, written as residual rows.
 //!
-//! Variables are the support states `x_i = (x, y, θ, ẋ, ẏ, θ̇)` in the world
-//! frame. Costs, each ½‖whitened residual‖²:
+//! Variables are the support states `x_i = (q, q̇)` in the world frame, `q`
+//! the configuration the [`Body`] is placed by: the base pose `(x, y, θ)`, or
+//! the base pose and the five arm joints for the whole body. Costs, each
+//! ½‖whitened residual‖²:
 //! - start and goal priors (tight, GPMP2's "fix" σ) on `x_0` and `x_N`;
 //! - the constant-velocity GP prior between consecutive states;
 //! - an obstacle hinge `max(0, ε + r − d)/σ_obs` per body sphere, at every
 //!   support state and at the GP-interpolated states between them;
-//! - a velocity-limit hinge per axis of the base frame at every support state
-//!   and (unlike the reference, by default) at the interpolated states, which
-//!   keeps the optimiser from trading GP smoothness for jumps past obstacles.
+//! - a velocity-limit hinge per axis of the base frame (and per arm joint) at
+//!   every support state and (unlike the reference, by default) at the
+//!   interpolated states, which keeps the optimiser from trading GP
+//!   smoothness for jumps past obstacles;
+//! - for the whole body, a joint-limit hinge per arm joint at every support state.
 //!
 //! Every factor touches one state or two consecutive ones; one enumeration of
 //! the rows feeds the cost, the normal equations and (in tests) a dense
 //! Jacobian, so they cannot disagree.
 
-use crate::SphereInBase;
-use nalgebra::{Matrix2, Point3, Vector3, Vector6};
+use nalgebra::{Matrix2, Point3, SVector, Vector3};
+use sightline_core::{ArmJoints, JointState};
 
 use crate::banded::NormalEquations;
+use crate::body::Body;
 use crate::field::DistanceQuery;
 use crate::gp::{self, Interpolation};
 use crate::solver::LeastSquares;
 
 /// Receives residual rows: residual `r`, Jacobian `first` on state `i` and,
 /// for two-state factors, `second` on state `i + 1`.
-pub(crate) trait RowSink {
+pub(crate) trait RowSink<const S: usize> {
     /// Whether the sink reads Jacobians; the cost alone does not, and then
     /// the field is asked for distances only and no Jacobian is formed.
     const JACOBIANS: bool = true;
 
-    fn row(&mut self, r: f64, i: usize, first: &Vector6<f64>, second: Option<&Vector6<f64>>);
+    fn row(&mut self, r: f64, i: usize, first: &SVector<f64, S>, second: Option<&SVector<f64, S>>);
 }
 
-impl RowSink for NormalEquations {
-    fn row(&mut self, r: f64, i: usize, first: &Vector6<f64>, second: Option<&Vector6<f64>>) {
+impl<const S: usize> RowSink<S> for NormalEquations<S> {
+    fn row(&mut self, r: f64, i: usize, first: &SVector<f64, S>, second: Option<&SVector<f64, S>>) {
         // Inactive hinges contribute nothing; they are most of the obstacle rows.
-        let zero = |v: &Vector6<f64>| v.iter().all(|&e| e == 0.0);
+        let zero = |v: &SVector<f64, S>| v.iter().all(|&e| e == 0.0);
         if r == 0.0 && zero(first) && second.is_none_or(zero) {
             return;
         }
@@ -47,10 +52,10 @@ impl RowSink for NormalEquations {
 #[derive(Debug, Default)]
 struct CostSink(f64);
 
-impl RowSink for CostSink {
+impl<const S: usize> RowSink<S> for CostSink {
     const JACOBIANS: bool = false;
 
-    fn row(&mut self, r: f64, _: usize, _: &Vector6<f64>, _: Option<&Vector6<f64>>) {
+    fn row(&mut self, r: f64, _: usize, _: &SVector<f64, S>, _: Option<&SVector<f64, S>>) {
         self.0 += 0.5 * r * r;
     }
 }
@@ -59,10 +64,16 @@ impl RowSink for CostSink {
 /// [`Problem::visit`] asks for them. The solver records them while it costs a
 /// trial and replays them when it linearizes at that trial once accepted:
 /// the same points give the same answers, so each is asked for once.
-#[derive(Debug, Default)]
-pub(crate) struct FieldAnswers {
-    x: Vec<Vector6<f64>>,
+#[derive(Debug)]
+pub(crate) struct FieldAnswers<const S: usize = 6> {
+    x: Vec<SVector<f64, S>>,
     answers: Vec<(f64, Vector3<f64>)>,
+}
+
+impl<const S: usize> Default for FieldAnswers<S> {
+    fn default() -> Self {
+        Self { x: Vec::new(), answers: Vec::new() }
+    }
 }
 
 /// Where [`Problem::sphere_rows`] takes its distances from.
@@ -111,41 +122,55 @@ pub(crate) struct Weights {
     /// Also limit the GP mean's velocity at the interpolated checks.
     pub(crate) interpolated_velocity_limits: bool,
     pub(crate) interpolation: usize,
+    /// σ of the arm's speed hinges and joint-limit hinges (the whole body's only).
+    pub(crate) arm_velocity_sigma: f64,
+    pub(crate) joint_limit_sigma: f64,
 }
 
 #[derive(Debug)]
-pub(crate) struct Problem<'a, F: ?Sized> {
+pub(crate) struct Problem<'a, F: ?Sized, const S: usize = 6> {
     field: &'a F,
-    spheres: &'a [SphereInBase],
+    body: Body<'a>,
     weights: Weights,
-    start: Vector6<f64>,
-    goal: Vector6<f64>,
+    start: SVector<f64, S>,
+    goal: SVector<f64, S>,
     states: usize,
     dt: f64,
     whiten: Matrix2<f64>,
     interpolations: Vec<Interpolation>,
 }
 
-impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
+/// The joint state that places the whole body's links at configuration `q`
+/// (the head, which no sphere rides on, at zero).
+fn joints_at<const S: usize>(q: &SVector<f64, S>) -> JointState {
+    JointState { arm: ArmJoints::from_array(std::array::from_fn(|k| q[3 + k])), ..JointState::head(0.0, 0.0) }
+}
+
+impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
     /// A problem over `states ≥ 2` support states `dt` apart.
+    ///
+    /// # Panics
+    /// If a support state of `S` values does not hold the body's
+    /// configuration and its velocity (6 for the base, 16 for the whole body).
     pub(crate) fn new(
         field: &'a F,
-        spheres: &'a [SphereInBase],
+        body: Body<'a>,
         weights: Weights,
         dt: f64,
         states: usize,
-        start: Vector6<f64>,
-        goal: Vector6<f64>,
+        start: SVector<f64, S>,
+        goal: SVector<f64, S>,
     ) -> Self {
+        assert_eq!(S, 2 * body.dof(), "a support state is the body's configuration and its velocity");
         debug_assert!(states >= 2);
         let checks = weights.interpolation;
         let interpolations =
             (1..=checks).map(|j| Interpolation::new(dt, dt * j as f64 / (checks + 1) as f64)).collect();
         let whiten = gp::whitening(dt, weights.qc);
-        Self { field, spheres, weights, start, goal, states, dt, whiten, interpolations }
+        Self { field, body, weights, start, goal, states, dt, whiten, interpolations }
     }
 
-    pub(crate) fn cost(&self, x: &[Vector6<f64>]) -> f64 {
+    pub(crate) fn cost(&self, x: &[SVector<f64, S>]) -> f64 {
         let mut sink = CostSink::default();
         self.visit(x, &mut sink, &mut Source::Ask);
         sink.0
@@ -154,180 +179,243 @@ impl<'a, F: DistanceQuery + ?Sized> Problem<'a, F> {
     /// The obstacle cost attributed to each interval: interval `i` holds the
     /// checks strictly inside it and support state `i + 1` (interval 0 also
     /// support state 0).
-    pub(crate) fn obstacle_cost_by_interval(&self, x: &[Vector6<f64>]) -> Vec<f64> {
+    pub(crate) fn obstacle_cost_by_interval(&self, x: &[SVector<f64, S>]) -> Vec<f64> {
         let mut costs = vec![0.0; self.states - 1];
         for (i, state) in x.iter().enumerate() {
-            let pose = Vector3::new(state[0], state[1], state[2]);
-            let c = self.pose_obstacle_cost(&pose);
-            costs[i.saturating_sub(1)] += c;
+            costs[i.saturating_sub(1)] += self.obstacle_cost_at(state);
         }
         for i in 0..self.states - 1 {
             for at in &self.interpolations {
-                costs[i] += self.pose_obstacle_cost(&interpolated_pose(&x[i], &x[i + 1], at));
+                costs[i] += self.obstacle_cost_at(&interpolated_state(&x[i], &x[i + 1], at));
             }
         }
         costs
     }
 
-    fn pose_obstacle_cost(&self, pose: &Vector3<f64>) -> f64 {
+    fn obstacle_cost_at(&self, state: &SVector<f64, S>) -> f64 {
         let mut cost = 0.0;
-        self.sphere_rows(pose, false, &mut Source::Ask, |r, _| cost += 0.5 * r * r);
+        self.sphere_rows(state, false, &mut Source::Ask, |r, _| cost += 0.5 * r * r);
         cost
     }
 
     /// Every residual row of the problem, in a fixed order (the field is
     /// asked in the same order whatever the sink).
-    fn visit<S: RowSink>(&self, x: &[Vector6<f64>], sink: &mut S, source: &mut Source) {
+    fn visit<K: RowSink<S>>(&self, x: &[SVector<f64, S>], sink: &mut K, source: &mut Source) {
         debug_assert_eq!(x.len(), self.states);
         let last = self.states - 1;
         let w = &self.weights;
         let fix = 1.0 / w.fix_sigma;
         for (state, target, i) in [(&x[0], &self.start, 0), (&x[last], &self.goal, last)] {
-            for k in 0..6 {
-                sink.row((state[k] - target[k]) * fix, i, &(Vector6::ith(k, fix)), None);
+            for k in 0..S {
+                sink.row((state[k] - target[k]) * fix, i, &(unit(k, fix)), None);
             }
         }
         for i in 0..last {
             self.gp_rows(&x[i], &x[i + 1], i, sink);
             for at in &self.interpolations {
                 let state = interpolated_state(&x[i], &x[i + 1], at);
-                let pose = state.fixed_rows::<3>(0).into_owned();
-                let mut interpolated_row = |r: f64, j: &Vector6<f64>| {
+                let mut interpolated_row = |r: f64, j: &SVector<f64, S>| {
                     // An inactive hinge has a zero Jacobian: skip chaining it.
-                    if S::JACOBIANS && r != 0.0 {
+                    if K::JACOBIANS && r != 0.0 {
                         sink.row(r, i, &chain(j, &at.lambda), Some(&chain(j, &at.psi)));
                     } else {
-                        sink.row(r, i, &Vector6::zeros(), Some(&Vector6::zeros()));
+                        sink.row(r, i, &SVector::zeros(), Some(&SVector::zeros()));
                     }
                 };
-                self.sphere_rows(&pose, S::JACOBIANS, source, |r, g| {
-                    interpolated_row(r, &Vector6::new(g.x, g.y, g.z, 0.0, 0.0, 0.0))
-                });
+                self.sphere_rows(&state, K::JACOBIANS, source, |r, j| interpolated_row(r, &j));
                 if w.interpolated_velocity_limits {
-                    for (r, j) in self.velocity_hinges(&state) {
-                        interpolated_row(r, &j);
-                    }
+                    self.velocity_hinges(&state, |r, j| interpolated_row(r, &j));
                 }
             }
         }
         for (i, state) in x.iter().enumerate() {
-            let pose = Vector3::new(state[0], state[1], state[2]);
-            self.sphere_rows(&pose, S::JACOBIANS, source, |r, g| {
-                sink.row(r, i, &Vector6::new(g.x, g.y, g.z, 0.0, 0.0, 0.0), None)
-            });
-            for (r, j) in self.velocity_hinges(state) {
-                sink.row(r, i, &j, None);
-            }
+            self.sphere_rows(state, K::JACOBIANS, source, |r, j| sink.row(r, i, &j, None));
+            self.velocity_hinges(state, |r, j| sink.row(r, i, &j, None));
+            self.joint_limit_hinges(state, |r, j| sink.row(r, i, &j, None));
         }
     }
 
     /// The GP prior's error `Φ x_i − x_{i+1}`, whitened per axis.
-    fn gp_rows(&self, a: &Vector6<f64>, b: &Vector6<f64>, i: usize, sink: &mut impl RowSink) {
+    fn gp_rows(&self, a: &SVector<f64, S>, b: &SVector<f64, S>, i: usize, sink: &mut impl RowSink<S>) {
         let r = &self.whiten;
         let dt = self.dt;
-        for axis in 0..3 {
-            let (p, v) = (axis, axis + 3);
+        let dof = S / 2;
+        for axis in 0..dof {
+            let (p, v) = (axis, axis + dof);
             let e_p = a[p] + dt * a[v] - b[p];
             let e_v = a[v] - b[v];
             // Row 0 of R e: r00 e_p + r01 e_v; row 1: r11 e_v.
-            let mut first = Vector6::zeros();
-            let mut second = Vector6::zeros();
+            let mut first = SVector::zeros();
+            let mut second = SVector::zeros();
             first[p] = r[(0, 0)];
             first[v] = r[(0, 0)] * dt + r[(0, 1)];
             second[p] = -r[(0, 0)];
             second[v] = -r[(0, 1)];
             sink.row(r[(0, 0)] * e_p + r[(0, 1)] * e_v, i, &first, Some(&second));
-            let mut first = Vector6::zeros();
-            let mut second = Vector6::zeros();
+            let mut first = SVector::zeros();
+            let mut second = SVector::zeros();
             first[v] = r[(1, 1)];
             second[v] = -r[(1, 1)];
             sink.row(r[(1, 1)] * e_v, i, &first, Some(&second));
         }
     }
 
-    /// The hinge residual of each body sphere at `pose` and, if `jacobians`,
-    /// its gradient with respect to the pose (zero otherwise).
+    /// The hinge residual of each body sphere with the body at `state`'s
+    /// configuration and, if `jacobians`, its gradient with respect to the
+    /// state (zero otherwise; only the configuration's entries are nonzero).
     fn sphere_rows(
         &self,
-        pose: &Vector3<f64>,
+        state: &SVector<f64, S>,
         jacobians: bool,
         source: &mut Source,
-        mut emit: impl FnMut(f64, Vector3<f64>),
+        mut emit: impl FnMut(f64, SVector<f64, S>),
     ) {
         let w = &self.weights;
         let inv = 1.0 / w.sigma_obstacle;
-        let (s, c) = pose[2].sin_cos();
-        for sphere in self.spheres {
-            let [cx, cy, cz] = sphere.centre;
-            let centre_in_world = Point3::new(pose[0] + c * cx - s * cy, pose[1] + s * cx + c * cy, cz);
+        let (s, c) = state[2].sin_cos();
+        let mut hinge = |centre_in_base: &Point3<f64>, radius: f64, arm: &dyn Fn() -> [Vector3<f64>; 5]| {
+            let [cx, cy, cz] = [centre_in_base.x, centre_in_base.y, centre_in_base.z];
+            let centre_in_world = Point3::new(state[0] + c * cx - s * cy, state[1] + s * cx + c * cy, cz);
             let (d, grad) = source.query(self.field, &centre_in_world, jacobians);
-            let violation = w.epsilon + sphere.radius - d;
+            let violation = w.epsilon + radius - d;
             // A NaN distance passes through, so that the solver reports a non-finite cost.
             if violation <= 0.0 {
-                emit(0.0, Vector3::zeros());
-                continue;
+                emit(0.0, SVector::zeros());
+                return;
             }
-            let d_theta = grad.x * (-s * cx - c * cy) + grad.y * (c * cx - s * cy);
-            emit(violation * inv, -inv * Vector3::new(grad.x, grad.y, d_theta));
+            let mut jacobian = SVector::zeros();
+            jacobian[0] = -inv * grad.x;
+            jacobian[1] = -inv * grad.y;
+            jacobian[2] = -inv * (grad.x * (-s * cx - c * cy) + grad.y * (c * cx - s * cy));
+            if jacobians && S > 6 {
+                // Each arm joint moves the centre by R(θ) times its base-frame motion.
+                for (k, motion) in arm().iter().enumerate() {
+                    let in_world =
+                        Vector3::new(c * motion.x - s * motion.y, s * motion.x + c * motion.y, motion.z);
+                    jacobian[3 + k] = -inv * grad.dot(&in_world);
+                }
+            }
+            emit(violation * inv, jacobian);
+        };
+        match self.body {
+            Body::Base(spheres) => {
+                for sphere in spheres {
+                    hinge(&Point3::from(sphere.centre), sphere.radius, &|| [Vector3::zeros(); 5]);
+                }
+            }
+            Body::WholeBody(body) => {
+                // The links are where the robot would put them: a joint past
+                // its URDF range stops there (the joint-limit hinge pulls the
+                // plan back), so that the cost is flat, not extrapolated, beyond.
+                let joints = body.robot.clamp_joints(&joints_at(state));
+                let stopped: [bool; 5] = std::array::from_fn(|k| joints.arm.to_array()[k] != state[3 + k]);
+                let base_from_links = body.robot.base_from_links(&joints);
+                for sphere in &body.spheres {
+                    let centre = base_from_links[sphere.link] * sphere.centre;
+                    hinge(&centre, sphere.radius, &|| {
+                        let mut motion = body.robot.arm_jacobian(sphere.link, &centre, &base_from_links);
+                        for (m, _) in motion.iter_mut().zip(stopped).filter(|(_, stopped)| *stopped) {
+                            *m = Vector3::zeros();
+                        }
+                        motion
+                    });
+                }
+            }
         }
     }
 
     /// Hinges on the base-frame velocity `(c ẋ + s ẏ, −s ẋ + c ẏ, θ̇)` of
-    /// `state`: whitened residuals and their Jacobians with respect to it.
-    fn velocity_hinges(&self, state: &Vector6<f64>) -> [(f64, Vector6<f64>); 3] {
+    /// `state`, and for the whole body on each arm joint's speed: whitened
+    /// residuals and their Jacobians with respect to the state.
+    fn velocity_hinges(&self, state: &SVector<f64, S>, mut emit: impl FnMut(f64, SVector<f64, S>)) {
         let w = &self.weights;
         let inv = 1.0 / w.velocity_sigma;
+        let dof = S / 2;
         let (s, c) = state[2].sin_cos();
-        let (vx, vy) = (state[3], state[4]);
+        let (vx, vy) = (state[dof], state[dof + 1]);
         let forward = c * vx + s * vy;
         let left = -s * vx + c * vy;
-        let rows = [
-            (forward, Vector6::new(0.0, 0.0, left, c, s, 0.0)),
-            (left, Vector6::new(0.0, 0.0, -forward, -s, c, 0.0)),
-            (state[5], Vector6::new(0.0, 0.0, 0.0, 0.0, 0.0, 1.0)),
+        let jacobian = |entries: [(usize, f64); 4]| {
+            let mut j = SVector::zeros();
+            for (k, value) in entries {
+                j[k] = value;
+            }
+            j
+        };
+        let base = [
+            (forward, jacobian([(2, left), (dof, c), (dof + 1, s), (dof + 2, 0.0)])),
+            (left, jacobian([(2, -forward), (dof, -s), (dof + 1, c), (dof + 2, 0.0)])),
+            (state[dof + 2], jacobian([(2, 0.0), (dof, 0.0), (dof + 1, 0.0), (dof + 2, 1.0)])),
         ];
-        let limits = w.velocity_limits;
-        std::array::from_fn(|k| {
-            let (v, jacobian) = rows[k];
-            let (excess, sign) = if v > limits[k] {
-                (v - limits[k], 1.0)
-            } else if v < -limits[k] {
-                (-limits[k] - v, -1.0)
-            } else {
-                (0.0, 0.0)
-            };
-            (excess * inv, jacobian * (sign * inv))
-        })
+        for (k, (v, j)) in base.into_iter().enumerate() {
+            let limit = w.velocity_limits[k];
+            let (excess, sign) = outside(v, -limit, limit);
+            emit(excess * inv, j * (sign * inv));
+        }
+        if let Body::WholeBody(body) = self.body {
+            let inv = 1.0 / w.arm_velocity_sigma;
+            for (k, &limit) in body.velocity_limits.iter().enumerate() {
+                let (excess, sign) = outside(state[dof + 3 + k], -limit, limit);
+                emit(excess * inv, unit(dof + 3 + k, sign * inv));
+            }
+        }
+    }
+
+    /// Hinges on each arm joint's position outside its range (the whole body's only).
+    fn joint_limit_hinges(&self, state: &SVector<f64, S>, mut emit: impl FnMut(f64, SVector<f64, S>)) {
+        let Body::WholeBody(body) = self.body else { return };
+        let inv = 1.0 / self.weights.joint_limit_sigma;
+        for (k, &[lower, upper]) in body.ranges.iter().enumerate() {
+            let (excess, sign) = outside(state[3 + k], lower, upper);
+            emit(excess * inv, unit(3 + k, sign * inv));
+        }
     }
 }
 
-/// The pose part of the GP mean `Λ x_a + Ψ x_b`.
-pub(crate) fn interpolated_pose(a: &Vector6<f64>, b: &Vector6<f64>, at: &Interpolation) -> Vector3<f64> {
-    let (l0, l1) = (at.lambda[(0, 0)], at.lambda[(0, 1)]);
-    let (p0, p1) = (at.psi[(0, 0)], at.psi[(0, 1)]);
-    Vector3::from_fn(|k, _| l0 * a[k] + l1 * a[k + 3] + p0 * b[k] + p1 * b[k + 3])
+/// `value` at entry `k`, zero elsewhere.
+fn unit<const S: usize>(k: usize, value: f64) -> SVector<f64, S> {
+    let mut v = SVector::zeros();
+    v[k] = value;
+    v
 }
 
-/// The GP mean `Λ x_a + Ψ x_b`, pose and velocity.
-pub(crate) fn interpolated_state(a: &Vector6<f64>, b: &Vector6<f64>, at: &Interpolation) -> Vector6<f64> {
-    Vector6::from_fn(|row, _| {
-        let (k, m) = (row % 3, row / 3);
+/// How far `v` is outside `[lower, upper]`, and the sign of its derivative
+/// (0 inside).
+fn outside(v: f64, lower: f64, upper: f64) -> (f64, f64) {
+    if v > upper {
+        (v - upper, 1.0)
+    } else if v < lower {
+        (lower - v, -1.0)
+    } else {
+        (0.0, 0.0)
+    }
+}
+
+/// The GP mean `Λ x_a + Ψ x_b`, configuration and velocity.
+pub(crate) fn interpolated_state<const S: usize>(
+    a: &SVector<f64, S>,
+    b: &SVector<f64, S>,
+    at: &Interpolation,
+) -> SVector<f64, S> {
+    let dof = S / 2;
+    SVector::from_fn(|row, _| {
+        let (k, m) = (row % dof, row / dof);
         at.lambda[(m, 0)] * a[k]
-            + at.lambda[(m, 1)] * a[k + 3]
+            + at.lambda[(m, 1)] * a[k + dof]
             + at.psi[(m, 0)] * b[k]
-            + at.psi[(m, 1)] * b[k + 3]
+            + at.psi[(m, 1)] * b[k + dof]
     })
 }
 
-impl<F: DistanceQuery + ?Sized> LeastSquares<6> for Problem<'_, F> {
-    type Memo = FieldAnswers;
+impl<F: DistanceQuery + ?Sized, const S: usize> LeastSquares<S> for Problem<'_, F, S> {
+    type Memo = FieldAnswers<S>;
 
     fn states(&self) -> usize {
         self.states
     }
 
     /// [`Problem::cost`], keeping the field's answers at `x` in `answers`.
-    fn cost_recording(&self, x: &[Vector6<f64>], answers: &mut FieldAnswers) -> f64 {
+    fn cost_recording(&self, x: &[SVector<f64, S>], answers: &mut FieldAnswers<S>) -> f64 {
         answers.x.clear();
         answers.x.extend_from_slice(x);
         answers.answers.clear();
@@ -340,7 +428,7 @@ impl<F: DistanceQuery + ?Sized> LeastSquares<6> for Problem<'_, F> {
     /// states they are replayed (half the field queries); otherwise, the
     /// reference, every distance is asked of the field. Both give the same
     /// bits (tested).
-    fn linearize_with(&self, x: &[Vector6<f64>], eq: &mut NormalEquations, answers: &FieldAnswers) {
+    fn linearize_with(&self, x: &[SVector<f64, S>], eq: &mut NormalEquations<S>, answers: &FieldAnswers<S>) {
         eq.clear();
         if answers.x == x {
             self.visit(x, eq, &mut Source::Replay(answers.answers.iter()));
@@ -352,24 +440,21 @@ impl<F: DistanceQuery + ?Sized> LeastSquares<6> for Problem<'_, F> {
 
 /// Chains a Jacobian `j` with respect to an interpolated state through the
 /// per-axis 2 × 2 coefficient matrix `m` (Λ or Ψ) onto a support state.
-fn chain(j: &Vector6<f64>, m: &Matrix2<f64>) -> Vector6<f64> {
+fn chain<const S: usize>(j: &SVector<f64, S>, m: &Matrix2<f64>) -> SVector<f64, S> {
     let (m00, m01, m10, m11) = (m[(0, 0)], m[(0, 1)], m[(1, 0)], m[(1, 1)]);
-    Vector6::new(
-        j[0] * m00 + j[3] * m10,
-        j[1] * m00 + j[4] * m10,
-        j[2] * m00 + j[5] * m10,
-        j[0] * m01 + j[3] * m11,
-        j[1] * m01 + j[4] * m11,
-        j[2] * m01 + j[5] * m11,
-    )
+    let dof = S / 2;
+    SVector::from_fn(|row, _| {
+        let k = row % dof;
+        if row < dof { j[k] * m00 + j[k + dof] * m10 } else { j[k] * m01 + j[k + dof] * m11 }
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::PlannerConfig;
     use crate::field::{BoxField, BoxFootprint};
-    use nalgebra::{DMatrix, DVector};
+    use crate::{PlannerConfig, SphereInBase};
+    use nalgebra::{DMatrix, DVector, Vector6};
     use proptest::prelude::*;
 
     /// Stacks the rows into a dense residual vector and Jacobian.
@@ -379,19 +464,22 @@ mod tests {
         jacobian: Vec<DVector<f64>>,
     }
 
-    impl RowSink for DenseRows {
-        fn row(&mut self, r: f64, i: usize, first: &Vector6<f64>, second: Option<&Vector6<f64>>) {
-            let mut row = DVector::zeros(6 * self.states);
-            row.fixed_rows_mut::<6>(6 * i).copy_from(first);
+    impl<const S: usize> RowSink<S> for DenseRows {
+        fn row(&mut self, r: f64, i: usize, first: &SVector<f64, S>, second: Option<&SVector<f64, S>>) {
+            let mut row = DVector::zeros(S * self.states);
+            row.fixed_rows_mut::<S>(S * i).copy_from(first);
             if let Some(second) = second {
-                row.fixed_rows_mut::<6>(6 * (i + 1)).copy_from(second);
+                row.fixed_rows_mut::<S>(S * (i + 1)).copy_from(second);
             }
             self.residuals.push(r);
             self.jacobian.push(row);
         }
     }
 
-    fn dense<F: DistanceQuery>(problem: &Problem<'_, F>, x: &[Vector6<f64>]) -> (DVector<f64>, DMatrix<f64>) {
+    fn dense<F: DistanceQuery, const S: usize>(
+        problem: &Problem<'_, F, S>,
+        x: &[SVector<f64, S>],
+    ) -> (DVector<f64>, DMatrix<f64>) {
         let mut rows = DenseRows { states: x.len(), residuals: Vec::new(), jacobian: Vec::new() };
         problem.visit(x, &mut rows, &mut Source::Ask);
         let j = DMatrix::from_rows(&rows.jacobian.iter().map(|r| r.transpose()).collect::<Vec<_>>());
@@ -408,6 +496,8 @@ mod tests {
             velocity_limits: [0.15, 0.15, 0.5],
             interpolated_velocity_limits: true,
             interpolation: config.interpolation as usize,
+            arm_velocity_sigma: 1e-2,
+            joint_limit_sigma: 1e-2,
         }
     }
 
@@ -439,6 +529,111 @@ mod tests {
             .collect()
     }
 
+    /// The largest relative error of the analytic Jacobian at `x` against central differences.
+    fn jacobian_error<F: DistanceQuery, const S: usize>(
+        problem: &Problem<'_, F, S>,
+        x: &[SVector<f64, S>],
+    ) -> f64 {
+        let (r, j) = dense(problem, x);
+        let h = 1e-6;
+        let mut max_error: f64 = 0.0;
+        for col in 0..S * x.len() {
+            let mut plus = x.to_vec();
+            let mut minus = x.to_vec();
+            plus[col / S][col % S] += h;
+            minus[col / S][col % S] -= h;
+            let (rp, rm) = (dense(problem, &plus).0, dense(problem, &minus).0);
+            let fd = (&rp - &rm) / (2.0 * h);
+            for row in 0..r.len() {
+                // A hinge switching inside ±h has no derivative to compare.
+                if (rp[row] == 0.0) != (rm[row] == 0.0) {
+                    continue;
+                }
+                let scale = 1.0 + j[(row, col)].abs();
+                max_error = max_error.max((fd[row] - j[(row, col)]).abs() / scale);
+            }
+        }
+        max_error
+    }
+
+    /// The banded normal equations, the cost and the damped step at `x` against a dense reference.
+    fn check_normal_equations<F: DistanceQuery, const S: usize>(
+        problem: &Problem<'_, F, S>,
+        x: &[SVector<f64, S>],
+        lambda: f64,
+    ) -> Result<(), TestCaseError> {
+        let (r, j) = dense(problem, x);
+        prop_assert!((problem.cost(x) - 0.5 * r.norm_squared()).abs() <= 1e-9 * (1.0 + problem.cost(x)));
+        let mut eq = NormalEquations::zeros(x.len());
+        problem.linearize_with(x, &mut eq, &FieldAnswers::default());
+        let h = j.transpose() * &j;
+        let g = j.transpose() * &r;
+        prop_assert!((eq.to_dense() - &h).norm() <= 1e-9 * h.norm());
+        let ours = DVector::from_iterator(g.len(), eq.gradient.iter().flat_map(|v| v.iter().copied()));
+        prop_assert!((&ours - &g).norm() <= 1e-9 * (1.0 + g.norm()));
+        let n = h.nrows();
+        let reference = (h + DMatrix::identity(n, n) * lambda).cholesky().unwrap().solve(&(-g));
+        let step = eq.solve_damped(lambda).unwrap();
+        let step = DVector::from_iterator(n, step.iter().flat_map(|v| v.iter().copied()));
+        prop_assert!((&step - &reference).norm() <= 1e-7 * (1.0 + reference.norm()));
+        Ok(())
+    }
+
+    /// A ball hanging in the air and a wall: a smooth 3D field, so that the
+    /// arm's vertical motion changes distances (a field of columns would not).
+    struct BallAndWall;
+
+    impl DistanceQuery for BallAndWall {
+        fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+            let to_ball = p - Point3::new(0.9, 0.2, 0.7);
+            let ball = (to_ball.norm() - 0.15, to_ball.normalize());
+            let wall = (p.y + 0.6, Vector3::y());
+            if ball.0 < wall.0 { ball } else { wall }
+        }
+    }
+
+    /// The whole body on the built-in robot: the default spheres and one on
+    /// each of the arm's links, the URDF's ranges and the reference's speeds.
+    fn whole_body() -> crate::body::WholeBody {
+        let robot = sightline_core::RobotModel::builtin_hsr();
+        let mut spheres = PlannerConfig::default().body_spheres;
+        for (link, z) in [
+            ("arm_flex_link", 0.12),
+            ("arm_roll_link", 0.0),
+            ("wrist_roll_link", 0.1),
+            ("hand_palm_link", 0.05),
+        ] {
+            spheres.push(crate::BodySphere { link: link.into(), centre: [0.0, 0.0, z], radius: 0.08 });
+        }
+        let spheres = crate::config::link_spheres("body_spheres", &spheres, &robot).unwrap();
+        let ranges = robot.arm_limits().map(|l| [l.lower, l.upper]);
+        crate::body::WholeBody { robot, spheres, ranges, velocity_limits: [0.1, 0.3, 1.0, 1.0, 1.0] }
+    }
+
+    /// A wobbly whole-body trajectory past the ball, the arm swinging through
+    /// its ranges and at times beyond them and its speed limits.
+    fn whole_body_states(noise: &[f64]) -> Vec<SVector<f64, 16>> {
+        (0..6)
+            .map(|k| {
+                let t = k as f64 / 5.0;
+                let n = &noise[16 * k..16 * k + 16];
+                let mut x = SVector::<f64, 16>::zeros();
+                x[0] = 1.2 * t + 0.05 * n[0];
+                x[1] = 0.1 * n[1];
+                x[2] = 0.3 * n[2] + 0.5 * t;
+                x[3] = 0.35 + 0.4 * n[3];
+                x[4] = -0.8 + 1.0 * n[4];
+                x[5] = 0.8 + 1.6 * n[5];
+                x[6] = -0.3 + 1.0 * n[6];
+                x[7] = 0.5 + 1.5 * n[7];
+                for v in 8..16 {
+                    x[v] = 0.4 * n[v];
+                }
+                x
+            })
+            .collect()
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(24))]
 
@@ -449,28 +644,11 @@ mod tests {
             let x = states(&noise);
             let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
             let body = body(&config);
-            let problem = Problem::new(&field, &body, weights(&config), 0.5, x.len(), x[0] * 0.9, goal);
-            let (r, j) = dense(&problem, &x);
+            let problem = Problem::new(&field, Body::Base(&body), weights(&config), 0.5, x.len(), x[0] * 0.9, goal);
+            let (r, _) = dense(&problem, &x);
             prop_assert!(r.iter().filter(|&&v| v != 0.0).count() > 50, "too few active rows");
-            let h = 1e-6;
-            let mut max_error: f64 = 0.0;
-            for col in 0..6 * x.len() {
-                let mut plus = x.clone();
-                let mut minus = x.clone();
-                plus[col / 6][col % 6] += h;
-                minus[col / 6][col % 6] -= h;
-                let (rp, rm) = (dense(&problem, &plus).0, dense(&problem, &minus).0);
-                let fd = (&rp - &rm) / (2.0 * h);
-                for row in 0..r.len() {
-                    // A hinge switching inside ±h has no derivative to compare.
-                    if (rp[row] == 0.0) != (rm[row] == 0.0) {
-                        continue;
-                    }
-                    let scale = 1.0 + j[(row, col)].abs();
-                    max_error = max_error.max((fd[row] - j[(row, col)]).abs() / scale);
-                }
-            }
-            prop_assert!(max_error < 1e-4, "max relative error {max_error}");
+            let error = jacobian_error(&problem, &x);
+            prop_assert!(error < 1e-4, "max relative error {error}");
         }
 
         #[test]
@@ -483,21 +661,40 @@ mod tests {
             let x = states(&noise);
             let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
             let body = body(&config);
-            let problem = Problem::new(&field, &body, weights(&config), 0.5, x.len(), x[0], goal);
-            let (r, j) = dense(&problem, &x);
-            prop_assert!((problem.cost(&x) - 0.5 * r.norm_squared()).abs() <= 1e-9 * (1.0 + problem.cost(&x)));
-            let mut eq = NormalEquations::zeros(x.len());
-            problem.linearize_with(&x, &mut eq, &FieldAnswers::default());
-            let h = j.transpose() * &j;
-            let g = j.transpose() * &r;
-            prop_assert!((eq.to_dense() - &h).norm() <= 1e-9 * h.norm());
-            let ours = DVector::from_iterator(g.len(), eq.gradient.iter().flat_map(|v| v.iter().copied()));
-            prop_assert!((&ours - &g).norm() <= 1e-9 * (1.0 + g.norm()));
-            let n = h.nrows();
-            let reference = (h + DMatrix::identity(n, n) * lambda).cholesky().unwrap().solve(&(-g));
-            let step = eq.solve_damped(lambda).unwrap();
-            let step = DVector::from_iterator(n, step.iter().flat_map(|v| v.iter().copied()));
-            prop_assert!((&step - &reference).norm() <= 1e-7 * (1.0 + reference.norm()));
+            let problem = Problem::new(&field, Body::Base(&body), weights(&config), 0.5, x.len(), x[0], goal);
+            check_normal_equations(&problem, &x, lambda)?;
+        }
+
+        #[test]
+        fn the_whole_bodys_jacobian_matches_finite_differences(noise in proptest::collection::vec(-1.0..1.0f64, 96)) {
+            let config = PlannerConfig::default();
+            let body = whole_body();
+            let x = whole_body_states(&noise);
+            let problem = Problem::new(&BallAndWall, Body::WholeBody(&body), weights(&config), 0.5, x.len(), x[0] * 0.9, x[5] * 1.1);
+            let (r, _) = dense(&problem, &x);
+            prop_assert!(r.iter().filter(|&&v| v != 0.0).count() > 50, "too few active rows");
+            // The arm's columns are in play: some obstacle rows move with the arm joints.
+            let mut moved_by_the_arm = 0;
+            for state in &x {
+                problem.sphere_rows(state, true, &mut Source::Ask, |_, j| {
+                    moved_by_the_arm += usize::from((3..8).any(|k| j[k] != 0.0));
+                });
+            }
+            prop_assert!(moved_by_the_arm >= 3, "{moved_by_the_arm} obstacle rows move with the arm");
+            let error = jacobian_error(&problem, &x);
+            prop_assert!(error < 1e-4, "max relative error {error}");
+        }
+
+        #[test]
+        fn the_whole_bodys_banded_normal_equations_match_the_dense_reference(
+            noise in proptest::collection::vec(-1.0..1.0f64, 96),
+            lambda in 1e-2..1e3f64,
+        ) {
+            let config = PlannerConfig::default();
+            let body = whole_body();
+            let x = whole_body_states(&noise);
+            let problem = Problem::new(&BallAndWall, Body::WholeBody(&body), weights(&config), 0.5, x.len(), x[0], x[5]);
+            check_normal_equations(&problem, &x, lambda)?;
         }
     }
 
@@ -512,7 +709,7 @@ mod tests {
             let x = states(&noise);
             let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
             let body = body(&config);
-            let problem = Problem::new(&field, &body, weights(&config), 0.5, x.len(), x[0], goal);
+            let problem = Problem::new(&field, Body::Base(&body), weights(&config), 0.5, x.len(), x[0], goal);
             let mut answers = FieldAnswers::default();
             let cost = problem.cost_recording(&x, &mut answers);
             prop_assert_eq!(cost.to_bits(), problem.cost(&x).to_bits());
@@ -532,6 +729,74 @@ mod tests {
     }
 
     #[test]
+    fn the_whole_body_with_its_arm_held_costs_what_the_base_with_placed_spheres_does() {
+        let config = PlannerConfig::default();
+        let whole = whole_body();
+        let arm = sightline_core::ArmJoints { lift: 0.3, ..sightline_core::ArmJoints::NEUTRAL };
+        let joints = JointState { arm, ..JointState::default() };
+        let mut spheres = config.body_spheres.clone();
+        for s in &whole.spheres[spheres.len()..] {
+            let link = whole.robot.link_names()[s.link].clone();
+            spheres.push(crate::BodySphere { link, centre: s.centre.coords.into(), radius: s.radius });
+        }
+        let placed = crate::place_spheres(&spheres, &whole.robot, &joints).unwrap();
+        let base_states = states(&[0.3; 48]);
+        let whole_states: Vec<SVector<f64, 16>> = base_states
+            .iter()
+            .map(|b| {
+                let mut x = SVector::<f64, 16>::zeros();
+                x.fixed_rows_mut::<3>(0).copy_from(&b.fixed_rows::<3>(0));
+                x.fixed_rows_mut::<3>(8).copy_from(&b.fixed_rows::<3>(3));
+                x.fixed_rows_mut::<5>(3).copy_from(&SVector::from(arm.to_array()));
+                x
+            })
+            .collect();
+        let w = weights(&config);
+        let base = Problem::new(
+            &BallAndWall,
+            Body::Base(&placed),
+            w.clone(),
+            0.5,
+            8,
+            base_states[0],
+            base_states[7],
+        );
+        let whole =
+            Problem::new(&BallAndWall, Body::WholeBody(&whole), w, 0.5, 8, whole_states[0], whole_states[7]);
+        let (by_base, by_whole) =
+            (base.obstacle_cost_by_interval(&base_states), whole.obstacle_cost_by_interval(&whole_states));
+        assert!(by_base.iter().sum::<f64>() > 1.0, "the spheres reach the ball or the wall");
+        for (b, w) in by_base.iter().zip(&by_whole) {
+            assert!((b - w).abs() <= 1e-9 * (1.0 + b), "{by_base:?} vs {by_whole:?}");
+        }
+    }
+
+    #[test]
+    fn the_arm_joints_cost_outside_their_ranges_only() {
+        let config = PlannerConfig::default();
+        let body = whole_body();
+        let x = whole_body_states(&[0.0; 96]);
+        let with_sigma = |sigma: f64| {
+            let w = Weights { joint_limit_sigma: sigma, ..weights(&config) };
+            Problem::new(&BallAndWall, Body::WholeBody(&body), w, 0.5, 6, x[0], x[5])
+        };
+        let (limited, free) = (with_sigma(1e-2), with_sigma(1e12));
+        // The limits' share of the cost with joint k of state 2 at `value`.
+        let share = |k: usize, value: f64| {
+            let mut y = x.clone();
+            y[2][3 + k] = value;
+            limited.cost(&y) - free.cost(&y)
+        };
+        for (k, [lower, upper]) in body.ranges.iter().copied().enumerate() {
+            assert!(share(k, upper).abs() < 1e-9 && share(k, lower).abs() < 1e-9, "joint {k} at its bounds");
+            // 5 cm or rad past a bound at σ 1 cm: ½ (0.05 / 0.01)² = 12.5.
+            for value in [upper + 0.05, lower - 0.05] {
+                assert!((share(k, value) - 12.5).abs() < 1e-6, "joint {k} at {value}: {}", share(k, value));
+            }
+        }
+    }
+
+    #[test]
     fn obstacle_cost_by_interval_sums_to_the_obstacle_rows() {
         let config = PlannerConfig::default();
         let field = field();
@@ -542,7 +807,7 @@ mod tests {
         w.velocity_sigma = 1e12;
         w.qc = 1e30;
         let body = body(&config);
-        let problem = Problem::new(&field, &body, w, 0.5, x.len(), x[0], x[7]);
+        let problem = Problem::new(&field, Body::Base(&body), w, 0.5, x.len(), x[0], x[7]);
         let by_interval = problem.obstacle_cost_by_interval(&x);
         assert_eq!(by_interval.len(), 7);
         assert!(by_interval.iter().any(|&c| c > 1.0));

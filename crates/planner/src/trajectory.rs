@@ -1,7 +1,7 @@
 //! The planner's output: support states at fixed times and the GP mean between them.
 
 use nalgebra::{Vector2, Vector3, Vector6};
-use sightline_core::BasePose;
+use sightline_core::{ArmJoints, BasePose};
 
 use crate::gp::Interpolation;
 
@@ -42,6 +42,24 @@ impl BaseState {
     }
 }
 
+/// The arm's joints and their speeds (rad/s; m/s for the lift), in the
+/// order of [`sightline_core::ARM_JOINTS`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmState {
+    pub joints: ArmJoints,
+    pub velocity: [f64; 5],
+}
+
+impl ArmState {
+    pub fn at_rest(joints: ArmJoints) -> Self {
+        Self { joints, velocity: [0.0; 5] }
+    }
+
+    pub fn is_finite(&self) -> bool {
+        self.joints.to_array().iter().chain(&self.velocity).all(|v| v.is_finite())
+    }
+}
+
 /// A base trajectory: support states every `support_dt` seconds from
 /// `start_time`, and between them the constant-velocity GP's posterior mean
 /// (the interpolation GPMP2 uses for its collision checks).
@@ -53,6 +71,9 @@ pub struct Trajectory {
     start_time: f64,
     support_dt: f64,
     states: Vec<BaseState>,
+    /// The arm's support states, for a whole-body plan (one per base state);
+    /// without them the arm is held as it is.
+    arm: Option<Vec<ArmState>>,
 }
 
 impl Trajectory {
@@ -62,7 +83,21 @@ impl Trajectory {
     pub fn new(start_time: f64, support_dt: f64, states: Vec<BaseState>) -> Self {
         assert!(!states.is_empty(), "a trajectory has at least one state");
         assert!(support_dt > 0.0, "support states are spaced forward in time");
-        Self { start_time, support_dt, states }
+        Self { start_time, support_dt, states, arm: None }
+    }
+
+    /// The same trajectory with the arm moving through `arm`, one state per base state.
+    ///
+    /// # Panics
+    /// If `arm` does not hold one state per base state.
+    pub fn with_arm(self, arm: Vec<ArmState>) -> Self {
+        assert_eq!(arm.len(), self.states.len(), "one arm state per base state");
+        Self { arm: Some(arm), ..self }
+    }
+
+    /// The arm's support states, if the trajectory moves the arm.
+    pub fn arm_states(&self) -> Option<&[ArmState]> {
+        self.arm.as_deref()
     }
 
     /// Number of support states.
@@ -144,6 +179,31 @@ impl Trajectory {
     pub fn pose_at(&self, time: f64) -> BasePose {
         self.state_at(time).pose
     }
+
+    /// The arm's GP posterior mean at `time` (clamped to the trajectory as
+    /// [`Self::state_at`]), if the trajectory moves the arm.
+    pub fn arm_at(&self, time: f64) -> Option<ArmState> {
+        let arm = self.arm.as_ref()?;
+        if arm.len() == 1 || time >= self.end_time() {
+            return arm.last().copied();
+        }
+        let (i, tau) = self.locate(time);
+        if tau == 0.0 {
+            return Some(arm[i]);
+        }
+        let at = Interpolation::new(self.support_dt, tau);
+        let (a, b) = (&arm[i], &arm[i + 1]);
+        let (qa, qb) = (a.joints.to_array(), b.joints.to_array());
+        let mut joints = [0.0; 5];
+        let mut velocity = [0.0; 5];
+        for k in 0..5 {
+            let pv =
+                at.lambda * Vector2::new(qa[k], a.velocity[k]) + at.psi * Vector2::new(qb[k], b.velocity[k]);
+            joints[k] = pv[0];
+            velocity[k] = pv[1];
+        }
+        Some(ArmState { joints: ArmJoints::from_array(joints), velocity })
+    }
 }
 
 pub(crate) fn interpolate(a: &BaseState, b: &BaseState, at: &Interpolation) -> BaseState {
@@ -202,6 +262,38 @@ mod tests {
             assert!((before.to_vector() - after.to_vector()).norm() < 1e-6);
             assert!((traj.state_at(t).to_vector() - traj.states()[i].to_vector()).norm() < 1e-12);
         }
+    }
+
+    #[test]
+    fn the_arm_interpolates_like_the_base_and_is_absent_unless_given() {
+        let traj = line();
+        assert_eq!(traj.arm_at(11.0), None);
+        let velocity = [0.1, -0.2, 0.3, 0.0, -0.05];
+        let arm: Vec<_> = (0..5)
+            .map(|i| {
+                let t = i as f64 * 0.5;
+                let joints = std::array::from_fn(|k| 0.2 * k as f64 + velocity[k] * t);
+                ArmState { joints: ArmJoints::from_array(joints), velocity }
+            })
+            .collect();
+        let traj = traj.with_arm(arm.clone());
+        assert_eq!(traj.arm_states(), Some(&arm[..]));
+        for k in 0..=40 {
+            let t = 10.0 + k as f64 * 0.05;
+            let at = traj.arm_at(t).unwrap();
+            for (j, q) in at.joints.to_array().iter().enumerate() {
+                assert!((q - (0.2 * j as f64 + velocity[j] * (t - 10.0))).abs() < 1e-12, "{t}");
+                assert!((at.velocity[j] - velocity[j]).abs() < 1e-12);
+            }
+        }
+        assert_eq!(traj.arm_at(5.0), Some(arm[0]));
+        assert_eq!(traj.arm_at(20.0), Some(arm[4]));
+    }
+
+    #[test]
+    #[should_panic(expected = "one arm state per base state")]
+    fn an_arm_of_the_wrong_length_is_refused() {
+        let _ = line().with_arm(vec![ArmState::at_rest(ArmJoints::GO)]);
     }
 
     #[test]

@@ -300,10 +300,14 @@ impl Scene {
         self.sensor.validate().map_err(|e| e.within("sensor"))?;
         self.mapping.validate().map_err(|e| e.within("mapping"))?;
         self.gaze.validate().map_err(|e| e.within("gaze"))?;
-        self.planner.validate().map_err(|e| e.within("planner"))?;
-        // The spheres ride on links the robot must have.
-        sightline_planner::place_spheres(&self.planner.body_spheres, robot, &self.robot.initial_joints())
-            .map_err(|e| e.within("planner"))?;
+        // The planner's own check: its parameters, and the body's and the
+        // arm's spheres on links the robot has.
+        sightline_planner::Planner::new(self.planner.clone(), robot, &self.robot.initial_joints()).map_err(
+            |e| match e {
+                sightline_planner::PlanError::InvalidConfig(e) => e.within("planner"),
+                other => FieldError::new("planner", other.to_string()),
+            },
+        )?;
         self.driver.validate().map_err(|e| e.within("driver"))?;
         self.trial.validate().map_err(|e| e.within("trial"))?;
         self.validate_obstacles_against_robot(robot)?;
@@ -537,6 +541,10 @@ mod tests {
             (
                 "planner: (body_spheres: [(centre: (0, 0, 0.1), radius: 0.2), (link: \"arm\", centre: (0, 0, 0), radius: 0.1)])",
                 "planner.body_spheres[1].link",
+            ),
+            (
+                "planner: (arm_spheres: [(link: \"forearm\", centre: (0, 0, 0), radius: 0.1)])",
+                "planner.arm_spheres[0].link",
             ),
             (
                 "workspace: (nx: 128, ny: 128, nz: 1, voxel_size: 0.05), planner: (obstacle_field: Volume)",
