@@ -48,7 +48,7 @@ fn room_cuboids() -> CuboidField {
         bottom: 0.0,
         top: if i < walls { 2.0 } else { 1.0 },
     });
-    CuboidField { cuboids: cuboids.collect() }
+    CuboidField::new(cuboids.collect())
 }
 
 fn request() -> PlanRequest<'static> {

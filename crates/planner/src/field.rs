@@ -178,7 +178,12 @@ pub struct Cuboid {
 impl Cuboid {
     /// Exact signed distance from `p` to the box and its gradient.
     pub fn signed_distance(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
-        let (across, g) = self.footprint.signed_distance(p.x, p.y);
+        self.signed_distance_rotated(p, self.footprint.yaw.sin_cos())
+    }
+
+    /// As [`Self::signed_distance`] with the yaw's sine and cosine given.
+    fn signed_distance_rotated(&self, p: &Point3<f64>, rotation: (f64, f64)) -> (f64, Vector3<f64>) {
+        let (across, g) = self.footprint.signed_distance_rotated(p.x, p.y, rotation);
         let middle = 0.5 * (self.bottom + self.top);
         let up = (p.z - middle).abs() - 0.5 * (self.top - self.bottom);
         let gz = (p.z - middle).signum();
@@ -199,14 +204,27 @@ impl Cuboid {
 /// from a table top as it truly is. Infinite, with zero gradient, when empty.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct CuboidField {
-    pub cuboids: Vec<Cuboid>,
+    cuboids: Vec<Cuboid>,
+    /// Each cuboid's (sin, cos) of yaw, computed once.
+    rotations: Vec<(f64, f64)>,
+}
+
+impl CuboidField {
+    pub fn new(cuboids: Vec<Cuboid>) -> Self {
+        let rotations = cuboids.iter().map(|c| c.footprint.yaw.sin_cos()).collect();
+        Self { cuboids, rotations }
+    }
+
+    pub fn cuboids(&self) -> &[Cuboid] {
+        &self.cuboids
+    }
 }
 
 impl DistanceQuery for CuboidField {
     fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
         let mut best = (f64::INFINITY, Vector3::zeros());
-        for cuboid in &self.cuboids {
-            let answer = cuboid.signed_distance(p);
+        for (cuboid, &rotation) in self.cuboids.iter().zip(&self.rotations) {
+            let answer = cuboid.signed_distance_rotated(p, rotation);
             if answer.0 < best.0 {
                 best = answer;
             }
@@ -379,7 +397,7 @@ mod tests {
             // Away from the medial surfaces, where the nearest face switches.
             prop_assume!((numeric.norm() - 1.0).abs() < 1e-3);
             prop_assert!((numeric - g).norm() < 1e-4, "{numeric} vs {g}");
-            let field = CuboidField { cuboids: vec![cuboid, Cuboid { bottom: 5.0, top: 5.5, ..cuboid }] };
+            let field = CuboidField::new(vec![cuboid, Cuboid { bottom: 5.0, top: 5.5, ..cuboid }]);
             prop_assert_eq!(field.distance_and_gradient(&p), (d, g));
         }
     }

@@ -24,7 +24,7 @@ fn overhang() -> CuboidField {
         Cuboid { footprint: BoxFootprint::axis_aligned([2.0, 0.0], [0.3, 0.5]), bottom: 0.70, top: 0.74 };
     let crate_on_the_line =
         Cuboid { footprint: BoxFootprint::axis_aligned([0.65, 0.0], [0.15, 0.15]), bottom: 0.0, top: 0.5 };
-    CuboidField { cuboids: vec![table_top, crate_on_the_line] }
+    CuboidField::new(vec![table_top, crate_on_the_line])
 }
 
 const REACH_OUT: ArmJoints =
@@ -110,7 +110,7 @@ fn the_overhang_is_designed_as_its_header_says() {
     let joints = JointState { arm: REACH_OUT, ..JointState::default() };
     let hand = robot.base_from_links(&joints)[robot.link_index("hand_palm_link").unwrap()];
     let hand = BasePose::new(1.3, 0.0, 0.0).world_from_base() * Point3::from(hand.translation.vector);
-    let table_top = overhang().cuboids[0];
+    let table_top = overhang().cuboids()[0];
     let (across, _) = table_top.footprint.signed_distance(hand.x, hand.y);
     assert!(across < -0.1, "the hand is over the table top, 10 cm inside its edge: {hand}");
     assert!((hand.z - table_top.top - 0.15).abs() < 0.02, "and about 0.15 m above it: {hand}");
