@@ -236,3 +236,50 @@ fn bad_whole_body_options_are_named() {
     let error = Planner::new(unknown, &robot, &JointState::default()).unwrap_err();
     assert!(matches!(&error, PlanError::InvalidConfig(e) if e.field == "arm_spheres[0].link"), "{error:?}");
 }
+
+#[test]
+fn a_whole_body_replan_warm_starts_from_the_old_plan_and_its_arm() {
+    let robot = RobotModel::builtin_hsr();
+    let planner = Planner::new(PlannerConfig::default(), &robot, &JointState::default()).unwrap();
+    let field = overhang();
+    let old = planner.plan(&field, &request()).unwrap();
+    // 3 s in, from where the old plan has the base and the arm.
+    let time = 3.0;
+    let (state, arm) = (old.trajectory.state_at(time), old.trajectory.arm_at(time).unwrap());
+    let replan = PlanRequest {
+        time,
+        start: state,
+        arm: Some(ArmRequest { start: arm, goal: REACH_OUT }),
+        warm_start: Some(&old.trajectory),
+        ..request()
+    };
+    let plan = planner.plan(&field, &replan).expect("the replan plans");
+    assert_eq!(plan.initial, sightline_planner::InitialPath::WarmStart);
+    let first = plan.trajectory.arm_states().unwrap()[0];
+    for (q, q0) in first.joints.to_array().iter().zip(arm.joints.to_array()) {
+        assert!((q - q0).abs() < 1e-3, "the replan starts where the arm is: {first:?} vs {arm:?}");
+    }
+    assert_eq!(first_contact(&robot, &plan.trajectory, &field), None);
+    // Its obstacle cost per interval is the whole body's (the arm's spheres
+    // counted), on the field it was planned on.
+    let costs = planner.obstacle_cost_by_interval(&field, &plan.trajectory);
+    assert_eq!(costs, plan.obstacle_cost_by_interval());
+    let held = Trajectory::new(time, plan.trajectory.support_dt(), plan.trajectory.states().to_vec());
+    assert_ne!(planner.obstacle_cost_by_interval(&field, &held), costs, "the base-only body costs otherwise");
+}
+
+#[test]
+fn a_whole_body_plan_follows_a_guide_with_its_arm() {
+    let robot = RobotModel::builtin_hsr();
+    let planner = Planner::new(PlannerConfig::default(), &robot, &JointState::default()).unwrap();
+    let field = overhang();
+    // Round the crate's left, as the guide search would go.
+    let guide = [[0.0, 0.0], [0.65, 0.55], [1.3, 0.0]];
+    let request = PlanRequest { guide: Some(&guide), guide_first: true, ..request() };
+    let plan = planner.plan(&field, &request).expect("the guided plan plans");
+    assert_eq!(plan.initial, sightline_planner::InitialPath::Guide);
+    let end = plan.trajectory.arm_states().unwrap().last().copied().unwrap();
+    let goal = plan.trajectory.goal_state();
+    assert!(planner.whole_body_goal_reached(&goal.pose, &end.joints, &request.goal, &REACH_OUT));
+    assert_eq!(first_contact(&robot, &plan.trajectory, &field), None);
+}
