@@ -43,7 +43,7 @@ impl BaseState {
 }
 
 /// The arm's joints and their speeds (rad/s; m/s for the lift), in the
-/// order of [`sightline_core::ARM_JOINTS`].
+/// order of [`sightline_core::robot::ARM_JOINTS`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmState {
     pub joints: ArmJoints,
