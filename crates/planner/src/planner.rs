@@ -55,8 +55,10 @@ pub struct PlannerOptions {
     /// below which a pose counts as in collision.
     pub min_clearance: f64,
     /// The plan is on time while the base is within this of the planned pose
-    /// (|x|, |y| in m, |θ| in rad).
+    /// (|x|, |y| in m, |θ| in rad)…
     pub on_time_tolerance: BaseLimits,
+    /// …and, for a whole-body plan, every arm joint within this of its planned position (m, rad).
+    pub arm_on_time_tolerance: f64,
     /// The remaining plan's obstacle cost may rise this much on an updated
     /// field before it counts as risen (absorbs rounding only).
     pub cost_rise_tolerance: f64,
@@ -81,6 +83,7 @@ impl Default for PlannerOptions {
             collision_check_dt: 0.03,
             min_clearance: 0.0,
             on_time_tolerance: BaseLimits { x: 0.1, y: 0.1, theta: 0.2 },
+            arm_on_time_tolerance: 0.1,
             cost_rise_tolerance: 1e-6,
         }
     }
@@ -247,6 +250,7 @@ impl Planner {
             ("arm_velocity_limit_sigma", options.arm_velocity_limit_sigma),
             ("joint_limit_sigma", options.joint_limit_sigma),
             ("collision_check_dt", options.collision_check_dt),
+            ("arm_on_time_tolerance", options.arm_on_time_tolerance),
         ];
         for (name, value) in positive {
             sightline_core::field::positive(name, value).map_err(|e| e.within("options"))?;

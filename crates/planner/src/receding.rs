@@ -15,13 +15,13 @@
 //! progress for `guide.stuck_checks` checks is a stuck event, answered with a
 //! fresh guide on a wider search and a replan that ignores the old plan.
 
-use sightline_core::BasePose;
 use sightline_core::wrap_angle;
+use sightline_core::{ArmJoints, BasePose};
 
 use crate::field::DistanceQuery;
 use crate::guide::Guide;
-use crate::planner::{Clearance, Plan, PlanError, PlanRequest, Planner};
-use crate::trajectory::{BaseState, Trajectory};
+use crate::planner::{ArmRequest, Clearance, Plan, PlanError, PlanRequest, Planner};
+use crate::trajectory::{ArmState, BaseState, Trajectory};
 
 /// Why a plan was (re)made.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -30,7 +30,8 @@ pub enum ReplanReason {
     NoPlan,
     /// The plan's time ran out before the goal was reached.
     Expired,
-    /// The base is further from the planned pose than the on-time tolerance.
+    /// The base is further from the planned pose than the on-time tolerance
+    /// (or, for a whole-body goal, an arm joint from its planned position).
     OffSchedule,
     /// The remaining plan's obstacle cost on the updated field is higher than when planned.
     CostRose { planned: f64, now: f64 },
@@ -44,7 +45,7 @@ pub enum ReplanReason {
 /// What one check did, for the episode to act on and record.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Update {
-    /// The base is at the goal; nothing was planned.
+    /// The base (and, for a whole-body goal, the arm) is at the goal; nothing was planned.
     GoalReached,
     /// The current plan stands.
     Kept,
@@ -99,6 +100,8 @@ const MAX_WIDEN: u32 = 2;
 pub struct RecedingHorizon {
     planner: Planner,
     goal: BasePose,
+    /// The arm's goal, for whole-body plans.
+    goal_arm: Option<ArmJoints>,
     plan: Option<Plan>,
     guide: Option<Guide>,
     progress: Progress,
@@ -110,6 +113,7 @@ impl RecedingHorizon {
         Self {
             planner,
             goal,
+            goal_arm: None,
             plan: None,
             guide: None,
             progress: Progress::default(),
@@ -134,6 +138,16 @@ impl RecedingHorizon {
         self.goal
     }
 
+    /// Towards a whole-body goal: the base at `goal` and the arm at
+    /// `goal_arm`, planned together (checked with [`Self::update_whole_body`]).
+    pub fn with_arm_goal(self, goal_arm: ArmJoints) -> Self {
+        Self { goal_arm: Some(goal_arm), ..self }
+    }
+
+    pub fn goal_arm(&self) -> Option<ArmJoints> {
+        self.goal_arm
+    }
+
     /// A new goal drops the current plan and guide; the next check plans afresh.
     pub fn set_goal(&mut self, goal: BasePose) {
         self.goal = goal;
@@ -151,9 +165,46 @@ impl RecedingHorizon {
     }
 
     /// The check, run at the configured rate with the current time, the
-    /// measured state and the latest distance field.
+    /// measured state and the latest distance field, towards a base goal
+    /// (the arm held).
+    ///
+    /// # Panics
+    /// If the goal is a whole-body one ([`Self::with_arm_goal`]): its checks
+    /// need the arm's state ([`Self::update_whole_body`]).
     pub fn update(&mut self, time: f64, state: &BaseState, field: &(impl DistanceQuery + ?Sized)) -> Update {
-        if self.planner.goal_reached(&state.pose, &self.goal) {
+        assert!(self.goal_arm.is_none(), "a whole-body goal is checked with the arm's state");
+        self.check(time, state, None, field)
+    }
+
+    /// [`Self::update`] towards a whole-body goal, with the arm's measured state.
+    ///
+    /// # Panics
+    /// If the goal is not a whole-body one.
+    pub fn update_whole_body(
+        &mut self,
+        time: f64,
+        state: &BaseState,
+        arm: &ArmState,
+        field: &(impl DistanceQuery + ?Sized),
+    ) -> Update {
+        assert!(self.goal_arm.is_some(), "a base goal is checked without the arm");
+        self.check(time, state, Some(arm), field)
+    }
+
+    fn check(
+        &mut self,
+        time: f64,
+        state: &BaseState,
+        arm: Option<&ArmState>,
+        field: &(impl DistanceQuery + ?Sized),
+    ) -> Update {
+        let reached = match (arm, &self.goal_arm) {
+            (Some(arm), Some(goal_arm)) => {
+                self.planner.whole_body_goal_reached(&state.pose, &arm.joints, &self.goal, goal_arm)
+            }
+            _ => self.planner.goal_reached(&state.pose, &self.goal),
+        };
+        if reached {
             return Update::GoalReached;
         }
         let here = [state.pose.x, state.pose.y];
@@ -169,7 +220,7 @@ impl RecedingHorizon {
         let reason = match &self.plan {
             None if stuck => ReplanReason::Stuck,
             None => ReplanReason::NoPlan,
-            Some(plan) => match self.invalidated(plan, time, &state.pose, field) {
+            Some(plan) => match self.invalidated(plan, time, &state.pose, arm, field) {
                 None => return Update::Kept,
                 Some(reason) => reason,
             },
@@ -183,6 +234,7 @@ impl RecedingHorizon {
             warm_start: self.plan.as_ref().map(|p| &p.trajectory),
             guide: Some(&path),
             guide_first: stuck,
+            arm: arm.zip(self.goal_arm).map(|(&start, goal)| ArmRequest { start, goal }),
             ..PlanRequest::new(time, *state, self.goal)
         };
         match self.planner.plan(field, &request) {
@@ -258,6 +310,7 @@ impl RecedingHorizon {
         plan: &Plan,
         time: f64,
         pose: &BasePose,
+        arm: Option<&ArmState>,
         field: &(impl DistanceQuery + ?Sized),
     ) -> Option<ReplanReason> {
         let trajectory = &plan.trajectory;
@@ -271,6 +324,13 @@ impl RecedingHorizon {
             || wrap_angle(planned.theta - pose.theta).abs() > tol.theta
         {
             return Some(ReplanReason::OffSchedule);
+        }
+        if let (Some(arm), Some(planned)) = (arm, trajectory.arm_at(time)) {
+            let tolerance = self.planner.options().arm_on_time_tolerance;
+            let (measured, planned) = (arm.joints.to_array(), planned.joints.to_array());
+            if measured.iter().zip(&planned).any(|(m, p)| (m - p).abs() > tolerance) {
+                return Some(ReplanReason::OffSchedule);
+            }
         }
         let (current, _) = trajectory.locate(time);
         let now: f64 = self.planner.obstacle_cost_by_interval(field, trajectory)[current..].iter().sum();

@@ -283,3 +283,61 @@ fn a_whole_body_plan_follows_a_guide_with_its_arm() {
     assert!(planner.whole_body_goal_reached(&goal.pose, &end.joints, &request.goal, &REACH_OUT));
     assert_eq!(first_contact(&robot, &plan.trajectory, &field), None);
 }
+
+/// The hardware experiment's situation at the planner's level, designed
+/// before it was run: the same table top moved to x = 3.2 (near edge 2.9)
+/// and the whole-body goal 2.5 m ahead (base at x = 2.5, arm reaching out
+/// over the top). 4 s in, when the robot has come a few tenths of a metre, a
+/// case of 0.5 × 0.4 × 0.6 m appears on the straight line with its near face
+/// at x = 1.05, and stays. The robot follows its plan exactly, checked every
+/// 0.2 s (the reference's whole-body rate).
+#[test]
+fn a_whole_body_receding_horizon_goes_round_a_case_put_in_its_way() {
+    use sightline_planner::{RecedingHorizon, ReplanReason, Update};
+    let robot = RobotModel::builtin_hsr();
+    let planner = Planner::new(PlannerConfig::default(), &robot, &JointState::default()).unwrap();
+    let table_top =
+        Cuboid { footprint: BoxFootprint::axis_aligned([3.2, 0.0], [0.3, 0.5]), bottom: 0.70, top: 0.74 };
+    let case =
+        Cuboid { footprint: BoxFootprint::axis_aligned([1.3, 0.0], [0.25, 0.2]), bottom: 0.0, top: 0.6 };
+    let (before, after) = (CuboidField::new(vec![table_top]), CuboidField::new(vec![table_top, case]));
+    let goal = BasePose::new(2.5, 0.0, 0.0);
+    let mut horizon = RecedingHorizon::new(planner, goal).with_arm_goal(REACH_OUT);
+    let (mut state, mut arm) =
+        (BaseState::at_rest(BasePose::new(0.0, 0.0, 0.0)), ArmState::at_rest(ArmJoints::GO));
+    let mut replans_for_the_case = 0;
+    let mut time = 0.0;
+    let reached = loop {
+        assert!(time < 90.0, "no goal in 90 s");
+        let field = if time >= 4.0 { &after } else { &before };
+        match horizon.update_whole_body(time, &state, &arm, field) {
+            Update::GoalReached => break time,
+            Update::Replanned { reason, .. } if time >= 4.0 && reason != ReplanReason::NoPlan => {
+                replans_for_the_case += 1
+            }
+            Update::Failed { reason, error } => panic!("t = {time}: {reason:?}: {error}"),
+            _ => {}
+        }
+        let trajectory = horizon.trajectory().expect("a plan after a successful check");
+        for _ in 0..4 {
+            time += 0.05;
+            (state, arm) = (trajectory.state_at(time), trajectory.arm_at(time).unwrap());
+            let joints = robot.clamp_joints(&JointState { arm: arm.joints, ..JointState::default() });
+            let world_from_base = state.pose.world_from_base();
+            let field = if time >= 4.0 { &after } else { &before };
+            for (collision, base_from_shape) in
+                robot.collisions().iter().zip(robot.base_from_collisions(&joints))
+            {
+                assert!(
+                    !may_touch(&collision.shape, &(world_from_base * base_from_shape), field),
+                    "{} may touch at t = {time}",
+                    collision.name
+                );
+            }
+        }
+    };
+    eprintln!(
+        "whole-body receding horizon: goal at {reached:.1} s, {replans_for_the_case} replans for the case"
+    );
+    assert!(replans_for_the_case >= 1, "the case put in the way is noticed");
+}
