@@ -529,14 +529,16 @@ mod tests {
             .collect()
     }
 
-    /// The largest relative error of the analytic Jacobian at `x` against central differences.
+    /// The largest relative error of the analytic Jacobian at `x` against
+    /// central differences, and the share of its nonzero entries left out at kinks.
     fn jacobian_error<F: DistanceQuery, const S: usize>(
         problem: &Problem<'_, F, S>,
         x: &[SVector<f64, S>],
-    ) -> f64 {
+    ) -> (f64, f64) {
         let (r, j) = dense(problem, x);
         let h = 1e-6;
         let mut max_error: f64 = 0.0;
+        let (mut skipped, mut nonzero) = (0usize, 0usize);
         for col in 0..S * x.len() {
             let mut plus = x.to_vec();
             let mut minus = x.to_vec();
@@ -545,15 +547,20 @@ mod tests {
             let (rp, rm) = (dense(problem, &plus).0, dense(problem, &minus).0);
             let fd = (&rp - &rm) / (2.0 * h);
             for row in 0..r.len() {
-                // A hinge switching inside ±h has no derivative to compare.
-                if (rp[row] == 0.0) != (rm[row] == 0.0) {
+                // A kink inside ±h (a hinge switching on, a joint reaching its
+                // range where the kinematics stop it) has no derivative to
+                // compare: there the one-sided differences disagree.
+                let (forward, backward) = ((rp[row] - r[row]) / h, (r[row] - rm[row]) / h);
+                nonzero += usize::from(j[(row, col)] != 0.0 || fd[row] != 0.0);
+                if (forward - backward).abs() > 1e-3 * (1.0 + forward.abs().max(backward.abs())) {
+                    skipped += 1;
                     continue;
                 }
                 let scale = 1.0 + j[(row, col)].abs();
                 max_error = max_error.max((fd[row] - j[(row, col)]).abs() / scale);
             }
         }
-        max_error
+        (max_error, skipped as f64 / nonzero.max(1) as f64)
     }
 
     /// The banded normal equations, the cost and the damped step at `x` against a dense reference.
@@ -647,8 +654,9 @@ mod tests {
             let problem = Problem::new(&field, Body::Base(&body), weights(&config), 0.5, x.len(), x[0] * 0.9, goal);
             let (r, _) = dense(&problem, &x);
             prop_assert!(r.iter().filter(|&&v| v != 0.0).count() > 50, "too few active rows");
-            let error = jacobian_error(&problem, &x);
+            let (error, skipped) = jacobian_error(&problem, &x);
             prop_assert!(error < 1e-4, "max relative error {error}");
+            prop_assert!(skipped < 0.02, "{skipped} of the entries at kinks");
         }
 
         #[test]
@@ -681,8 +689,9 @@ mod tests {
                 });
             }
             prop_assert!(moved_by_the_arm >= 3, "{moved_by_the_arm} obstacle rows move with the arm");
-            let error = jacobian_error(&problem, &x);
+            let (error, skipped) = jacobian_error(&problem, &x);
             prop_assert!(error < 1e-4, "max relative error {error}");
+            prop_assert!(skipped < 0.02, "{skipped} of the entries at kinks");
         }
 
         #[test]
