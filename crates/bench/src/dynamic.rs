@@ -671,6 +671,7 @@ pub fn task(params: &ParamsDynamic, index: usize) -> Result<Task, BenchError> {
             head_pan: 0.0,
             head_tilt: HEAD_TILT,
             arm: Default::default(),
+            goal_arm: None,
             max_velocity: RobotConfig::DEFAULT_MAX_VELOCITY,
             max_acceleration: RobotConfig::DEFAULT_MAX_ACCELERATION,
         },

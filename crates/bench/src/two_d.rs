@@ -380,6 +380,7 @@ pub fn scene(
             head_pan: 0.0,
             head_tilt: 0.0,
             arm: Default::default(),
+            goal_arm: None,
             max_velocity: limits,
             max_acceleration: limits,
         },
@@ -686,21 +687,22 @@ mod tests {
         // The head is asked for 2.5 rad at once: it turns 0.5 rad per 0.5 s step.
         let head = HeadCommand { pan: 2.5, tilt: -0.3, pan_speed: 100.0, tilt_speed: 1.0 };
         let towards = |x: f64| BaseAct::Follow(BaseState::at_rest(BasePose::new(x, 10.0, 0.0)));
-        assert_eq!(plant.step(&Act { base: towards(4.3), head }), None);
+        assert_eq!(plant.step(&Act { base: towards(4.3), head, arm: None }), None);
         assert_eq!(plant.base_pose(), BasePose::new(4.3, 10.0, 0.0), "the plan's state, exactly");
         assert_eq!((plant.joints().head_pan, plant.joints().head_tilt), (0.5, 0.0), "pan only, at 1 rad/s");
         assert_eq!((plant.tick(), plant.time_s()), (1, STEP_S));
-        assert_eq!(plant.step(&Act { base: BaseAct::Stop, head }), None);
+        assert_eq!(plant.step(&Act { base: BaseAct::Stop, head, arm: None }), None);
         assert_eq!(plant.base_pose().x, 4.3, "stop stays");
         assert_eq!(plant.joints().head_pan, 1.0);
-        plant.step(&Act { base: BaseAct::Stop, head });
-        plant.step(&Act { base: BaseAct::Stop, head });
+        plant.step(&Act { base: BaseAct::Stop, head, arm: None });
+        plant.step(&Act { base: BaseAct::Stop, head, arm: None });
         assert_eq!(plant.joints().head_pan, FRAC_PI_2, "within ±π/2");
         // A command slower than the limit is followed at its own speed.
         let slow = HeadCommand { pan: 0.0, pan_speed: 0.4, ..head };
-        plant.step(&Act { base: BaseAct::Stop, head: slow });
+        plant.step(&Act { base: BaseAct::Stop, head: slow, arm: None });
         assert!((plant.joints().head_pan - (FRAC_PI_2 - 0.2)).abs() < 1e-12);
-        let contact = plant.step(&Act { base: towards(4.9), head }).expect("the footprint reaches the wall");
+        let contact =
+            plant.step(&Act { base: towards(4.9), head, arm: None }).expect("the footprint reaches the wall");
         assert_eq!(contact.obstacle, "wall_south", "the first rectangle is named as the south wall");
         assert_eq!(contact.tick, 6);
         assert_eq!(plant.head_pan_limits().velocity, 1.0);

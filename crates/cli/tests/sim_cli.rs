@@ -187,6 +187,30 @@ fn a_run_writes_its_recording_and_summary() {
 }
 
 #[test]
+fn the_overhang_is_reached_with_the_base_and_the_arm() {
+    let dir = tempfile::tempdir().unwrap();
+    let scene = repo("scenes/overhang.ron");
+    let args =
+        [scene.to_str().unwrap(), "--method", "constant", "--no-record", "--quiet", "--json", "s.json"];
+    let out = sim(&args, dir.path());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("s.json")).unwrap()).unwrap();
+    assert_eq!(json["outcome"], "goal", "{json}");
+    assert_eq!(json["collisions"], serde_json::json!([]));
+    // The scene's goal_arm, within the planner's 0.02.
+    let goal = [("lift", 0.56), ("flex", -1.57), ("roll", 0.0), ("wrist_flex", 0.0), ("wrist_roll", 0.0)];
+    for (joint, value) in goal {
+        let reached = json["final_arm"][joint].as_f64().expect("the arm's end is reported");
+        assert!((reached - value).abs() <= 0.02, "{joint} ended at {reached}, not {value}");
+    }
+    // Checked at the whole-body rate, 5 Hz.
+    let checks = json["planner"]["checks"].as_f64().unwrap();
+    let time = json["sim_time_s"].as_f64().unwrap();
+    assert!((checks - 5.0 * time).abs() <= 10.0, "{checks} checks in {time} s");
+}
+
+#[test]
 fn a_collision_ends_the_run_and_is_reported() {
     let dir = tempfile::tempdir().unwrap();
     // The straight-line driver ignores the map, so it drives into the box.

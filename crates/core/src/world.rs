@@ -106,10 +106,14 @@ pub struct RobotConfig {
     /// Initial head tilt (rad, positive = up).
     #[serde(default)]
     pub head_tilt: f64,
-    /// The arm at the start (the torso rises with its lift), held for the
-    /// episode: stowed (`Go`) unless said.
+    /// The arm at the start (the torso rises with its lift): stowed (`Go`)
+    /// unless said. Held for the episode unless there is a `goal_arm`.
     #[serde(default)]
     pub arm: ArmPose,
+    /// A whole-body goal: the arm is to be here when the base is at `goal`
+    /// (the planner plans base and arm together). Without it the arm is held.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub goal_arm: Option<ArmPose>,
     #[serde(default = "default_max_velocity")]
     pub max_velocity: BaseLimits,
     #[serde(default = "default_max_acceleration")]
@@ -428,14 +432,18 @@ impl RobotConfig {
         self.max_velocity.validate_positive().map_err(|e| e.within("max_velocity"))?;
         self.max_acceleration.validate_positive().map_err(|e| e.within("max_acceleration"))?;
         let joints = self.initial_joints();
-        let arm = joints.arm.to_array();
         let arm_limits = robot.arm_limits();
-        let arm_names = ["arm.lift", "arm.flex", "arm.roll", "arm.wrist_flex", "arm.wrist_roll"];
+        let names = ["lift", "flex", "roll", "wrist_flex", "wrist_roll"];
+        let arm_joints = |pose: &ArmPose, within: &'static str| {
+            let arm = pose.joints().to_array();
+            (0..5).map(move |k| (arm[k], arm_limits[k], format!("{within}.{}", names[k])))
+        };
         let head = [
-            (joints.head_pan, robot.head_pan_limits(), "head_pan"),
-            (joints.head_tilt, robot.head_tilt_limits(), "head_tilt"),
+            (joints.head_pan, robot.head_pan_limits(), "head_pan".to_owned()),
+            (joints.head_tilt, robot.head_tilt_limits(), "head_tilt".to_owned()),
         ];
-        for (value, limits, name) in (0..5).map(|k| (arm[k], arm_limits[k], arm_names[k])).chain(head) {
+        let goal_arm = self.goal_arm.iter().flat_map(|pose| arm_joints(pose, "goal_arm"));
+        for (value, limits, name) in arm_joints(&self.arm, "arm").chain(head).chain(goal_arm) {
             if !limits.contains(value) {
                 return Err(FieldError::new(
                     name,

@@ -68,6 +68,7 @@ impl Case {
             step_dt: 0.5,
             base: self.plan[0],
             joints: self.joints,
+            plan_arm: &[],
             time: 100.0,
         }
     }
@@ -112,14 +113,12 @@ fn bench_case(c: &mut Criterion, case: &Case) {
     let ctx = case.ctx();
     let mut gaze = Optimised::new(case.config.clone()).expect("valid configuration");
     let decision = gaze.decide(&ctx);
-    let view = ctx.plan[decision.view_index.expect("a plan")];
+    let view = decision.view_index.expect("a plan");
     let frusta: Vec<Frustum> = decision
         .candidates
         .iter()
         .filter(|c| c.score.is_finite())
-        .map(|c| {
-            gaze.candidate_frustum(&ctx, &view, &sightline_gaze::HeadTarget { pan: c.pan, tilt: c.tilt })
-        })
+        .map(|c| gaze.candidate_frustum(&ctx, view, &sightline_gaze::HeadTarget { pan: c.pan, tilt: c.tilt }))
         .collect();
     let grid = *case.map.grid();
     let rows: usize = frusta.iter().map(|f| f.rows(&grid).count()).sum();

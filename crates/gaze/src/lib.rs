@@ -30,7 +30,7 @@ mod optimised;
 mod reward;
 mod view;
 
-use sightline_core::{BasePose, FieldError, JointState, PinholeCamera, RobotModel};
+use sightline_core::{ArmJoints, BasePose, FieldError, JointState, PinholeCamera, RobotModel};
 use sightline_mapping::{GridGeometry, SweptVolume, VoxelMap};
 
 pub use baselines::{Constant, LookAhead, Panning};
@@ -86,10 +86,21 @@ pub struct GazeContext<'a> {
     pub step_dt: f64,
     /// The measured base pose.
     pub base: BasePose,
-    /// The measured torso lift and head pan/tilt.
+    /// The measured arm (with the torso lift it gives) and head pan/tilt.
     pub joints: JointState,
+    /// The arm's planned joints at each plan state, for a whole-body plan
+    /// (one per pose of `plan`); empty when the arm is held at `joints`.
+    pub plan_arm: &'a [ArmJoints],
     /// Seconds since the start of the episode.
     pub time: f64,
+}
+
+impl GazeContext<'_> {
+    /// The robot's joints at plan state `i`: the planned arm, or the held one,
+    /// with the measured head.
+    pub fn joints_at(&self, i: usize) -> JointState {
+        JointState { arm: self.plan_arm.get(i).copied().unwrap_or(self.joints.arm), ..self.joints }
+    }
 }
 
 /// A head goal: pan and tilt joint positions (rad).

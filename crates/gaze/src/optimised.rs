@@ -124,11 +124,11 @@ impl OptimisedConfig {
         Ok(())
     }
 
-    /// The frustum a head pose is scored with, from the plan state `view` at the
-    /// measured torso lift.
-    pub fn candidate_frustum(&self, ctx: &GazeContext, view: &BasePose, head: &HeadTarget) -> Frustum {
-        let joints = JointState { head_pan: head.pan, head_tilt: head.tilt, ..ctx.joints };
-        let world_from_camera = self.placement.world_from_camera(ctx.robot, view, &joints);
+    /// The frustum a head pose is scored with, from plan state `view` (its
+    /// planned torso lift, or the measured one when the arm is held).
+    pub fn candidate_frustum(&self, ctx: &GazeContext, view: usize, head: &HeadTarget) -> Frustum {
+        let joints = JointState { head_pan: head.pan, head_tilt: head.tilt, ..ctx.joints_at(view) };
+        let world_from_camera = self.placement.world_from_camera(ctx.robot, &ctx.plan[view], &joints);
         Frustum::new(world_from_camera, self.hfov, self.vfov, self.view_range)
     }
 
@@ -180,8 +180,8 @@ impl Optimised {
         Some(ctx.current_index.saturating_add(self.config.sweep_offset).min(last))
     }
 
-    /// The frustum a head pose is scored with, from the plan state `view`.
-    pub fn candidate_frustum(&self, ctx: &GazeContext, view: &BasePose, head: &HeadTarget) -> Frustum {
+    /// The frustum a head pose is scored with, from plan state `view`.
+    pub fn candidate_frustum(&self, ctx: &GazeContext, view: usize, head: &HeadTarget) -> Frustum {
         self.config.candidate_frustum(ctx, view, head)
     }
 
@@ -200,8 +200,9 @@ impl Optimised {
             Some(swept) if *swept.grid() == grid => swept,
             slot => slot.insert(SweptVolume::new(&workspace_of(&grid))),
         };
+        // The whole body where the plan has it: the arm's planned joints, if any.
         let states: Vec<(BasePose, JointState)> =
-            ctx.plan[s..].iter().take(u16::MAX as usize).map(|&pose| (pose, ctx.joints)).collect();
+            (s..ctx.plan.len()).take(u16::MAX as usize).map(|i| (ctx.plan[i], ctx.joints_at(i))).collect();
         let current = (ctx.base, ctx.joints);
         let computed = if reference {
             swept.compute_reference(ctx.robot, &states, 1, Some(&current))
@@ -212,12 +213,11 @@ impl Optimised {
         computed.expect("at most u16::MAX swept states");
 
         // 2–3. Candidates, their frusta and scores.
-        let view = ctx.plan[s];
         let config = &self.config;
         let heads = config.candidates.head_poses(&ctx.joints);
         let frusta: Vec<Option<Frustum>> = heads
             .iter()
-            .map(|head| config.in_range(head).then(|| config.candidate_frustum(ctx, &view, head)))
+            .map(|head| config.in_range(head).then(|| config.candidate_frustum(ctx, s, head)))
             .collect();
         let params = config.reward;
         let scores: Vec<f64> = if reference {

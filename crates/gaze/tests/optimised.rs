@@ -34,12 +34,12 @@ fn swept_in_view(
     times: std::ops::RangeInclusive<u16>,
 ) -> Vec<usize> {
     let grid = ctx.observations.grid;
-    let view = ctx.plan[decision.view_index.unwrap()];
+    let view = decision.view_index.unwrap();
     decision
         .candidates
         .iter()
         .map(|c| {
-            let frustum = gaze.candidate_frustum(ctx, &view, &HeadTarget { pan: c.pan, tilt: c.tilt });
+            let frustum = gaze.candidate_frustum(ctx, view, &HeadTarget { pan: c.pan, tilt: c.tilt });
             (0..grid.len())
                 .filter(|&n| {
                     times.contains(&swept.time_index(n)) && frustum.contains(&grid.centre_of_index(n))
@@ -155,7 +155,7 @@ fn out_of_range_candidates_are_never_chosen() {
     // An out-of-range candidate would have scored higher.
     let behind = HeadTarget { pan: 2.5, tilt: -0.5 };
     assert!(!cfg.in_range(&behind));
-    let frustum = gaze.candidate_frustum(&ctx, &plan[2], &behind);
+    let frustum = gaze.candidate_frustum(&ctx, 2, &behind);
     let behind_score = score_frustum_reference(&ctx.observations, swept.times(), &cfg.reward, &frustum);
     let best = decision.candidates[decision.chosen.unwrap()].score;
     assert!(behind_score > best, "{behind_score} vs {best}");
@@ -227,4 +227,53 @@ fn the_2d_configuration_picks_among_17_absolute_pans() {
     assert!(decision.candidates.iter().all(|c| c.score.is_finite() && c.tilt == 0.0));
     assert!((chosen(&decision).pan - direction).abs() < 0.4, "{:?}", decision.target);
     assert_eq!(decision, gaze.decide_reference(&ctx));
+}
+
+#[test]
+fn a_whole_body_plan_sweeps_where_its_arm_will_be() {
+    use sightline_core::ArmJoints;
+    // At 5 cm, fine enough for voxel centres to fall inside the hand and the upper arm.
+    let fine = sightline_core::world::Workspace {
+        nx: 64,
+        ny: 64,
+        nz: 40,
+        voxel_size: 0.05,
+        origin: Some([-1.6, -1.6, 0.0]),
+    };
+    let grid = GridGeometry::new(&fine);
+    let robot = RobotModel::builtin_hsr();
+    let joints = JointState::head(0.0, -0.4);
+    let plan = straight_plan([-1.2, 0.0], 0.0, 0.05, 30, 0.0);
+    let fresh = vec![NOW; grid.len()];
+    // The arm rises and reaches forward along the plan, stowed at its start.
+    let reach = ArmJoints { lift: 0.56, flex: -1.57, roll: 0.0, wrist_flex: 0.0, wrist_roll: 0.0 };
+    let plan_arm: Vec<ArmJoints> = (0..plan.len())
+        .map(|i| {
+            let s = i as f64 / (plan.len() - 1) as f64;
+            let (go, to) = (ArmJoints::GO.to_array(), reach.to_array());
+            ArmJoints::from_array(std::array::from_fn(|k| go[k] + s * (to[k] - go[k])))
+        })
+        .collect();
+    let held = context(Observations::new(grid, &fresh, NOW), &robot, &plan, 0, joints);
+    let whole_body = GazeContext { plan_arm: &plan_arm, ..held };
+    let sweep = |ctx: &GazeContext| {
+        let mut gaze = Optimised::new(config()).unwrap();
+        gaze.decide(ctx);
+        gaze.swept_volume().unwrap().clone()
+    };
+    let (by_held, by_whole_body) = (sweep(&held), sweep(&whole_body));
+    assert_eq!(by_whole_body.times(), sweep_like_the_controller(&whole_body, &grid, 2).times());
+    // The hand at the plan's end, 0.63 m ahead of the base and 0.9 m up: swept
+    // (late in the plan) only when the plan's arm is followed.
+    let last = plan[plan.len() - 1];
+    let hand = robot.base_from_links(&JointState { arm: reach, ..joints })
+        [robot.link_index("hand_palm_link").unwrap()];
+    let hand = last.world_from_base() * Point3::from(hand.translation.vector);
+    let near_the_hand = |swept: &SweptVolume| {
+        (0..grid.len())
+            .filter(|&n| swept.time_index(n) > 20 && (grid.centre_of_index(n) - hand).norm() < 0.15)
+            .count()
+    };
+    assert_eq!(near_the_hand(&by_held), 0, "a held arm never goes there");
+    assert!(near_the_hand(&by_whole_body) > 0, "the plan's arm does, late in the plan");
 }

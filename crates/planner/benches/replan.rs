@@ -3,7 +3,7 @@
 //! 5 cm grid sampling of it read back bilinearly (the voxel map's cost).
 //! Prints the Levenberg–Marquardt iterations of each case, so that the time
 //! per iteration can be read off the median. The whole body's replan (8 DoF,
-//! 22 spheres more on the arm and torso) is timed on the same room built of
+//! 14 spheres more on the arm and the lift carriage) is timed on the same room built of
 //! cuboids (the exact 3D field), from the stowed arm to one raised and
 //! reaching forward, against the base's on the exact field.
 

@@ -154,8 +154,10 @@ pub struct PlannerConfig {
     pub initial_lambda: f64,
     pub relative_threshold: f64,
     pub max_iterations: u32,
-    /// How often the current plan is checked (Hz).
+    /// How often the current plan is checked (Hz)…
     pub replan_hz: f64,
+    /// …or towards a whole-body goal (the reference: every 0.2 s).
+    pub whole_body_replan_hz: f64,
     /// Goal tolerance: |x|, |y| (m) and |θ| (rad).
     pub goal_tolerance: BaseLimits,
     /// The body model for obstacle costs: spheres on the base, the torso or
@@ -248,6 +250,7 @@ impl Default for PlannerConfig {
             relative_threshold: 1e-2,
             max_iterations: 100,
             replan_hz: 10.0,
+            whole_body_replan_hz: 5.0,
             goal_tolerance: BaseLimits { x: 0.05, y: 0.05, theta: 0.1 },
             // The reference code's HSR sphere model (FACTS.md).
             body_spheres: vec![
@@ -353,6 +356,7 @@ impl PlannerConfig {
             ));
         }
         field::positive("replan_hz", self.replan_hz)?;
+        field::positive("whole_body_replan_hz", self.whole_body_replan_hz)?;
         self.goal_tolerance.validate_positive().map_err(|e| e.within("goal_tolerance"))?;
         if !(1..=MAX_BODY_SPHERES).contains(&self.body_spheres.len()) {
             return Err(FieldError::new(
@@ -515,6 +519,7 @@ mod tests {
         assert_eq!(with(&|c| c.max_arm_velocity[1] = f64::NAN), "max_arm_velocity[1]");
         assert_eq!(with(&|c| c.max_arm_velocity[4] = 0.0), "max_arm_velocity[4]");
         assert_eq!(with(&|c| c.arm_goal_tolerance = -0.1), "arm_goal_tolerance");
+        assert_eq!(with(&|c| c.whole_body_replan_hz = 0.0), "whole_body_replan_hz");
         assert_eq!(with(&|c| c.guide.cell_m = 0.0), "guide.cell_m");
         assert_eq!(with(&|c| c.guide.stuck_checks = 0), "guide.stuck_checks");
         assert_eq!(with(&|c| c.guide.unreachable_patience_s = -1.0), "guide.unreachable_patience_s");

@@ -2,7 +2,7 @@
 
 use nalgebra::Vector3;
 use sightline_core::world::BaseLimits;
-use sightline_core::{BasePose, wrap_angle};
+use sightline_core::{ArmJoints, BasePose, wrap_angle};
 
 use crate::trajectory::{BaseState, Trajectory};
 
@@ -11,6 +11,11 @@ pub fn goal_reached(pose: &BasePose, goal: &BasePose, tolerance: &BaseLimits) ->
     (pose.x - goal.x).abs() <= tolerance.x
         && (pose.y - goal.y).abs() <= tolerance.y
         && wrap_angle(pose.theta - goal.theta).abs() <= tolerance.theta
+}
+
+/// Whether every arm joint is within `tolerance` (m, rad) of its goal.
+pub fn arm_goal_reached(arm: &ArmJoints, goal: &ArmJoints, tolerance: f64) -> bool {
+    arm.to_array().iter().zip(&goal.to_array()).all(|(q, g)| (q - g).abs() <= tolerance)
 }
 
 /// A velocity command for the base, in the base frame.

@@ -33,7 +33,7 @@ pub use config::{
     MAX_ITERATIONS, MAX_PATIENCE_S, MAX_STUCK_CHECKS, ObstacleField, PlannerConfig, SUPPORT_DT_RANGE,
     SphereInBase, place_spheres,
 };
-pub use control::{BodyVelocity, TrackingGains, goal_reached, track, track_state};
+pub use control::{BodyVelocity, TrackingGains, arm_goal_reached, goal_reached, track, track_state};
 pub use field::{BoxField, BoxFootprint, Cuboid, CuboidField, DistanceQuery, SampledField, VolumeField};
 pub use guide::{Guide, GuideSearch, MAX_GUIDE_CELLS, find_guide};
 pub use planner::{

@@ -299,9 +299,8 @@ impl Planner {
         goal: &BasePose,
         goal_arm: &ArmJoints,
     ) -> bool {
-        let (arm, goal_arm) = (arm.to_array(), goal_arm.to_array());
         self.goal_reached(pose, goal)
-            && arm.iter().zip(&goal_arm).all(|(q, g)| (q - g).abs() <= self.config.arm_goal_tolerance)
+            && crate::control::arm_goal_reached(arm, goal_arm, self.config.arm_goal_tolerance)
     }
 
     /// The largest distance (metres) the planner's costs and collision checks

@@ -114,7 +114,15 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
         let volume = volume_spheres
             .then(|| DistanceField3d::new(map.grid(), HeightBand::ABOVE_FLOOR).with_max_distance(reach));
         let goal = scene.robot.goal;
-        let horizon = RecedingHorizon::new(planner, goal);
+        let horizon = match scene.robot.goal_arm {
+            Some(goal_arm) => RecedingHorizon::new(planner, goal).with_arm_goal(goal_arm.joints()),
+            None => RecedingHorizon::new(planner, goal),
+        };
+        // Whole-body goals are checked at their own (the reference's lower) rate.
+        let replan_hz = match scene.robot.goal_arm {
+            Some(_) => scene.planner.whole_body_replan_hz,
+            None => scene.planner.replan_hz,
+        };
         let rig = Rig {
             robot,
             camera: sensor.camera(),
@@ -150,7 +158,7 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
             next_gaze_tick: 0,
             plan_failed: false,
             no_route_since: None,
-            replan_every: every(1.0 / scene.planner.replan_hz, scene.tick_hz),
+            replan_every: every(1.0 / replan_hz, scene.tick_hz),
             gaze_every: every(scene.gaze.period_s, scene.tick_hz),
             started: Instant::now(),
             plant,
@@ -228,7 +236,9 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
     /// map has walled the goal off for the planner's patience, at the time
     /// limit, or on an interrupt.
     pub fn end(&self, interrupt: &AtomicBool) -> Option<Outcome> {
-        if self.phase == Phase::Run && crate::at_goal(self.scene, &self.plant.base_pose()) {
+        if self.phase == Phase::Run
+            && crate::at_goal(self.scene, &self.plant.base_pose(), &self.plant.joints().arm)
+        {
             return Some(Outcome::Goal);
         }
         let patience = self.scene.planner.guide.unreachable_patience_s;
@@ -266,10 +276,19 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
             self.dirty = VoxelBox { min: [0; 3], end: [0; 3] };
         }
         let state = self.plant.base_state();
+        let arm = self.horizon.goal_arm().map(|_| self.plant.arm_state());
         let time = self.plant.time_s();
-        let update = timings.time("planner", || match &self.volume {
-            Some(volume) => self.horizon.update(time, &state, &VolumeField { volume, ground: &self.field }),
-            None => self.horizon.update(time, &state, &self.field),
+        let horizon = &mut self.horizon;
+        let update = timings.time("planner", || match (&self.volume, &arm) {
+            (Some(volume), Some(arm)) => {
+                horizon.update_whole_body(time, &state, arm, &VolumeField { volume, ground: &self.field })
+            }
+            (Some(volume), None) => {
+                horizon.update(time, &state, &VolumeField { volume, ground: &self.field })
+            }
+            // (Scene validation gives whole-body goals the 3D field.)
+            (None, Some(arm)) => horizon.update_whole_body(time, &state, arm, &self.field),
+            (None, None) => horizon.update(time, &state, &self.field),
         });
         let stats = &mut self.metrics.planner;
         stats.checks += 1;
@@ -330,6 +349,13 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
             return Ok(());
         }
         let joints = self.plant.joints();
+        // A whole-body plan's arm states, so that the gaze sees where the arm will be.
+        let plan_arm: Vec<_> = match (self.drives_straight(), self.horizon.trajectory()) {
+            (false, Some(trajectory)) => {
+                trajectory.arm_states().unwrap_or_default().iter().map(|a| a.joints).collect()
+            }
+            _ => Vec::new(),
+        };
         let ctx = GazeContext {
             observations: Observations::from(&self.map),
             robot: self.robot,
@@ -338,6 +364,7 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
             step_dt,
             base,
             joints,
+            plan_arm: &plan_arm,
             time,
         };
         let metrics = &mut self.metrics;
@@ -362,6 +389,11 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
     /// reach it `gaze.head_latency_s` later (at full speed during the start).
     pub fn act(&self) -> Act {
         let time = self.plant.time_s();
+        // A whole-body plan moves the arm towards its next state; otherwise the arm is held.
+        let arm = match (self.phase, self.horizon.trajectory()) {
+            (Phase::Run, Some(trajectory)) => trajectory.arm_at(time + self.scene.dt()).map(|a| a.joints),
+            _ => None,
+        };
         let base = match (self.phase, self.drives_straight(), self.horizon.trajectory()) {
             (Phase::LookAtGoal(_), _, _) => BaseAct::Stop,
             (Phase::Run, true, _) => BaseAct::StraightTo(self.scene.robot.goal),
@@ -390,7 +422,7 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
                 }
             }
         };
-        Act { base, head }
+        Act { base, head, arm }
     }
 
     /// Step: the plant advances one tick under `act`; the observer sees where
@@ -452,6 +484,7 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
             path_length_m: m.path_length_m,
             start_pose: self.scene.robot.start,
             final_pose: self.plant.base_pose(),
+            final_arm: self.scene.robot.goal_arm.map(|_| self.plant.joints().arm),
             collisions: m.collisions,
             coverage_percent: self.map.coverage_percent(),
             room_coverage_percent: region.stamped_percent(),

@@ -23,7 +23,7 @@ use std::collections::BTreeMap;
 use std::sync::atomic::AtomicBool;
 
 use serde::{Deserialize, Serialize};
-use sightline_core::BasePose;
+use sightline_core::{ArmJoints, BasePose};
 use sightline_gaze::GazeMethod;
 use sightline_scene::{LoadedScene, Scene};
 use sightline_sensor::DepthCamera;
@@ -110,6 +110,9 @@ pub struct Summary {
     /// Where the trial started (the scene's start moved by its `trial` draw).
     pub start_pose: BasePose,
     pub final_pose: BasePose,
+    /// Where the arm ended, for a whole-body goal (`robot.goal_arm`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub final_arm: Option<ArmJoints>,
     pub collisions: Vec<CollisionRecord>,
     /// Ever-observed voxels / all voxels of the map, in percent, at the end:
     /// the paper's figure (FOV-stamped, occlusion ignored, as the reference).
@@ -152,9 +155,14 @@ pub enum RunError {
     Observer(#[source] ObserverError),
 }
 
-/// Whether the base is at the goal within the planner's tolerance.
-pub fn at_goal(scene: &Scene, base: &BasePose) -> bool {
-    sightline_planner::goal_reached(base, &scene.robot.goal, &scene.planner.goal_tolerance)
+/// Whether the base is at the goal within the planner's tolerance (and, for
+/// a whole-body goal, the arm at its goal within `planner.arm_goal_tolerance`).
+pub fn at_goal(scene: &Scene, base: &BasePose, arm: &ArmJoints) -> bool {
+    let planner = &scene.planner;
+    sightline_planner::goal_reached(base, &scene.robot.goal, &planner.goal_tolerance)
+        && scene.robot.goal_arm.is_none_or(|goal| {
+            sightline_planner::arm_goal_reached(arm, &goal.joints(), planner.arm_goal_tolerance)
+        })
 }
 
 /// Runs one episode of a scene in the simulator, with its depth camera, as

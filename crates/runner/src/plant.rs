@@ -8,11 +8,11 @@
 //! traits, so both run through one [`Episode`](crate::Episode).
 
 use nalgebra::Vector3;
-use sightline_core::robot::{JointLimits, JointState};
+use sightline_core::robot::{ArmJoints, JointLimits, JointState};
 use sightline_core::world::{BaseLimits, Obstacle};
 use sightline_core::{BasePose, DepthFrame, PinholeCamera};
 use sightline_gaze::CameraPlacement;
-use sightline_planner::{BaseState, TrackingGains, track_state};
+use sightline_planner::{ArmState, BaseState, TrackingGains, track_state};
 use sightline_sensor::DepthCamera;
 use sightline_sim::{BaseVelocity, Command, HeadCommand, StraightLineDriver, World};
 
@@ -35,6 +35,8 @@ pub struct Act {
     pub base: BaseAct,
     /// The head's target and the speeds to approach it at.
     pub head: HeadCommand,
+    /// Where the arm's joints are to be (a whole-body plan's next state); `None` holds the arm.
+    pub arm: Option<ArmJoints>,
 }
 
 /// What moves the robot: the simulated world, or a simpler model of it.
@@ -45,6 +47,14 @@ pub trait Plant {
     /// The measured base state for the planner, velocity in the world frame.
     fn base_state(&self) -> BaseState;
     fn joints(&self) -> JointState;
+    /// Each arm joint's speed; zero unless the plant moves the arm.
+    fn arm_velocity(&self) -> [f64; 5] {
+        [0.0; 5]
+    }
+    /// The arm's measured state, for a whole-body planner.
+    fn arm_state(&self) -> ArmState {
+        ArmState { joints: self.joints().arm, velocity: self.arm_velocity() }
+    }
     /// The head pan range the plant enforces.
     fn head_pan_limits(&self) -> JointLimits;
     /// Advances one tick; the first ground-truth contact of the tick, if any.
@@ -100,6 +110,10 @@ impl Plant for SimPlant {
         self.world.joints()
     }
 
+    fn arm_velocity(&self) -> [f64; 5] {
+        self.world.arm_velocity()
+    }
+
     fn head_pan_limits(&self) -> JointLimits {
         self.world.robot().head_pan_limits()
     }
@@ -114,7 +128,7 @@ impl Plant for SimPlant {
             }
             BaseAct::StraightTo(goal) => self.driver.command(&pose, &goal),
         };
-        let contact = self.world.step(&Command { base, head: Some(act.head), arm: None }).first()?.clone();
+        let contact = self.world.step(&Command { base, head: Some(act.head), arm: act.arm }).first()?.clone();
         let obstacle = &self.world.obstacles()[contact.obstacle];
         Some(CollisionRecord {
             tick: contact.tick,

@@ -329,6 +329,23 @@ impl Scene {
                 ),
             ));
         }
+        // The arm reaches over and under things: a whole-body goal needs the
+        // spheres to read the 3D field, and the planner to drive.
+        if self.robot.goal_arm.is_some() {
+            if self.planner.obstacle_field != ObstacleField::Volume {
+                return Err(FieldError::new(
+                    "robot.goal_arm",
+                    "a whole-body goal needs `planner: (obstacle_field: Volume)`: on the ground field the arm \
+                     could not reach over anything",
+                ));
+            }
+            if matches!(self.driver, Driver::StraightLine { .. }) {
+                return Err(FieldError::new(
+                    "robot.goal_arm",
+                    "a whole-body goal needs the planner to drive; the straight-line driver moves the base only",
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -566,6 +583,28 @@ mod tests {
             };
             assert_eq!(invalid_field(&text).field, field, "{section}");
         }
+    }
+
+    #[test]
+    fn a_whole_body_goal_is_checked_joint_by_joint_and_needs_the_3d_field_and_the_planner() {
+        use sightline_core::ArmJoints;
+        let goal_arm = |pose: &str, rest: &str| {
+            MINIMAL
+                .replace("(robot:", &format!("({rest}robot:"))
+                .replace("goal:", &format!("goal_arm: {pose}, goal:"))
+        };
+        let volume = "planner: (obstacle_field: Volume), ";
+        let loaded = load(&goal_arm("Neutral", volume)).unwrap();
+        assert_eq!(loaded.scene.robot.goal_arm.map(|a| a.joints()), Some(ArmJoints::NEUTRAL));
+        assert_eq!(load(MINIMAL).unwrap().scene.robot.goal_arm, None);
+        let given = "Joints((lift: 0.3, flex: -0.5, roll: 0.0, wrist_flex: -1.0, wrist_roll: 0.2))";
+        let err = invalid_field(&goal_arm(&given.replace("lift: 0.3", "lift: 0.9"), volume));
+        assert_eq!(err.field, "robot.goal_arm.lift");
+        let err = invalid_field(&goal_arm(given, ""));
+        assert!(err.field == "robot.goal_arm" && err.problem.contains("Volume"), "{err}");
+        let straight = "planner: (obstacle_field: Volume), driver: StraightLine(speed: 0.1), ";
+        let err = invalid_field(&goal_arm(given, straight));
+        assert!(err.field == "robot.goal_arm" && err.problem.contains("straight-line"), "{err}");
     }
 
     #[test]

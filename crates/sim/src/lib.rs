@@ -94,6 +94,8 @@ pub struct World {
     /// The velocity actually applied in the last tick, in the base frame.
     base_velocity: BaseVelocity,
     joints: JointState,
+    /// Each arm joint's speed over the last tick (in the order of the arm's joints).
+    arm_velocity: [f64; 5],
     contacts: Vec<Contact>,
 }
 
@@ -157,6 +159,7 @@ impl World {
             base: config.start,
             base_velocity: BaseVelocity::default(),
             joints: robot.clamp_joints(&config.initial_joints()),
+            arm_velocity: [0.0; 5],
             contacts: Vec::new(),
         };
         world.place_colliders();
@@ -187,14 +190,17 @@ impl World {
                 head.tilt_speed.min(tilt.velocity) * dt,
             );
         }
+        let before = self.joints.arm.to_array();
         if let Some(target) = command.arm {
-            let (now, target) = (self.joints.arm.to_array(), target.to_array());
+            let target = target.to_array();
             let limits = self.robot.arm_limits();
             self.joints.arm = ArmJoints::from_array(std::array::from_fn(|k| {
-                let wanted = if target[k].is_finite() { limits[k].clamp(target[k]) } else { now[k] };
-                approach(now[k], wanted, limits[k].velocity * dt)
+                let wanted = if target[k].is_finite() { limits[k].clamp(target[k]) } else { before[k] };
+                approach(before[k], wanted, limits[k].velocity * dt)
             }));
         }
+        let after = self.joints.arm.to_array();
+        self.arm_velocity = std::array::from_fn(|k| (after[k] - before[k]) / dt);
 
         self.tick += 1;
         self.place_colliders();
@@ -302,6 +308,11 @@ impl World {
 
     pub fn joints(&self) -> JointState {
         self.joints
+    }
+
+    /// Each arm joint's speed over the last tick (m/s for the lift, rad/s).
+    pub fn arm_velocity(&self) -> [f64; 5] {
+        self.arm_velocity
     }
 
     pub fn robot(&self) -> &RobotModel {
@@ -437,6 +448,7 @@ mod tests {
             head_pan: 0.0,
             head_tilt: 0.0,
             arm: Default::default(),
+            goal_arm: None,
             max_velocity: BaseLimits { x: 0.2, y: 0.2, theta: 1.0 },
             max_acceleration: BaseLimits { x: 0.5, y: 0.5, theta: 1.5 },
         };
@@ -524,6 +536,11 @@ mod tests {
         assert!((arm.lift - 0.2 / 30.0).abs() < 1e-12, "lift at 0.2 m/s: {arm:?}");
         assert!((arm.flex + 1.2 / 30.0).abs() < 1e-12, "flex at 1.2 rad/s: {arm:?}");
         assert!((arm.roll - (-1.57 + 2.0 / 30.0)).abs() < 1e-12, "roll at 2 rad/s: {arm:?}");
+        let speed = world.arm_velocity();
+        assert!(
+            (speed[0] - 0.2).abs() < 1e-9 && (speed[1] + 1.2).abs() < 1e-9 && speed[3] == 0.0,
+            "{speed:?}"
+        );
         assert_eq!(arm.wrist_flex, ArmJoints::GO.wrist_flex, "a NaN target holds the joint");
         for _ in 0..150 {
             world.step(&Command { arm: Some(target), ..Default::default() });

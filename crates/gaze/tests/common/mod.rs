@@ -53,6 +53,7 @@ pub fn context<'a>(
         step_dt: 0.5,
         base: plan.get(current_index).copied().unwrap_or_default(),
         joints,
+        plan_arm: &[],
         time: current_index as f64 * 0.5,
     }
 }
@@ -68,7 +69,7 @@ pub fn sweep_like_the_controller(ctx: &GazeContext, grid: &GridGeometry, s: usiz
         origin: Some([grid.origin.x, grid.origin.y, grid.origin.z]),
     };
     let mut swept = SweptVolume::new(&ws);
-    let states: Vec<_> = ctx.plan[s..].iter().map(|&p| (p, ctx.joints)).collect();
+    let states: Vec<_> = (s..ctx.plan.len()).map(|i| (ctx.plan[i], ctx.joints_at(i))).collect();
     swept.compute(ctx.robot, &states, 1, Some(&(ctx.base, ctx.joints))).unwrap();
     swept
 }
