@@ -306,11 +306,13 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
                 let poses = plan_poses(&self.horizon);
                 let here = [state.pose.x, state.pose.y];
                 let guide = self.horizon.guide().map(|g| g.from(here)).unwrap_or_default();
+                let hand = plan_hand(self.robot, &self.horizon);
                 let event = observer::Plan::Replanned {
                     reason,
                     iterations: *iterations,
                     poses: &poses,
                     guide: &guide,
+                    hand: &hand,
                 };
                 observer.plan(&event).map_err(RunError::Observer)
             }
@@ -516,6 +518,27 @@ impl<P: Plant, S: Sensor<P>> Episode<'_, P, S> {
 /// The base poses of the current plan's support states.
 fn plan_poses(horizon: &RecedingHorizon) -> Vec<BasePose> {
     horizon.trajectory().map(|t| t.states().iter().map(|s| s.pose).collect()).unwrap_or_default()
+}
+
+/// Where a whole-body plan's support states put the hand (the URDF's
+/// `hand_palm_link`), in the world frame; empty for a base plan or a robot
+/// without that link.
+fn plan_hand(robot: &RobotModel, horizon: &RecedingHorizon) -> Vec<[f64; 3]> {
+    let (Some(trajectory), Some(hand)) = (horizon.trajectory(), robot.link_index("hand_palm_link")) else {
+        return Vec::new();
+    };
+    let Some(arm) = trajectory.arm_states() else { return Vec::new() };
+    trajectory
+        .states()
+        .iter()
+        .zip(arm)
+        .map(|(base, arm)| {
+            let joints =
+                robot.clamp_joints(&sightline_core::JointState { arm: arm.joints, ..Default::default() });
+            let p = base.pose.world_from_base() * robot.base_from_links(&joints)[hand] * Point3::origin();
+            [p.x, p.y, p.z]
+        })
+        .collect()
 }
 
 /// The straight-line driver's plan, as support states for the gaze: the line to

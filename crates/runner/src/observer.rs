@@ -59,9 +59,17 @@ pub struct Frame<'a> {
 /// What a replanning check changed.
 #[derive(Debug, Clone, Copy)]
 pub enum Plan<'a> {
-    /// A new plan: its support states' base poses, and the guide it was made
-    /// with (the route to the goal on the known map, from the base).
-    Replanned { reason: &'a ReplanReason, iterations: u32, poses: &'a [BasePose], guide: &'a [[f64; 2]] },
+    /// A new plan: its support states' base poses, the guide it was made
+    /// with (the route to the goal on the known map, from the base) and, for
+    /// a whole-body plan, where its states put the hand (world frame; empty
+    /// for a base plan).
+    Replanned {
+        reason: &'a ReplanReason,
+        iterations: u32,
+        poses: &'a [BasePose],
+        guide: &'a [[f64; 2]],
+        hand: &'a [[f64; 3]],
+    },
     /// Replanning failed; the base stops until a later check succeeds.
     /// `first` is true for the first failure after a success.
     Failed { reason: &'a ReplanReason, error: &'a PlanError, first: bool },

@@ -78,10 +78,13 @@ impl Observer for EpisodeRecorder<'_> {
 
     fn plan(&mut self, plan: &Plan) -> Result<(), ObserverError> {
         match *plan {
-            Plan::Replanned { reason, iterations, poses, guide } => {
+            Plan::Replanned { reason, iterations, poses, guide, hand } => {
                 self.rec.log_text("DEBUG", &format!("replanned ({reason:?}) in {iterations} iterations"))?;
                 self.rec.log_plan(poses)?;
                 self.rec.log_guide(guide)?;
+                if !hand.is_empty() {
+                    self.rec.log_plan_hand(hand)?;
+                }
             }
             Plan::Failed { reason, error, first: true } => {
                 let text = format!("planning failed ({reason:?}): {error}; stopping to wait");

@@ -305,6 +305,17 @@ impl Recorder {
             .map_err(stream_err)
     }
 
+    /// A whole-body plan's hand: where its support states put the palm.
+    pub fn log_plan_hand(&self, points: &[[f64; 3]]) -> Result<(), VizError> {
+        let strip: Vec<[f32; 3]> = points.iter().map(|p| p.map(|v| v as f32)).collect();
+        self.stream
+            .log(
+                "world/plan/hand",
+                &rerun::LineStrips3D::new([strip]).with_colors([[240, 160, 40, 255]]).with_radii([0.01]),
+            )
+            .map_err(stream_err)
+    }
+
     /// The planner's guide: the grid route to the goal it optimised from, on the floor.
     pub fn log_guide(&self, points: &[[f64; 2]]) -> Result<(), VizError> {
         let strip: Vec<[f32; 3]> = points.iter().map(|p| [p[0] as f32, p[1] as f32, 0.01]).collect();
