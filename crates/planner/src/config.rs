@@ -337,15 +337,7 @@ impl PlannerConfig {
         for (limit, axis) in
             [(self.max_velocity.x, "x"), (self.max_velocity.y, "y"), (self.max_velocity.theta, "theta")]
         {
-            if limit <= options.velocity_limit_margin {
-                return Err(FieldError::new(
-                    format!("max_velocity.{axis}"),
-                    format!(
-                        "must exceed the velocity-limit margin {}, got {limit}",
-                        options.velocity_limit_margin
-                    ),
-                ));
-            }
+            above_margin(format!("max_velocity.{axis}"), limit, options.velocity_limit_margin)?;
         }
         field::positive("initial_lambda", self.initial_lambda)?;
         field::non_negative("relative_threshold", self.relative_threshold)?;
@@ -385,19 +377,22 @@ impl PlannerConfig {
             }
         }
         for (k, &limit) in self.max_arm_velocity.iter().enumerate() {
-            if !(limit > options.velocity_limit_margin && limit.is_finite()) {
-                return Err(FieldError::new(
-                    format!("max_arm_velocity[{k}]"),
-                    format!(
-                        "must be finite and exceed the velocity-limit margin {}, got {limit}",
-                        options.velocity_limit_margin
-                    ),
-                ));
-            }
+            above_margin(format!("max_arm_velocity[{k}]"), limit, options.velocity_limit_margin)?;
         }
         field::positive("arm_goal_tolerance", self.arm_goal_tolerance)?;
         self.guide.validate().map_err(|e| e.within("guide"))
     }
+}
+
+/// A velocity limit the hinge's margin leaves room under: finite and above `margin`.
+fn above_margin(field: String, limit: f64, margin: f64) -> Result<(), FieldError> {
+    if limit.is_finite() && limit > margin {
+        return Ok(());
+    }
+    Err(FieldError::new(
+        field,
+        format!("must be finite and exceed the velocity-limit margin {margin}, got {limit}"),
+    ))
 }
 
 #[cfg(test)]
