@@ -119,13 +119,16 @@ impl Envelope {
 /// cells below and above, the fraction of the way between them (clamped to
 /// the outer centres), and whether the interpolation varies with `t` there
 /// (not beyond the outer centres, nor on a one-cell axis).
+#[inline]
 pub(crate) fn between_centres(t: f64, n: u32) -> (u32, u32, f64, bool) {
     if n == 1 {
         return (0, 0, 0.0, false);
     }
     let top = (n - 1) as f64;
     let c = t.clamp(0.0, top);
-    let base = (c.floor() as u32).min(n - 2);
+    // `c` is not negative (NaN casts to 0, as its floor would): the cast is
+    // the floor, without a call into libm.
+    let base = (c as u32).min(n - 2);
     (base, base + 1, c - base as f64, t > 0.0 && t < top)
 }
 
@@ -441,12 +444,16 @@ impl DistanceField {
     }
 
     /// The interpolated signed distance at `p` (metres; z ignored).
+    #[inline]
     pub fn distance(&self, p: &Point3<f64>) -> f64 {
         self.distance_and_gradient(p).0
     }
 
     /// The interpolated signed distance at `p` and its gradient (per metre; z
     /// component 0). Outside the map: `(0, 0)`.
+    // Inlined so that `distance` drops the gradient's arithmetic: the same
+    // code gives the same distance, bit for bit.
+    #[inline]
     pub fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
         let g = &self.grid;
         let s = g.voxel_size;

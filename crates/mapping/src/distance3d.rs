@@ -152,6 +152,20 @@ impl DistanceField3d {
         self.transform(all, all);
     }
 
+    /// Recomputes the field with `is_obstacle(centre)` deciding each voxel
+    /// in place of a map's occupancy: a map known beforehand, or shapes
+    /// voxelised for a benchmark. Voxels outside the band are never obstacles,
+    /// as in [`Self::rebuild`].
+    pub fn rebuild_from_obstacles(&mut self, is_obstacle: impl Fn(&Point3<f64>) -> bool) {
+        let grid = self.grid;
+        for (index, flag) in self.obstacle.iter_mut().enumerate() {
+            let in_band = self.layers.contains(&grid.coords(index)[2]);
+            *flag = in_band && is_obstacle(&grid.centre_of_index(index));
+        }
+        let all = grid.full_box();
+        self.transform(all, all);
+    }
+
     /// Re-reads the voxels of `region` (e.g. [`crate::IntegrationReport::region`])
     /// and recomputes the field where an obstacle voxel changed. Returns
     /// whether one did.
@@ -443,12 +457,20 @@ impl DistanceField3d {
 
     /// The interpolated signed distance at `p` (metres).
     pub fn distance(&self, p: &Point3<f64>) -> f64 {
-        self.distance_and_gradient(p).0
+        self.trilinear::<false>(p).0
     }
 
     /// The interpolated signed distance at `p` and its gradient (per metre).
     /// Outside the grid: `(0, 0)`.
     pub fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        self.trilinear::<true>(p)
+    }
+
+    /// The one interpolation behind both queries, the gradient left out of
+    /// [`Self::distance`] (which then gives the same distance, bit for bit,
+    /// at a fraction of the work).
+    #[inline(always)]
+    fn trilinear<const GRADIENT: bool>(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
         let g = &self.grid;
         let s = g.voxel_size;
         let (lo, hi) = (g.min_corner(), g.max_corner());
@@ -465,6 +487,9 @@ impl DistanceField3d {
         let layer = |k| {
             let (v00, v10, v01, v11) = (v(i0, j0, k), v(i1, j0, k), v(i0, j1, k), v(i1, j1, k));
             let value = (v00 * (1.0 - fx) + v10 * fx) * (1.0 - fy) + (v01 * (1.0 - fx) + v11 * fx) * fy;
+            if !GRADIENT {
+                return (value, 0.0, 0.0);
+            }
             let dx = (v10 - v00) * (1.0 - fy) + (v11 - v01) * fy;
             let dy = (v01 - v00) * (1.0 - fx) + (v11 - v10) * fx;
             (value, dx, dy)
@@ -472,6 +497,9 @@ impl DistanceField3d {
         let (below, dx0, dy0) = layer(k0);
         let (above, dx1, dy1) = layer(k1);
         let value = below * (1.0 - fz) + above * fz;
+        if !GRADIENT {
+            return (value, Vector3::zeros());
+        }
         let gx = if vary_x { (dx0 * (1.0 - fz) + dx1 * fz) / s } else { 0.0 };
         let gy = if vary_y { (dy0 * (1.0 - fz) + dy1 * fz) / s } else { 0.0 };
         let gz = if vary_z { (above - below) / s } else { 0.0 };
@@ -551,6 +579,21 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn the_distance_alone_is_the_same_bits_as_with_its_gradient(
+            (ws, occupied, free) in small_maps(),
+            points in prop::collection::vec((-0.5f64..1.6, -0.4..1.6, -0.1..1.1), 1..40),
+        ) {
+            let mut field = DistanceField3d::new(&GridGeometry::new(&ws), HeightBand::ALL);
+            field.rebuild(&map_with(&ws, &occupied, &free));
+            for (x, y, z) in points {
+                let p = Point3::new(x, y, z);
+                prop_assert_eq!(field.distance(&p).to_bits(), field.distance_and_gradient(&p).0.to_bits());
+            }
+        }
+    }
+
+    proptest! {
         #![proptest_config(ProptestConfig::with_cases(96))]
 
         #[test]
@@ -581,6 +624,12 @@ mod tests {
             reference.rebuild_reference(&map);
             prop_assert_eq!(fast.obstacles(), reference.obstacles());
             prop_assert_eq!(fast.values(), reference.values());
+
+            // The same obstacles given directly, not through a map.
+            let mut direct = truncate(DistanceField3d::new(&grid, band));
+            direct.rebuild_from_obstacles(|p| map.occupancy_at(p) == Some(crate::Occupancy::Occupied));
+            prop_assert_eq!(direct.obstacles(), reference.obstacles());
+            prop_assert_eq!(direct.values(), reference.values());
         }
     }
 }

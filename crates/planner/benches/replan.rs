@@ -4,8 +4,10 @@
 //! Prints the Levenberg–Marquardt iterations of each case, so that the time
 //! per iteration can be read off the median. The whole body's replan (8 DoF,
 //! 14 spheres more on the arm and the lift carriage) is timed on the same room built of
-//! cuboids (the exact 3D field), from the stowed arm to one raised and
-//! reaching forward, against the base's on the exact field.
+//! cuboids, from the stowed arm to one raised and reaching forward: on the
+//! exact 3D field, and on the cuboids voxelised onto the paper's 256 × 256 × 64
+//! map at 5 cm, whose 3D field (truncated at the planner's reach, as the
+//! episode does) is read back trilinearly: the whole body's cost in the loop.
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -14,7 +16,9 @@ use std::hint::black_box;
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use sightline_core::{ArmJoints, BasePose, JointState, RobotModel};
+use nalgebra::{Point3, Vector3};
+use sightline_core::{ArmJoints, BasePose, JointState, RobotModel, world::Workspace};
+use sightline_mapping::{DistanceField3d, GridGeometry, HeightBand};
 use sightline_planner::PlannerConfig;
 use sightline_planner::{
     ArmRequest, ArmState, BaseState, BoxField, BoxFootprint, Cuboid, CuboidField, DistanceQuery, PlanRequest,
@@ -40,15 +44,38 @@ fn room() -> BoxField {
 }
 
 /// The room as the whole body sees it: walls and boxes 1 m tall (the walls 2 m).
-fn room_cuboids() -> CuboidField {
+fn room_cuboids(room: &BoxField) -> CuboidField {
     let walls = common::room_walls().len();
-    let room = room();
     let cuboids = room.boxes().iter().enumerate().map(|(i, &footprint)| Cuboid {
         footprint,
         bottom: 0.0,
         top: if i < walls { 2.0 } else { 1.0 },
     });
     CuboidField::new(cuboids.collect())
+}
+
+/// The map's 3D field, as the whole-body spheres read it in the episode.
+#[derive(Debug)]
+struct Volume(DistanceField3d);
+
+impl DistanceQuery for Volume {
+    fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        self.0.distance_and_gradient(p)
+    }
+
+    fn distance(&self, p: &Point3<f64>) -> f64 {
+        self.0.distance(p)
+    }
+}
+
+/// `cuboids` voxelised onto the paper's map (a voxel is an obstacle when its
+/// centre is inside one), truncated as the episode truncates.
+fn voxelised(cuboids: &CuboidField, planner: &Planner) -> Volume {
+    let grid = GridGeometry::new(&Workspace::default());
+    let reach = planner.distance_range() + 2.0 * grid.voxel_size;
+    let mut field = DistanceField3d::new(&grid, HeightBand::ABOVE_FLOOR).with_max_distance(reach);
+    field.rebuild_from_obstacles(|p| cuboids.distance(p) <= 0.0);
+    Volume(field)
 }
 
 fn request() -> PlanRequest<'static> {
@@ -98,13 +125,29 @@ fn bench(c: &mut Criterion) {
     report("cold, exact field", &planner, &exact, &cold);
     report("cold, sampled field", &planner, &sampled, &cold);
     report("warm, sampled field", &planner, &sampled, &warm);
-    let cuboids = room_cuboids();
+    let cuboids = room_cuboids(&room());
     let reach = ArmJoints { lift: 0.3, flex: -1.0, roll: 0.0, wrist_flex: -0.5, wrist_roll: 0.0 };
     let whole_body = PlanRequest {
         arm: Some(ArmRequest { start: ArmState::at_rest(ArmJoints::GO), goal: reach }),
         ..cold
     };
     report("whole body, cold, exact field", &planner, &cuboids, &whole_body);
+    let volume = voxelised(&cuboids, &planner);
+    report("whole body, cold, voxel field", &planner, &volume, &whole_body);
+    // The whole body's warm replan, as the base's: planned before the box at
+    // the origin was seen, replanned 2 s in on the field that has it.
+    let before = voxelised(&room_cuboids(&BoxField::new(room_boxes())), &planner);
+    let old_whole_body = planner.plan(&before, &whole_body).expect("the free plan plans");
+    let (state, arm) = (old_whole_body.trajectory.state_at(2.0), old_whole_body.trajectory.arm_at(2.0));
+    let warm_whole_body = PlanRequest {
+        time: 2.0,
+        start: state,
+        warm_start: Some(&old_whole_body.trajectory),
+        intervals: Some(INTERVALS),
+        arm: Some(ArmRequest { start: arm.expect("a whole-body plan has the arm"), goal: reach }),
+        ..cold
+    };
+    report("whole body, warm, voxel field", &planner, &volume, &warm_whole_body);
 
     let mut group = c.benchmark_group("replan_40_states");
     group.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3)).sample_size(30);
@@ -113,6 +156,12 @@ fn bench(c: &mut Criterion) {
     group.bench_function("warm_sampled", |b| b.iter(|| planner.plan(black_box(&sampled), black_box(&warm))));
     group.bench_function("whole_body_cold_exact", |b| {
         b.iter(|| planner.plan(black_box(&cuboids), black_box(&whole_body)))
+    });
+    group.bench_function("whole_body_cold_voxels", |b| {
+        b.iter(|| planner.plan(black_box(&volume), black_box(&whole_body)))
+    });
+    group.bench_function("whole_body_warm_voxels", |b| {
+        b.iter(|| planner.plan(black_box(&volume), black_box(&warm_whole_body)))
     });
     group.finish();
 

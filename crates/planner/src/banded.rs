@@ -41,7 +41,64 @@ impl<const S: usize> NormalEquations<S> {
 
     /// Adds one residual row `r` whose Jacobian is `first` on state `i` and
     /// `second` on state `i + 1`.
+    ///
+    /// The whole body's rows visit their nonzero entries only (most rows,
+    /// the GP prior's and the hinges', have one to four of 16): a zero entry
+    /// would add `+0` to each sum, which leaves it as it is, so the sums are
+    /// the same bits as by dense rank-one updates (tested). The base's rows
+    /// of 6 are faster dense.
     pub(crate) fn add_row(
+        &mut self,
+        r: f64,
+        i: usize,
+        first: &SVector<f64, S>,
+        second: Option<&SVector<f64, S>>,
+    ) {
+        if S <= 6 {
+            self.add_row_dense(r, i, first, second);
+            return;
+        }
+        let nonzero = |v: &SVector<f64, S>| {
+            let mut at = [0usize; S];
+            let mut n = 0;
+            for (k, &e) in v.iter().enumerate() {
+                if e != 0.0 {
+                    at[n] = k;
+                    n += 1;
+                }
+            }
+            (at, n)
+        };
+        let outer = |block: &mut SMatrix<f64, S, S>,
+                     rows: &[usize],
+                     x: &SVector<f64, S>,
+                     columns: &[usize],
+                     y: &SVector<f64, S>| {
+            for &b in columns {
+                for &a in rows {
+                    block[(a, b)] += y[b] * x[a];
+                }
+            }
+        };
+        let (at, n) = nonzero(first);
+        let first_at = &at[..n];
+        outer(&mut self.diagonal[i], first_at, first, first_at, first);
+        for &a in first_at {
+            self.gradient[i][a] += r * first[a];
+        }
+        if let Some(second) = second {
+            let (at, n) = nonzero(second);
+            let second_at = &at[..n];
+            outer(&mut self.diagonal[i + 1], second_at, second, second_at, second);
+            outer(&mut self.below[i], second_at, second, first_at, first);
+            for &a in second_at {
+                self.gradient[i + 1][a] += r * second[a];
+            }
+        }
+    }
+
+    /// [`Self::add_row`] over every entry, by dense rank-one updates.
+    pub(crate) fn add_row_dense(
         &mut self,
         r: f64,
         i: usize,
@@ -54,6 +111,86 @@ impl<const S: usize> NormalEquations<S> {
             self.diagonal[i + 1].ger(1.0, second, second, 1.0);
             self.below[i].ger(1.0, second, first, 1.0);
             self.gradient[i + 1].axpy(r, second, 1.0);
+        }
+    }
+
+    /// Adds the rows of one check at once: residuals `r` and Jacobians `j`
+    /// with respect to the checked state, nonzero in its configuration (the
+    /// first S/2 entries) only. The check is support state `i` (`at` is
+    /// `None`) or the GP mean `Λ x_i + Ψ x_{i+1}` at `at`, on which a row's
+    /// Jacobian on state `i` is `(Λ₀₀ j, Λ₀₁ j)` and on `i + 1` `(Ψ₀₀ j, Ψ₀₁ j)`.
+    /// Every block of the rows' `JᵀJ` is then a multiple of `G = Σ j jᵀ` and
+    /// every gradient a multiple of `Σ r j`: they are summed once over the
+    /// rows (`(S/2)²` products a row) and spread over the blocks. Equal to
+    /// [`Self::add_row`] per chained row up to rounding (tested).
+    pub(crate) fn add_check_rows(
+        &mut self,
+        i: usize,
+        at: Option<&crate::gp::Interpolation>,
+        rows: &[(f64, SVector<f64, S>)],
+    ) {
+        let dof = S / 2;
+        let mut g = SMatrix::<f64, S, S>::zeros();
+        let mut gradient = SVector::<f64, S>::zeros();
+        let mut any = false;
+        for (r, j) in rows {
+            debug_assert!(
+                j.iter().skip(dof).all(|&e| e == 0.0),
+                "a check's rows move its configuration only"
+            );
+            if *r == 0.0 && j.iter().all(|&e| e == 0.0) {
+                continue;
+            }
+            any = true;
+            for b in 0..dof {
+                for a in b..dof {
+                    g[(a, b)] += j[a] * j[b];
+                }
+            }
+            for a in 0..dof {
+                gradient[a] += r * j[a];
+            }
+        }
+        if !any {
+            return;
+        }
+        for b in 0..dof {
+            for a in 0..b {
+                g[(a, b)] = g[(b, a)];
+            }
+        }
+        // The rows' coefficients on the position and velocity halves of each state.
+        let (on_first, on_second) = match at {
+            None => ([1.0, 0.0], None),
+            Some(at) => ([at.lambda[(0, 0)], at.lambda[(0, 1)]], Some([at.psi[(0, 0)], at.psi[(0, 1)]])),
+        };
+        let spread = |block: &mut SMatrix<f64, S, S>, left: [f64; 2], right: [f64; 2]| {
+            for (p, &l) in left.iter().enumerate() {
+                for (q, &r) in right.iter().enumerate() {
+                    let c = l * r;
+                    if c != 0.0 {
+                        for b in 0..dof {
+                            for a in 0..dof {
+                                block[(p * dof + a, q * dof + b)] += c * g[(a, b)];
+                            }
+                        }
+                    }
+                }
+            }
+        };
+        let spread_gradient = |v: &mut SVector<f64, S>, coefficients: [f64; 2]| {
+            for (p, &c) in coefficients.iter().enumerate() {
+                for a in 0..dof {
+                    v[p * dof + a] += c * gradient[a];
+                }
+            }
+        };
+        spread(&mut self.diagonal[i], on_first, on_first);
+        spread_gradient(&mut self.gradient[i], on_first);
+        if let Some(on_second) = on_second {
+            spread(&mut self.diagonal[i + 1], on_second, on_second);
+            spread(&mut self.below[i], on_second, on_first);
+            spread_gradient(&mut self.gradient[i + 1], on_second);
         }
     }
 
@@ -154,6 +291,39 @@ mod tests {
             // The base's states (pose and velocity of x, y, θ) and the whole body's (8 joints).
             banded_against_dense::<6>(&seeds, states, lambda)?;
             banded_against_dense::<16>(&seeds, states, lambda)?;
+        }
+    }
+
+    /// Rows of `S` entries with most of them zero, some rows one-state.
+    fn sparse_rows<const S: usize>(seeds: &[f64], states: usize) -> Result<(), TestCaseError> {
+        let mut sparse = NormalEquations::<S>::zeros(states);
+        let mut dense = NormalEquations::<S>::zeros(states);
+        for (k, chunk) in seeds.chunks_exact(2 * S + 1).enumerate() {
+            let i = k % (states - 1);
+            let entries = |values: &[f64]| {
+                SVector::<f64, S>::from_fn(|e, _| if values[e].abs() < 0.6 { 0.0 } else { values[e] })
+            };
+            let (a, b) = (entries(&chunk[1..=S]), entries(&chunk[S + 1..]));
+            let second = (k % 3 != 0).then_some(&b);
+            sparse.add_row(chunk[0], i, &a, second);
+            dense.add_row_dense(chunk[0], i, &a, second);
+        }
+        let bits = |eq: &NormalEquations<S>| -> Vec<u64> {
+            let blocks = eq.diagonal.iter().chain(&eq.below).flat_map(|m| m.iter().copied());
+            blocks.chain(eq.gradient.iter().flat_map(|v| v.iter().copied())).map(f64::to_bits).collect()
+        };
+        prop_assert_eq!(bits(&sparse), bits(&dense));
+        Ok(())
+    }
+
+    proptest! {
+        #[test]
+        fn sparse_rows_give_the_dense_sums_bit_for_bit(
+            seeds in proptest::collection::vec(-1.0..1.0f64, 33 * 40),
+            states in 2usize..8,
+        ) {
+            sparse_rows::<6>(&seeds, states)?;
+            sparse_rows::<16>(&seeds, states)?;
         }
     }
 

@@ -23,6 +23,14 @@ impl Body<'_> {
             Body::WholeBody(_) => 8,
         }
     }
+
+    /// How many spheres the obstacle costs check at each state.
+    pub(crate) fn len(&self) -> usize {
+        match self {
+            Body::Base(spheres) => spheres.len(),
+            Body::WholeBody(body) => body.spheres.len(),
+        }
+    }
 }
 
 /// The whole body: spheres on the robot's links, moved by its arm joints

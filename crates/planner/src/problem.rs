@@ -35,6 +35,51 @@ pub(crate) trait RowSink<const S: usize> {
     const JACOBIANS: bool = true;
 
     fn row(&mut self, r: f64, i: usize, first: &SVector<f64, S>, second: Option<&SVector<f64, S>>);
+
+    /// Whether the sink needs no more rows (checked between intervals).
+    fn done(&self) -> bool {
+        false
+    }
+
+    /// The obstacle rows of one check: residuals and Jacobians with respect
+    /// to the checked state (nonzero in its configuration only), which is
+    /// support state `i` (`at` is `None`) or the GP mean at `at` between
+    /// states `i` and `i + 1`.
+    fn check_rows(&mut self, i: usize, at: Option<&Interpolation>, rows: &[(f64, SVector<f64, S>)]) {
+        rows_one_by_one(self, i, at, rows);
+    }
+}
+
+/// [`RowSink::check_rows`] as separate rows, an interpolated check's chained
+/// onto the two states it lies between.
+fn rows_one_by_one<const S: usize, K: RowSink<S> + ?Sized>(
+    sink: &mut K,
+    i: usize,
+    at: Option<&Interpolation>,
+    rows: &[(f64, SVector<f64, S>)],
+) {
+    for (r, j) in rows {
+        match at {
+            None => sink.row(*r, i, j, None),
+            Some(at) => interpolated_row(sink, i, at, *r, j),
+        }
+    }
+}
+
+/// A row on the GP mean at `at` between states `i` and `i + 1`, chained onto both.
+fn interpolated_row<const S: usize, K: RowSink<S> + ?Sized>(
+    sink: &mut K,
+    i: usize,
+    at: &Interpolation,
+    r: f64,
+    j: &SVector<f64, S>,
+) {
+    // An inactive hinge has a zero Jacobian: skip chaining it.
+    if K::JACOBIANS && r != 0.0 {
+        sink.row(r, i, &chain(j, &at.lambda), Some(&chain(j, &at.psi)));
+    } else {
+        sink.row(r, i, &SVector::zeros(), Some(&SVector::zeros()));
+    }
 }
 
 impl<const S: usize> RowSink<S> for NormalEquations<S> {
@@ -46,33 +91,59 @@ impl<const S: usize> RowSink<S> for NormalEquations<S> {
         }
         self.add_row(r, i, first, second);
     }
+
+    /// The base's rows one by one (the bits its published results were
+    /// measured with); the whole body's as one group per check, which gives
+    /// the same sums up to rounding at an eighth of the cost of its 16-wide rows.
+    fn check_rows(&mut self, i: usize, at: Option<&Interpolation>, rows: &[(f64, SVector<f64, S>)]) {
+        if S == 6 {
+            rows_one_by_one(self, i, at, rows);
+        } else {
+            self.add_check_rows(i, at, rows);
+        }
+    }
 }
 
-/// Sums ½ r².
-#[derive(Debug, Default)]
-struct CostSink(f64);
+/// Sums ½ r², until the sum reaches `bound`.
+#[derive(Debug)]
+struct CostSink {
+    sum: f64,
+    bound: f64,
+}
+
+impl CostSink {
+    fn new(bound: f64) -> Self {
+        Self { sum: 0.0, bound }
+    }
+}
 
 impl<const S: usize> RowSink<S> for CostSink {
     const JACOBIANS: bool = false;
 
     fn row(&mut self, r: f64, _: usize, _: &SVector<f64, S>, _: Option<&SVector<f64, S>>) {
-        self.0 += 0.5 * r * r;
+        self.sum += 0.5 * r * r;
+    }
+
+    /// Every term is nonnegative and a rounded sum of them never decreases.
+    fn done(&self) -> bool {
+        self.sum >= self.bound
     }
 }
 
-/// The field's answers at one set of support states, in the order
+/// The field's distances at one set of support states, in the order
 /// [`Problem::visit`] asks for them. The solver records them while it costs a
 /// trial and replays them when it linearizes at that trial once accepted:
-/// the same points give the same answers, so each is asked for once.
+/// the same points give the same answers, so a distance is asked for once,
+/// and a gradient only where a hinge is active.
 #[derive(Debug)]
 pub(crate) struct FieldAnswers<const S: usize = 6> {
     x: Vec<SVector<f64, S>>,
-    answers: Vec<(f64, Vector3<f64>)>,
+    distances: Vec<f64>,
 }
 
 impl<const S: usize> Default for FieldAnswers<S> {
     fn default() -> Self {
-        Self { x: Vec::new(), answers: Vec::new() }
+        Self { x: Vec::new(), distances: Vec::new() }
     }
 }
 
@@ -80,33 +151,12 @@ impl<const S: usize> Default for FieldAnswers<S> {
 enum Source<'c> {
     /// The field (distances only unless Jacobians are formed).
     Ask,
-    /// The field, every answer (with its gradient) kept.
-    Record(&'c mut Vec<(f64, Vector3<f64>)>),
-    /// Answers recorded at the same states.
-    Replay(std::slice::Iter<'c, (f64, Vector3<f64>)>),
-}
-
-impl Source<'_> {
-    fn query<F: DistanceQuery + ?Sized>(
-        &mut self,
-        field: &F,
-        p: &Point3<f64>,
-        jacobians: bool,
-    ) -> (f64, Vector3<f64>) {
-        match self {
-            Source::Ask if jacobians => field.distance_and_gradient(p),
-            Source::Ask => (field.distance(p), Vector3::zeros()),
-            Source::Record(answers) => {
-                let answer = field.distance_and_gradient(p);
-                answers.push(answer);
-                answer
-            }
-            // Recorded at the same states in the same order: never exhausted.
-            Source::Replay(answers) => {
-                answers.next().copied().unwrap_or_else(|| field.distance_and_gradient(p))
-            }
-        }
-    }
+    /// The field's distances, every one kept.
+    Record(&'c mut Vec<f64>),
+    /// Distances recorded at the same states, those of the checks not yet
+    /// visited: the next check's are the first [`Body::len`]. Where a hinge
+    /// is active, its gradient (and distance, the same bits) is asked anew.
+    Replay(&'c [f64]),
 }
 
 /// The weights and limits a problem is built from (all in SI units).
@@ -171,9 +221,9 @@ impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
     }
 
     pub(crate) fn cost(&self, x: &[SVector<f64, S>]) -> f64 {
-        let mut sink = CostSink::default();
+        let mut sink = CostSink::new(f64::INFINITY);
         self.visit(x, &mut sink, &mut Source::Ask);
-        sink.0
+        sink.sum
     }
 
     /// The obstacle cost attributed to each interval: interval `i` holds the
@@ -205,6 +255,7 @@ impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
         let last = self.states - 1;
         let w = &self.weights;
         let fix = 1.0 / w.fix_sigma;
+        let mut rows = Vec::with_capacity(self.body.len());
         for (state, target, i) in [(&x[0], &self.start, 0), (&x[last], &self.goal, last)] {
             for k in 0..S {
                 sink.row((state[k] - target[k]) * fix, i, &(unit(k, fix)), None);
@@ -214,24 +265,26 @@ impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
             self.gp_rows(&x[i], &x[i + 1], i, sink);
             for at in &self.interpolations {
                 let state = interpolated_state(&x[i], &x[i + 1], at);
-                let mut interpolated_row = |r: f64, j: &SVector<f64, S>| {
-                    // An inactive hinge has a zero Jacobian: skip chaining it.
-                    if K::JACOBIANS && r != 0.0 {
-                        sink.row(r, i, &chain(j, &at.lambda), Some(&chain(j, &at.psi)));
-                    } else {
-                        sink.row(r, i, &SVector::zeros(), Some(&SVector::zeros()));
-                    }
-                };
-                self.sphere_rows(&state, K::JACOBIANS, source, |r, j| interpolated_row(r, &j));
+                rows.clear();
+                self.sphere_rows(&state, K::JACOBIANS, source, |r, j| rows.push((r, j)));
+                sink.check_rows(i, Some(at), &rows);
                 if w.interpolated_velocity_limits {
-                    self.velocity_hinges(&state, |r, j| interpolated_row(r, &j));
+                    self.velocity_hinges(&state, |r, j| interpolated_row(sink, i, at, r, &j));
                 }
+            }
+            if sink.done() {
+                return;
             }
         }
         for (i, state) in x.iter().enumerate() {
-            self.sphere_rows(state, K::JACOBIANS, source, |r, j| sink.row(r, i, &j, None));
+            rows.clear();
+            self.sphere_rows(state, K::JACOBIANS, source, |r, j| rows.push((r, j)));
+            sink.check_rows(i, None, &rows);
             self.velocity_hinges(state, |r, j| sink.row(r, i, &j, None));
             self.joint_limit_hinges(state, |r, j| sink.row(r, i, &j, None));
+            if sink.done() {
+                return;
+            }
         }
     }
 
@@ -260,6 +313,55 @@ impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
         }
     }
 
+    /// Calls `visit(k, centre_in_base, centre_in_world, radius, arm)` for
+    /// each body sphere `k` with the body at `state`'s configuration; `arm()`
+    /// is the centre's base-frame motion per arm joint (zero for the base).
+    /// The one placement of the spheres: the recorded answers and the rows
+    /// are asked at the same points.
+    fn place_spheres(
+        &self,
+        state: &SVector<f64, S>,
+        mut visit: impl FnMut(usize, &Point3<f64>, &Point3<f64>, f64, &dyn Fn() -> [Vector3<f64>; 5]),
+    ) {
+        let (s, c) = state[2].sin_cos();
+        let in_world =
+            |p: &Point3<f64>| Point3::new(state[0] + c * p.x - s * p.y, state[1] + s * p.x + c * p.y, p.z);
+        match self.body {
+            Body::Base(spheres) => {
+                for (k, sphere) in spheres.iter().enumerate() {
+                    let centre = Point3::from(sphere.centre);
+                    visit(k, &centre, &in_world(&centre), sphere.radius, &|| [Vector3::zeros(); 5]);
+                }
+            }
+            Body::WholeBody(body) => {
+                // The links are where the robot would put them: a joint past
+                // its URDF range stops there (the joint-limit hinge pulls the
+                // plan back), so that the cost is flat, not extrapolated, beyond.
+                let joints = body.robot.clamp_joints(&joints_at(state));
+                let stopped: [bool; 5] = std::array::from_fn(|k| joints.arm.to_array()[k] != state[3 + k]);
+                let base_from_links = body.robot.base_from_links(&joints);
+                for (k, sphere) in body.spheres.iter().enumerate() {
+                    let centre = base_from_links[sphere.link] * sphere.centre;
+                    visit(k, &centre, &in_world(&centre), sphere.radius, &|| {
+                        let mut motion = body.robot.arm_jacobian(sphere.link, &centre, &base_from_links);
+                        for (m, _) in motion.iter_mut().zip(stopped).filter(|(_, stopped)| *stopped) {
+                            *m = Vector3::zeros();
+                        }
+                        motion
+                    });
+                }
+            }
+        }
+    }
+
+    /// The radius of body sphere `k`.
+    fn radius(&self, k: usize) -> f64 {
+        match self.body {
+            Body::Base(spheres) => spheres[k].radius,
+            Body::WholeBody(body) => body.spheres[k].radius,
+        }
+    }
+
     /// The hinge residual of each body sphere with the body at `state`'s
     /// configuration and, if `jacobians`, its gradient with respect to the
     /// state (zero otherwise; only the configuration's entries are nonzero).
@@ -272,17 +374,45 @@ impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
     ) {
         let w = &self.weights;
         let inv = 1.0 / w.sigma_obstacle;
+        // A NaN distance passes through, so that the solver reports a non-finite cost.
+        let violation = |k: usize, d: f64| w.epsilon + self.radius(k) - d;
+        let replayed = match source {
+            Source::Replay(distances) => {
+                let (these, rest) = distances.split_at(self.body.len());
+                *distances = rest;
+                Some(these)
+            }
+            _ => None,
+        };
+        // With the distances known, the residuals need no kinematics, nor do
+        // the Jacobians where every hinge is inactive.
+        if let Some(these) = replayed
+            && (!jacobians || these.iter().enumerate().all(|(k, &d)| violation(k, d) <= 0.0))
+        {
+            for (k, &d) in these.iter().enumerate() {
+                let violation = violation(k, d);
+                emit(if violation <= 0.0 { 0.0 } else { violation * inv }, SVector::zeros());
+            }
+            return;
+        }
         let (s, c) = state[2].sin_cos();
-        let mut hinge = |centre_in_base: &Point3<f64>, radius: f64, arm: &dyn Fn() -> [Vector3<f64>; 5]| {
-            let [cx, cy, cz] = [centre_in_base.x, centre_in_base.y, centre_in_base.z];
-            let centre_in_world = Point3::new(state[0] + c * cx - s * cy, state[1] + s * cx + c * cy, cz);
-            let (d, grad) = source.query(self.field, &centre_in_world, jacobians);
-            let violation = w.epsilon + radius - d;
-            // A NaN distance passes through, so that the solver reports a non-finite cost.
+        self.place_spheres(state, |k, centre_in_base, centre_in_world, _, arm| {
+            let (d, grad) = match (&mut *source, replayed) {
+                (_, Some(these)) if violation(k, these[k]) <= 0.0 => (these[k], Vector3::zeros()),
+                (Source::Record(distances), _) => {
+                    let d = self.field.distance(centre_in_world);
+                    distances.push(d);
+                    (d, Vector3::zeros())
+                }
+                _ if jacobians => self.field.distance_and_gradient(centre_in_world),
+                _ => (self.field.distance(centre_in_world), Vector3::zeros()),
+            };
+            let violation = violation(k, d);
             if violation <= 0.0 {
                 emit(0.0, SVector::zeros());
                 return;
             }
+            let (cx, cy) = (centre_in_base.x, centre_in_base.y);
             let mut jacobian = SVector::zeros();
             jacobian[0] = -inv * grad.x;
             jacobian[1] = -inv * grad.y;
@@ -296,32 +426,7 @@ impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
                 }
             }
             emit(violation * inv, jacobian);
-        };
-        match self.body {
-            Body::Base(spheres) => {
-                for sphere in spheres {
-                    hinge(&Point3::from(sphere.centre), sphere.radius, &|| [Vector3::zeros(); 5]);
-                }
-            }
-            Body::WholeBody(body) => {
-                // The links are where the robot would put them: a joint past
-                // its URDF range stops there (the joint-limit hinge pulls the
-                // plan back), so that the cost is flat, not extrapolated, beyond.
-                let joints = body.robot.clamp_joints(&joints_at(state));
-                let stopped: [bool; 5] = std::array::from_fn(|k| joints.arm.to_array()[k] != state[3 + k]);
-                let base_from_links = body.robot.base_from_links(&joints);
-                for sphere in &body.spheres {
-                    let centre = base_from_links[sphere.link] * sphere.centre;
-                    hinge(&centre, sphere.radius, &|| {
-                        let mut motion = body.robot.arm_jacobian(sphere.link, &centre, &base_from_links);
-                        for (m, _) in motion.iter_mut().zip(stopped).filter(|(_, stopped)| *stopped) {
-                            *m = Vector3::zeros();
-                        }
-                        motion
-                    });
-                }
-            }
-        }
+        });
     }
 
     /// Hinges on the base-frame velocity `(c ẋ + s ẏ, −s ẋ + c ẏ, θ̇)` of
@@ -415,13 +520,16 @@ impl<F: DistanceQuery + ?Sized, const S: usize> LeastSquares<S> for Problem<'_, 
     }
 
     /// [`Problem::cost`], keeping the field's answers at `x` in `answers`.
-    fn cost_recording(&self, x: &[SVector<f64, S>], answers: &mut FieldAnswers<S>) -> f64 {
+    fn cost_recording(&self, x: &[SVector<f64, S>], answers: &mut FieldAnswers<S>, bound: f64) -> f64 {
+        answers.distances.clear();
+        let mut sink = CostSink::new(bound);
+        self.visit(x, &mut sink, &mut Source::Record(&mut answers.distances));
         answers.x.clear();
-        answers.x.extend_from_slice(x);
-        answers.answers.clear();
-        let mut sink = CostSink::default();
-        self.visit(x, &mut sink, &mut Source::Record(&mut answers.answers));
-        sink.0
+        // A partial record is never replayed.
+        if sink.sum < bound {
+            answers.x.extend_from_slice(x);
+        }
+        sink.sum
     }
 
     /// The normal equations at `x`. With `answers` recorded at these very
@@ -431,7 +539,7 @@ impl<F: DistanceQuery + ?Sized, const S: usize> LeastSquares<S> for Problem<'_, 
     fn linearize_with(&self, x: &[SVector<f64, S>], eq: &mut NormalEquations<S>, answers: &FieldAnswers<S>) {
         eq.clear();
         if answers.x == x {
-            self.visit(x, eq, &mut Source::Replay(answers.answers.iter()));
+            self.visit(x, eq, &mut Source::Replay(&answers.distances));
         } else {
             self.visit(x, eq, &mut Source::Ask);
         }
@@ -707,7 +815,45 @@ mod tests {
         }
     }
 
+    /// Random rows of checks spread over `states` states, grouped per check
+    /// against one by one.
+    fn grouped_against_one_by_one<const S: usize>(seeds: &[f64], states: usize) -> Result<(), TestCaseError> {
+        let dof = S / 2;
+        let mut grouped = NormalEquations::<S>::zeros(states);
+        let mut one_by_one = NormalEquations::<S>::zeros(states);
+        for (n, check) in seeds.chunks_exact(4 * (dof + 1)).enumerate() {
+            let i = n % (states - 1);
+            let at = (n % 3 != 0).then(|| Interpolation::new(0.5, 0.1 + 0.3 * check[0].abs()));
+            let rows: Vec<(f64, SVector<f64, S>)> = check
+                .chunks_exact(dof + 1)
+                .map(|row| {
+                    // Inactive hinges (zero residual and Jacobian) among them.
+                    let active = row[0] > -0.5;
+                    let j = SVector::from_fn(|k, _| if active && k < dof { row[k + 1] } else { 0.0 });
+                    (if active { row[0] } else { 0.0 }, j)
+                })
+                .collect();
+            grouped.add_check_rows(i, at.as_ref(), &rows);
+            rows_one_by_one(&mut one_by_one, i, at.as_ref(), &rows);
+        }
+        let (a, b) = (grouped.to_dense(), one_by_one.to_dense());
+        prop_assert!((&a - &b).norm() <= 1e-12 * (1.0 + b.norm()), "{}", (&a - &b).norm());
+        for (a, b) in grouped.gradient.iter().zip(&one_by_one.gradient) {
+            prop_assert!((a - b).norm() <= 1e-12 * (1.0 + b.norm()));
+        }
+        Ok(())
+    }
+
     proptest! {
+        #[test]
+        fn a_checks_rows_grouped_equal_its_rows_one_by_one(
+            seeds in proptest::collection::vec(-1.0..1.0f64, 36 * 12),
+            states in 2usize..6,
+        ) {
+            grouped_against_one_by_one::<6>(&seeds, states)?;
+            grouped_against_one_by_one::<16>(&seeds, states)?;
+        }
+
         #[test]
         fn replayed_field_answers_give_the_same_bits_as_asking_the_field(
             noise in proptest::collection::vec(-1.0..1.0f64, 48),
@@ -720,7 +866,7 @@ mod tests {
             let body = body(&config);
             let problem = Problem::new(&field, Body::Base(&body), weights(&config), 0.5, x.len(), x[0], goal);
             let mut answers = FieldAnswers::default();
-            let cost = problem.cost_recording(&x, &mut answers);
+            let cost = problem.cost_recording(&x, &mut answers, f64::INFINITY);
             prop_assert_eq!(cost.to_bits(), problem.cost(&x).to_bits());
             let mut asked = NormalEquations::zeros(x.len());
             problem.linearize_with(&x, &mut asked, &FieldAnswers::default());

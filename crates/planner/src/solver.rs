@@ -17,8 +17,10 @@ pub(crate) trait LeastSquares<const S: usize> {
 
     fn states(&self) -> usize;
 
-    /// The cost at `x`, keeping in `memo` what the linearization there reuses.
-    fn cost_recording(&self, x: &[SVector<f64, S>], memo: &mut Self::Memo) -> f64;
+    /// The cost at `x`, keeping in `memo` what the linearization there
+    /// reuses; or, once a partial sum of it reaches `bound`, that partial sum
+    /// (all the solver needs of a trial it will reject).
+    fn cost_recording(&self, x: &[SVector<f64, S>], memo: &mut Self::Memo, bound: f64) -> f64;
 
     /// The normal equations at `x` (`memo` from the last cost evaluation, at `x` or not).
     fn linearize_with(&self, x: &[SVector<f64, S>], eq: &mut NormalEquations<S>, memo: &Self::Memo);
@@ -69,7 +71,7 @@ pub(crate) fn levenberg_marquardt<const S: usize, P: LeastSquares<S>>(
     // field's answers); the linearization at the states it was evaluated at
     // (the start, then each accepted trial) reuses it.
     let mut answers = P::Memo::default();
-    let mut cost = problem.cost_recording(&x, &mut answers);
+    let mut cost = problem.cost_recording(&x, &mut answers, f64::INFINITY);
     let initial_cost = cost;
     let outcome = |x, iterations, cost, stop| LmOutcome { x, iterations, initial_cost, cost, stop };
     if !cost.is_finite() {
@@ -90,7 +92,8 @@ pub(crate) fn levenberg_marquardt<const S: usize, P: LeastSquares<S>>(
                 for ((t, x), dx) in trial.iter_mut().zip(&x).zip(&step) {
                     *t = x + dx;
                 }
-                let trial_cost = problem.cost_recording(&trial, &mut answers);
+                // A trial no cheaper than `cost` is rejected whatever the rest of it costs.
+                let trial_cost = problem.cost_recording(&trial, &mut answers, cost);
                 if trial_cost < cost {
                     lambda = (lambda / settings.lambda_factor).max(settings.lambda_lower_bound);
                     break Some(trial_cost);
