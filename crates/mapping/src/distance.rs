@@ -52,65 +52,112 @@ fn signed_distance(obstacle: bool, squared: Option<i64>, voxel_size: f64, max_di
 /// exact integer separator. Linear in the line's length; the 2D and 3D fields
 /// run it along each axis in turn.
 pub(crate) struct Envelope {
-    f: Vec<i64>,
-    /// The samples whose parabolas form the envelope, and where each starts.
-    roots: Vec<usize>,
+    /// The samples whose parabolas form the envelope, their values, and where each starts.
+    roots: Vec<i64>,
+    root_values: Vec<i64>,
     starts: Vec<i64>,
+}
+
+/// A squared distance in cells², as a line of the transform holds it.
+pub(crate) trait Squared: Copy {
+    fn to_i64(self) -> i64;
+    /// `value`, which is at most the transform's cap (itself a `Self`).
+    fn from_capped(value: i64) -> Self;
+}
+
+impl Squared for i32 {
+    fn to_i64(self) -> i64 {
+        self as i64
+    }
+    fn from_capped(value: i64) -> Self {
+        value as i32
+    }
+}
+
+impl Squared for i64 {
+    fn to_i64(self) -> i64 {
+        self
+    }
+    fn from_capped(value: i64) -> Self {
+        value
+    }
 }
 
 impl Envelope {
     pub(crate) fn new(len: usize) -> Self {
-        Self { f: vec![0; len], roots: vec![0; len], starts: vec![0; len] }
+        Self { roots: vec![0; len], root_values: vec![0; len], starts: vec![0; len] }
     }
 
-    /// The line's samples, to fill before [`Envelope::transform`].
-    pub(crate) fn input(&mut self) -> &mut [i64] {
-        &mut self.f
-    }
-
-    /// Writes the transform of [`Envelope::input`] into `out` (same length),
-    /// capped at `cap`: samples at or above it are left out of the envelope
-    /// (their parabolas never go below it), which is exact for every output
-    /// below `cap` and leaves the others at or above it.
-    pub(crate) fn transform(&mut self, out: &mut [i64], cap: i64) {
-        let n = self.f.len();
-        debug_assert_eq!(out.len(), n);
-        let (f, s, t) = (&self.f, &mut self.roots, &mut self.starts);
-        let Some(first) = f.iter().position(|&value| value < cap) else {
-            out.fill(cap);
+    /// Replaces `line` (at most the length given to [`Envelope::new`]) by
+    /// its transform capped at `cap`: samples at or above it are left out of
+    /// the envelope (their parabolas never go below it), which is exact for
+    /// every output below `cap` and leaves the others at `cap`. Outputs
+    /// farther than √cap from every sample below it are the cap, and are
+    /// written as such without evaluating a parabola.
+    pub(crate) fn transform<T: Squared>(&mut self, line: &mut [T], cap: T) {
+        let n = line.len();
+        debug_assert!(n <= self.roots.len());
+        let cap64 = cap.to_i64();
+        let below_cap = |value: &T| value.to_i64() < cap64;
+        let Some(first) = line.iter().position(below_cap) else {
+            line.fill(cap);
             return;
         };
-        let parabola = |x: i64, i: usize| (x - i as i64).pow(2) + f[i];
+        let last = line.iter().rposition(below_cap).unwrap_or(first);
+        let (s, fs, t) = (&mut self.roots, &mut self.root_values, &mut self.starts);
+        let parabola = |x: i64, root: i64, value: i64| (x - root).pow(2) + value;
         // The first x at which u's parabola lies below i's (i < u).
-        let separator = |i: usize, u: usize| {
-            let (i64i, i64u) = (i as i64, u as i64);
-            (i64u * i64u - i64i * i64i + f[u] - f[i]).div_euclid(2 * (i64u - i64i))
-        };
+        let separator = |i: i64, fi: i64, u: i64, fu: i64| (u * u - i * i + fu - fi).div_euclid(2 * (u - i));
         let mut q: isize = 0;
-        s[0] = first;
+        s[0] = first as i64;
+        fs[0] = line[first].to_i64();
         t[0] = 0;
-        for (u, _) in f.iter().enumerate().skip(first + 1).filter(|&(_, &value)| value < cap) {
-            while q >= 0 && parabola(t[q as usize], s[q as usize]) > parabola(t[q as usize], u) {
+        for (u, value) in line.iter().enumerate().take(last + 1).skip(first + 1) {
+            let fu = value.to_i64();
+            if fu >= cap64 {
+                continue;
+            }
+            let u = u as i64;
+            while q >= 0 && {
+                let k = q as usize;
+                parabola(t[k], s[k], fs[k]) > parabola(t[k], u, fu)
+            } {
                 q -= 1;
             }
             if q < 0 {
                 q = 0;
                 s[0] = u;
+                fs[0] = fu;
             } else {
-                let w = 1 + separator(s[q as usize], u);
+                let k = q as usize;
+                let w = 1 + separator(s[k], fs[k], u, fu);
                 if w < n as i64 {
                     q += 1;
-                    s[q as usize] = u;
-                    t[q as usize] = w;
+                    s[k + 1] = u;
+                    fs[k + 1] = fu;
+                    t[k + 1] = w;
                 }
             }
         }
-        for u in (0..n).rev() {
-            out[u] = parabola(u as i64, s[q as usize]).min(cap);
-            if u as i64 == t[q as usize] {
+        // The outputs within √cap (rounded up) of a sample below the cap.
+        let mut reach = (cap64 as f64).sqrt() as i64;
+        while reach * reach < cap64 {
+            reach += 1;
+        }
+        let reach = usize::try_from(reach).unwrap_or(usize::MAX);
+        let (lo, hi) = (first.saturating_sub(reach), last.saturating_add(reach).saturating_add(1).min(n));
+        line[hi..].fill(cap);
+        while t[q as usize] > hi as i64 - 1 {
+            q -= 1;
+        }
+        for u in (lo..hi).rev() {
+            let k = q as usize;
+            line[u] = T::from_capped(parabola(u as i64, s[k], fs[k]).min(cap64));
+            if u as i64 == t[k] {
                 q -= 1;
             }
         }
+        line[..lo].fill(cap);
     }
 }
 
@@ -420,7 +467,7 @@ impl DistanceField {
             for v in written.j.clone() {
                 let v = v - y0;
                 let g = &column[nx * v..nx * (v + 1)];
-                for (f, &g) in envelope.input().iter_mut().zip(g) {
+                for (f, &g) in line.iter_mut().zip(g) {
                     *f = g * g;
                 }
                 envelope.transform(&mut line, infinity * infinity);
@@ -557,6 +604,28 @@ pub(crate) mod tests {
             let voxel = (0..nx, 0..ny, 0..nz).prop_map(|(i, j, k)| [i, j, k]);
             (Just(ws), prop::collection::vec(voxel.clone(), 0..40), prop::collection::vec(voxel, 0..40))
         })
+    }
+
+    proptest! {
+        #[test]
+        fn the_envelope_is_the_capped_brute_force_minimum(
+            samples in prop::collection::vec(prop_oneof![0i64..60, Just(i64::MAX / 4)], 1..40),
+            cap in 1i64..80,
+        ) {
+            let reference: Vec<i64> = (0..samples.len() as i64)
+                .map(|x| {
+                    let nearest = samples.iter().enumerate().filter(|&(_, &f)| f < cap)
+                        .map(|(i, &f)| (x - i as i64).pow(2) + f).min();
+                    nearest.unwrap_or(cap).min(cap)
+                })
+                .collect();
+            let mut wide = samples.clone();
+            Envelope::new(samples.len()).transform(&mut wide, cap);
+            prop_assert_eq!(&wide, &reference);
+            let mut narrow: Vec<i32> = samples.iter().map(|&f| f.min(1000) as i32).collect();
+            Envelope::new(samples.len()).transform(&mut narrow, cap as i32);
+            prop_assert_eq!(narrow.iter().map(|&v| v as i64).collect::<Vec<_>>(), reference);
+        }
     }
 
     proptest! {

@@ -387,18 +387,11 @@ impl DistanceField3d {
                 .zip(&occupied_layers)
                 .filter(|(_, occupied)| **occupied)
                 .for_each_init(
-                    || (Envelope::new(ny), vec![0i64; ny]),
-                    |(envelope, out), (layer, _)| {
+                    || Envelope::new(ny),
+                    |envelope, (layer, _)| {
                         for line in layer.chunks_exact_mut(ny) {
-                            if is_constant(line) {
-                                continue;
-                            }
-                            for (f, &value) in envelope.input().iter_mut().zip(line.iter()) {
-                                *f = value as i64;
-                            }
-                            envelope.transform(out, cap as i64);
-                            for (slot, &value) in line.iter_mut().zip(out.iter()) {
-                                *slot = value as i32;
+                            if !is_constant(line) {
+                                envelope.transform(line, cap);
                             }
                         }
                     },
@@ -408,25 +401,23 @@ impl DistanceField3d {
         // z: per slab (fixed u, at w·ny + v), along each line of w of the kept rows.
         for (buffer, slab_buffer) in [&*to_obstacle, &*to_free].into_iter().zip(slabs.iter_mut()) {
             slab_buffer[..len].par_chunks_mut(nz * ny).enumerate().for_each_init(
-                || (Envelope::new(nz), vec![0i64; nz]),
-                |(envelope, out), (u, slab)| {
+                || (Envelope::new(nz), vec![0i32; nz]),
+                |(envelope, line), (u, slab)| {
                     for w in 0..nz {
-                        let line = (w * mu + u) * ny;
-                        slab[w * ny..(w + 1) * ny].copy_from_slice(&buffer[line..line + ny]);
+                        let row = (w * mu + u) * ny;
+                        slab[w * ny..(w + 1) * ny].copy_from_slice(&buffer[row..row + ny]);
                     }
                     for v in kept_v.clone() {
                         let column = (0..nz).map(|w| w * ny + v);
-                        let (first, mut differs) = (slab[v], false);
-                        for (f, c) in envelope.input().iter_mut().zip(column.clone()) {
-                            *f = slab[c] as i64;
-                            differs |= slab[c] != first;
+                        for (f, c) in line.iter_mut().zip(column.clone()) {
+                            *f = slab[c];
                         }
-                        if !differs {
+                        if is_constant(line) {
                             continue;
                         }
-                        envelope.transform(out, cap as i64);
-                        for (c, &value) in column.zip(out.iter()) {
-                            slab[c] = value as i32;
+                        envelope.transform(line, cap);
+                        for (c, &value) in column.zip(line.iter()) {
+                            slab[c] = value;
                         }
                     }
                 },
