@@ -31,8 +31,10 @@ pub use results::{BenchError, Key, ResultStore, Row, RunConfig, Shard, merge, re
 pub use tasks::{Execution, TaskSpec, execute};
 pub use two_d::{Head2d, Params2d};
 
-/// The 3D benchmark's scenes (paper Sec. V-B), in `scenes/`.
-pub const SCENES_3D: [&str; 5] = ["free", "one_obstacle", "occluded", "clutter", "dynamic"];
+/// The 3D benchmark's scenes, in `scenes/`: the paper's (Sec. V-B), then the
+/// whole-body goals (an arm over a table top, and the hardware experiment's pick).
+pub const SCENES_3D: [&str; 7] =
+    ["free", "one_obstacle", "occluded", "clutter", "dynamic", "overhang", "pick"];
 
 /// Everything a run needs besides its tasks.
 #[derive(Debug, Clone)]

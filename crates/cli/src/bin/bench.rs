@@ -71,10 +71,10 @@ enum Command {
         #[arg(long)]
         no_progress: bool,
     },
-    /// The 3D benchmark: scenes/{free,one_obstacle,occluded,clutter,dynamic}.ron.
+    /// The 3D benchmark: scenes/{free,one_obstacle,occluded,clutter,dynamic,overhang,pick}.ron.
     #[command(name = "3d")]
     ThreeD {
-        /// The folder holding the five scenes.
+        /// The folder holding the seven scenes.
         #[arg(long, default_value = "scenes")]
         scenes_dir: PathBuf,
         #[command(flatten)]
