@@ -609,12 +609,20 @@ mod tests {
             prop_assert_eq!(fast.obstacles(), reference.obstacles());
             prop_assert_eq!(fast.values(), reference.values());
 
-            // Change a few voxels, update only their box, compare with the reference.
-            let region = change_voxels(&mut map, &ws, &more, &cleared);
-            pool.install(|| fast.update(&map, &region));
-            reference.rebuild_reference(&map);
-            prop_assert_eq!(fast.obstacles(), reference.obstacles());
-            prop_assert_eq!(fast.values(), reference.values());
+            // Change a few voxels, update only their box, compare with the
+            // reference; then again from the updated field, the changes swapped.
+            for (occupied, free) in [(&more, &cleared), (&cleared, &more)] {
+                let region = change_voxels(&mut map, &ws, occupied, free);
+                pool.install(|| fast.update(&map, &region));
+                reference.rebuild_reference(&map);
+                prop_assert_eq!(fast.obstacles(), reference.obstacles());
+                prop_assert_eq!(fast.values(), reference.values());
+            }
+
+            // A field never rebuilt (as the episode keeps one): updates alone.
+            let mut updated = truncate(DistanceField3d::new(&grid, band));
+            pool.install(|| updated.update(&map, &grid.full_box()));
+            prop_assert_eq!(updated.values(), reference.values());
 
             // The same obstacles given directly, not through a map.
             let mut direct = truncate(DistanceField3d::new(&grid, band));
