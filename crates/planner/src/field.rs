@@ -12,6 +12,8 @@ pub trait DistanceQuery {
     /// exact, zero where it is flat).
     fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>);
 
+    /// The distance of [`Self::distance_and_gradient`], bit for bit (the
+    /// planner costs a trial with one and linearizes it with the other).
     fn distance(&self, p: &Point3<f64>) -> f64 {
         self.distance_and_gradient(p).0
     }
