@@ -313,24 +313,23 @@ impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
         }
     }
 
-    /// Calls `visit(k, centre_in_base, centre_in_world, radius, arm)` for
-    /// each body sphere `k` with the body at `state`'s configuration; `arm()`
-    /// is the centre's base-frame motion per arm joint (zero for the base).
-    /// The one placement of the spheres: the recorded answers and the rows
-    /// are asked at the same points.
-    fn place_spheres(
+    /// Calls `visit(k, centre_in_base, centre_in_world, arm)` for each body
+    /// sphere `k` with the body at `state`'s configuration, whose heading has
+    /// sine and cosine `(s, c)`; `arm()` is the centre's base-frame motion per
+    /// arm joint (zero for the base).
+    fn for_each_sphere(
         &self,
         state: &SVector<f64, S>,
-        mut visit: impl FnMut(usize, &Point3<f64>, &Point3<f64>, f64, &dyn Fn() -> [Vector3<f64>; 5]),
+        (s, c): (f64, f64),
+        mut visit: impl FnMut(usize, &Point3<f64>, &Point3<f64>, &dyn Fn() -> [Vector3<f64>; 5]),
     ) {
-        let (s, c) = state[2].sin_cos();
         let in_world =
             |p: &Point3<f64>| Point3::new(state[0] + c * p.x - s * p.y, state[1] + s * p.x + c * p.y, p.z);
         match self.body {
             Body::Base(spheres) => {
                 for (k, sphere) in spheres.iter().enumerate() {
                     let centre = Point3::from(sphere.centre);
-                    visit(k, &centre, &in_world(&centre), sphere.radius, &|| [Vector3::zeros(); 5]);
+                    visit(k, &centre, &in_world(&centre), &|| [Vector3::zeros(); 5]);
                 }
             }
             Body::WholeBody(body) => {
@@ -342,7 +341,7 @@ impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
                 let base_from_links = body.robot.base_from_links(&joints);
                 for (k, sphere) in body.spheres.iter().enumerate() {
                     let centre = base_from_links[sphere.link] * sphere.centre;
-                    visit(k, &centre, &in_world(&centre), sphere.radius, &|| {
+                    visit(k, &centre, &in_world(&centre), &|| {
                         let mut motion = body.robot.arm_jacobian(sphere.link, &centre, &base_from_links);
                         for (m, _) in motion.iter_mut().zip(stopped).filter(|(_, stopped)| *stopped) {
                             *m = Vector3::zeros();
@@ -396,7 +395,7 @@ impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
             return;
         }
         let (s, c) = state[2].sin_cos();
-        self.place_spheres(state, |k, centre_in_base, centre_in_world, _, arm| {
+        self.for_each_sphere(state, (s, c), |k, centre_in_base, centre_in_world, arm| {
             let (d, grad) = match (&mut *source, replayed) {
                 (_, Some(these)) if violation(k, these[k]) <= 0.0 => (these[k], Vector3::zeros()),
                 (Source::Record(distances), _) => {
@@ -880,6 +879,34 @@ mod tests {
             let mut reference = NormalEquations::zeros(y.len());
             problem.linearize_with(&y, &mut reference, &FieldAnswers::default());
             prop_assert_eq!(&at_y, &reference);
+        }
+
+        #[test]
+        fn a_cost_cut_short_at_its_bound_decides_as_the_full_cost_does(
+            noise in proptest::collection::vec(-1.0..1.0f64, 48),
+            fraction in 0.0..2.0f64,
+        ) {
+            let config = PlannerConfig::default();
+            let field = field();
+            let x = states(&noise);
+            let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
+            let body = body(&config);
+            let problem = Problem::new(&field, Body::Base(&body), weights(&config), 0.5, x.len(), x[0], goal);
+            let full = problem.cost(&x);
+            let bound = fraction * full;
+            let mut answers = FieldAnswers::default();
+            let cost = problem.cost_recording(&x, &mut answers, bound);
+            // Below the bound the cost is the full one, bit for bit, and its
+            // record is replayed; at or above it, it is at least the bound
+            // (the solver rejects it either way) and its record is not.
+            prop_assert_eq!(cost < bound, full < bound);
+            if full < bound {
+                prop_assert_eq!(cost.to_bits(), full.to_bits());
+                prop_assert_eq!(&answers.x, &x);
+            } else {
+                prop_assert!(cost >= bound && cost <= full);
+                prop_assert!(answers.x.is_empty());
+            }
         }
     }
 
