@@ -437,10 +437,33 @@ impl RobotModel {
 
     /// Every link's pose in the base frame (indexed like [`Self::link_names`]).
     pub fn base_from_links(&self, joints: &JointState) -> Vec<Isometry3<f64>> {
+        self.base_from_links_among(joints, &vec![true; self.link_names.len()])
+    }
+
+    /// `links` and every link they hang from, as the flags
+    /// [`Self::base_from_links_among`] takes (indexed like [`Self::link_names`]).
+    pub fn links_and_ancestors(&self, links: impl IntoIterator<Item = usize>) -> Vec<bool> {
+        let mut wanted = vec![false; self.link_names.len()];
+        for mut link in links {
+            wanted[link] = true;
+            while let Some(joint) = &self.parent_joint[link] {
+                link = joint.parent_link;
+                wanted[link] = true;
+            }
+        }
+        wanted
+    }
+
+    /// [`Self::base_from_links`] for the links flagged in `wanted` (from
+    /// [`Self::links_and_ancestors`]), the same bits; the others are left at
+    /// the identity. A planner placing spheres on the arm skips the head.
+    pub fn base_from_links_among(&self, joints: &JointState, wanted: &[bool]) -> Vec<Isometry3<f64>> {
+        assert_eq!(wanted.len(), self.link_names.len(), "one flag per link");
         let mut poses = vec![Isometry3::identity(); self.link_names.len()];
         let arm = joints.arm.to_array();
-        for &link in &self.topological_order {
+        for &link in self.topological_order.iter().filter(|&&link| wanted[link]) {
             if let Some(joint) = &self.parent_joint[link] {
+                debug_assert!(wanted[joint.parent_link], "a wanted link's parent is wanted");
                 let q = match joint.actuation {
                     Actuation::Fixed => 0.0,
                     Actuation::Arm(k) => arm[k],
@@ -761,6 +784,44 @@ mod tests {
                     "link {} joint {k}: {numeric:?} vs {column:?}", model.link_names()[link]);
             }
         }
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn the_links_placed_among_a_few_are_the_same_bits_as_all_of_them(
+            arm in proptest::array::uniform5(-2.0..2.0f64),
+            head in proptest::array::uniform2(-2.0..2.0f64),
+            links in proptest::collection::vec(0usize..64, 0..4),
+        ) {
+            let model = hsr();
+            let n = model.link_names().len();
+            let joints = JointState { arm: ArmJoints::from_array(arm), head_pan: head[0], head_tilt: head[1] };
+            let wanted = model.links_and_ancestors(links.iter().map(|l| l % n));
+            for l in &links {
+                proptest::prop_assert!(wanted[l % n] && wanted[model.link_index("base_link").unwrap()]);
+            }
+            let all = model.base_from_links(&joints);
+            let some = model.base_from_links_among(&joints, &wanted);
+            for (link, (a, b)) in all.iter().zip(&some).enumerate() {
+                let bits = |p: &Isometry3<f64>| p.to_homogeneous().iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                if wanted[link] {
+                    proptest::prop_assert_eq!(bits(a), bits(b), "{}", model.link_names()[link]);
+                } else {
+                    proptest::prop_assert_eq!(*b, Isometry3::identity());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_hands_ancestors_leave_the_head_out() {
+        let model = hsr();
+        let hand = model.link_index("hand_palm_link").unwrap();
+        let wanted = model.links_and_ancestors([hand]);
+        let names: Vec<&str> =
+            (0..wanted.len()).filter(|&l| wanted[l]).map(|l| model.link_names()[l].as_str()).collect();
+        assert!(names.contains(&"arm_flex_link") && names.contains(&"base_link"), "{names:?}");
+        assert!(!names.iter().any(|n| n.starts_with("head")), "{names:?}");
     }
 
     #[test]

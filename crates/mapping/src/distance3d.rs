@@ -473,10 +473,16 @@ impl DistanceField3d {
         let (i0, i1, fx, vary_x) = between_centres((p.x - lo.x) / s - 0.5, g.nx);
         let (j0, j1, fy, vary_y) = between_centres((p.y - lo.y) / s - 0.5, g.ny);
         let (k0, k1, fz, vary_z) = between_centres((p.z - lo.z) / s - 0.5, g.nz);
-        let v = |i, j, k| self.voxel_distance(i, j, k);
+        // The eight corners, from the first one's index and the steps to the others.
+        let (nx, layer_len) = (g.nx as usize, g.layer_len());
+        let (step_x, step_y) = ((i1 - i0) as usize, (j1 - j0) as usize * nx);
+        let step_z = (k1 - k0) as usize * layer_len;
+        let first = g.index(i0, j0, k0);
+        let corners = &self.values[first..=first + step_x + step_y + step_z];
+        let v = |at: usize| corners[at] as f64;
         // Bilinear in x and y on the two layers, then linear in z.
-        let layer = |k| {
-            let (v00, v10, v01, v11) = (v(i0, j0, k), v(i1, j0, k), v(i0, j1, k), v(i1, j1, k));
+        let layer = |k: usize| {
+            let (v00, v10, v01, v11) = (v(k), v(k + step_x), v(k + step_y), v(k + step_x + step_y));
             let value = (v00 * (1.0 - fx) + v10 * fx) * (1.0 - fy) + (v01 * (1.0 - fx) + v11 * fx) * fy;
             if !GRADIENT {
                 return (value, 0.0, 0.0);
@@ -485,8 +491,8 @@ impl DistanceField3d {
             let dy = (v01 - v00) * (1.0 - fx) + (v11 - v10) * fx;
             (value, dx, dy)
         };
-        let (below, dx0, dy0) = layer(k0);
-        let (above, dx1, dy1) = layer(k1);
+        let (below, dx0, dy0) = layer(0);
+        let (above, dx1, dy1) = layer(step_z);
         let value = below * (1.0 - fz) + above * fz;
         if !GRADIENT {
             return (value, Vector3::zeros());
@@ -569,7 +575,46 @@ mod tests {
         })
     }
 
+    /// The interpolation written plainly: each corner by its coordinates.
+    fn trilinear_reference(field: &DistanceField3d, p: &Point3<f64>) -> (f64, Vector3<f64>) {
+        let g = field.grid();
+        let (lo, hi, s) = (g.min_corner(), g.max_corner(), g.voxel_size);
+        if !(0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]) {
+            return (0.0, Vector3::zeros());
+        }
+        let (i0, i1, fx, vary_x) = between_centres((p.x - lo.x) / s - 0.5, g.nx);
+        let (j0, j1, fy, vary_y) = between_centres((p.y - lo.y) / s - 0.5, g.ny);
+        let (k0, k1, fz, vary_z) = between_centres((p.z - lo.z) / s - 0.5, g.nz);
+        let v = |i, j, k| field.voxel_distance(i, j, k);
+        let layer = |k| {
+            let (v00, v10, v01, v11) = (v(i0, j0, k), v(i1, j0, k), v(i0, j1, k), v(i1, j1, k));
+            let value = (v00 * (1.0 - fx) + v10 * fx) * (1.0 - fy) + (v01 * (1.0 - fx) + v11 * fx) * fy;
+            let dx = (v10 - v00) * (1.0 - fy) + (v11 - v01) * fy;
+            let dy = (v01 - v00) * (1.0 - fx) + (v11 - v10) * fx;
+            (value, dx, dy)
+        };
+        let ((below, dx0, dy0), (above, dx1, dy1)) = (layer(k0), layer(k1));
+        let gx = if vary_x { (dx0 * (1.0 - fz) + dx1 * fz) / s } else { 0.0 };
+        let gy = if vary_y { (dy0 * (1.0 - fz) + dy1 * fz) / s } else { 0.0 };
+        let gz = if vary_z { (above - below) / s } else { 0.0 };
+        (below * (1.0 - fz) + above * fz, Vector3::new(gx, gy, gz))
+    }
+
     proptest! {
+        #[test]
+        fn the_interpolation_is_the_plain_one_bit_for_bit(
+            (ws, occupied, free) in small_maps(),
+            points in prop::collection::vec((-0.5f64..1.6, -0.4..1.6, -0.1..1.1), 1..40),
+        ) {
+            let mut field = DistanceField3d::new(&GridGeometry::new(&ws), HeightBand::ALL);
+            field.rebuild(&map_with(&ws, &occupied, &free));
+            let bits = |(d, g): (f64, Vector3<f64>)| [d, g.x, g.y, g.z].map(f64::to_bits);
+            for (x, y, z) in points {
+                let p = Point3::new(x, y, z);
+                prop_assert_eq!(bits(field.distance_and_gradient(&p)), bits(trilinear_reference(&field, &p)));
+            }
+        }
+
         #[test]
         fn the_distance_alone_is_the_same_bits_as_with_its_gradient(
             (ws, occupied, free) in small_maps(),

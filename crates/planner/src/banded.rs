@@ -201,17 +201,18 @@ impl<const S: usize> NormalEquations<S> {
         // Block Cholesky: L_i L_iᵀ = D_i − C_{i−1} C_{i−1}ᵀ, C_i = B_i L_i^{−T}.
         let mut lower: Vec<SMatrix<f64, S, S>> = Vec::with_capacity(n);
         let mut coupling: Vec<SMatrix<f64, S, S>> = Vec::with_capacity(n.saturating_sub(1));
+        let mut coupling_transposed = SMatrix::<f64, S, S>::zeros();
         for i in 0..n {
             let mut d = self.diagonal[i] + damping;
             if i > 0 {
-                let c: &SMatrix<f64, S, S> = &coupling[i - 1];
-                d -= c * c.transpose();
+                subtract_lower_gram(&mut d, &coupling_transposed);
             }
             let l = d.cholesky().ok_or(NotPositiveDefinite)?.l();
             if i + 1 < n {
                 // C_iᵀ = L_i⁻¹ B_iᵀ.
-                let ct = l.solve_lower_triangular(&self.below[i].transpose()).ok_or(NotPositiveDefinite)?;
-                coupling.push(ct.transpose());
+                coupling_transposed =
+                    l.solve_lower_triangular(&self.below[i].transpose()).ok_or(NotPositiveDefinite)?;
+                coupling.push(coupling_transposed.transpose());
             }
             lower.push(l);
         }
@@ -249,6 +250,24 @@ impl<const S: usize> NormalEquations<S> {
             }
         }
         m
+    }
+}
+
+/// `d −= C Cᵀ` on the lower triangle only (all the Cholesky reads), from
+/// `ct = Cᵀ`: each entry `Σ_k C_ik C_jk` summed in the order of k, as
+/// nalgebra's product sums it, so the lower triangle is the same bits as
+/// `d -= c * c.transpose()` at half the products (tested).
+fn subtract_lower_gram<const S: usize>(d: &mut SMatrix<f64, S, S>, ct: &SMatrix<f64, S, S>) {
+    for j in 0..S {
+        let cj = ct.column(j);
+        for i in j..S {
+            let ci = ct.column(i);
+            let mut sum = ci[0] * cj[0];
+            for k in 1..S {
+                sum += ci[k] * cj[k];
+            }
+            d[(i, j)] -= sum;
+        }
     }
 }
 
@@ -324,6 +343,31 @@ mod tests {
         ) {
             sparse_rows::<6>(&seeds, states)?;
             sparse_rows::<16>(&seeds, states)?;
+        }
+    }
+
+    fn lower_gram_against_nalgebra<const S: usize>(seeds: &[f64]) -> Result<(), TestCaseError> {
+        let c = SMatrix::<f64, S, S>::from_iterator(seeds.iter().copied());
+        let d = SMatrix::<f64, S, S>::from_iterator(seeds.iter().rev().copied());
+        let mut ours = d;
+        subtract_lower_gram(&mut ours, &c.transpose());
+        let theirs = d - c * c.transpose();
+        for j in 0..S {
+            for i in 0..S {
+                let expected = if i >= j { theirs[(i, j)] } else { d[(i, j)] };
+                prop_assert_eq!(ours[(i, j)].to_bits(), expected.to_bits(), "entry ({}, {})", i, j);
+            }
+        }
+        Ok(())
+    }
+
+    proptest! {
+        #[test]
+        fn the_lower_gram_is_nalgebras_product_bit_for_bit(
+            seeds in proptest::collection::vec(-1e3..1e3f64, 256),
+        ) {
+            lower_gram_against_nalgebra::<6>(&seeds[..36])?;
+            lower_gram_against_nalgebra::<16>(&seeds)?;
         }
     }
 

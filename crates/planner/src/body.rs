@@ -44,4 +44,19 @@ pub(crate) struct WholeBody {
     pub(crate) ranges: [[f64; 2]; 5],
     /// Largest speed of each arm joint.
     pub(crate) velocity_limits: [f64; 5],
+    /// The links the spheres ride on and those they hang from: the only
+    /// ones the kinematics place (the head's are not).
+    pub(crate) links: Vec<bool>,
+}
+
+impl WholeBody {
+    pub(crate) fn new(
+        robot: RobotModel,
+        spheres: Vec<LinkSphere>,
+        ranges: [[f64; 2]; 5],
+        velocity_limits: [f64; 5],
+    ) -> Self {
+        let links = robot.links_and_ancestors(spheres.iter().map(|s| s.link));
+        Self { robot, spheres, ranges, velocity_limits, links }
+    }
 }

@@ -235,15 +235,15 @@ impl Planner {
         let mut spheres = link_spheres("body_spheres", &config.body_spheres, robot)?;
         spheres.extend(link_spheres("arm_spheres", &config.arm_spheres, robot)?);
         let margin = options.velocity_limit_margin;
-        let whole_body = WholeBody {
-            robot: robot.clone(),
+        let whole_body = WholeBody::new(
+            robot.clone(),
             spheres,
-            ranges: robot.arm_limits().map(|l| {
+            robot.arm_limits().map(|l| {
                 let margin = options.joint_limit_margin.min(0.5 * (l.upper - l.lower));
                 [l.lower + margin, l.upper - margin]
             }),
-            velocity_limits: config.max_arm_velocity.map(|v| v - margin),
-        };
+            config.max_arm_velocity.map(|v| v - margin),
+        );
         let positive = [
             ("fix_sigma", options.fix_sigma),
             ("velocity_limit_sigma", options.velocity_limit_sigma),

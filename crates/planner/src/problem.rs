@@ -338,7 +338,7 @@ impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
                 // plan back), so that the cost is flat, not extrapolated, beyond.
                 let joints = body.robot.clamp_joints(&joints_at(state));
                 let stopped: [bool; 5] = std::array::from_fn(|k| joints.arm.to_array()[k] != state[3 + k]);
-                let base_from_links = body.robot.base_from_links(&joints);
+                let base_from_links = body.robot.base_from_links_among(&joints, &body.links);
                 for (k, sphere) in body.spheres.iter().enumerate() {
                     let centre = base_from_links[sphere.link] * sphere.centre;
                     visit(k, &centre, &in_world(&centre), &|| {
@@ -721,7 +721,7 @@ mod tests {
         }
         let spheres = crate::config::link_spheres("body_spheres", &spheres, &robot).unwrap();
         let ranges = robot.arm_limits().map(|l| [l.lower, l.upper]);
-        crate::body::WholeBody { robot, spheres, ranges, velocity_limits: [0.1, 0.3, 1.0, 1.0, 1.0] }
+        crate::body::WholeBody::new(robot, spheres, ranges, [0.1, 0.3, 1.0, 1.0, 1.0])
     }
 
     /// A wobbly whole-body trajectory past the ball, the arm swinging through
