@@ -12,6 +12,10 @@ use crate::map::VoxelMap;
 /// 32-bit scratch holds (2.3 km at 5 cm voxels).
 const MAX_REACH_CELLS: i64 = 46_000;
 
+/// The largest squared distance (cells²) whose stored value is tabled (1 MiB
+/// of table; the paper's map untruncated needs 136 000 entries).
+const MAX_TABLED_SQUARED: i64 = 1 << 18;
+
 /// A signed Euclidean distance field on the map's voxels, in metres.
 ///
 /// A voxel is an obstacle when its centre lies in the height band and it
@@ -29,9 +33,11 @@ const MAX_REACH_CELLS: i64 = 46_000;
 /// field and the reference implementation do.
 ///
 /// Both [`DistanceField3d::rebuild`] and [`DistanceField3d::update`] run
-/// exact integer transforms (one 1D lower envelope per line along x, then y,
-/// then z, in parallel) whose squared distances are capped just beyond
-/// `max_distance`, which changes no stored value. An update re-reads the
+/// exact integer transforms whose squared distances are capped just beyond
+/// `max_distance`, which changes no stored value: towards the obstacles, one
+/// 1D lower envelope per line along x, then y, then z, in parallel; towards
+/// free space, the same separable minimum visiting the obstacle voxels alone
+/// (the map's obstacles are seen surfaces a few voxels thick). An update re-reads the
 /// voxels of a changed region and, where obstacle voxels changed, recomputes
 /// the values within `max_distance` of each group of them (their boxes, one
 /// per xy tile, merged where one window reads fewer voxels than two) from
@@ -47,18 +53,28 @@ pub struct DistanceField3d {
     /// Truncation in cells: a squared distance of `reach²` cells² or more
     /// reads as `max_distance`.
     reach: i64,
+    /// `magnitudes[s]`: the stored distance of a voxel whose squared distance
+    /// to the other kind is `s` cells², for `s` up to the cap `reach²` (the
+    /// transforms' values never exceed it) or [`MAX_TABLED_SQUARED`]: `signed`
+    /// tabled, the same bits without a square root per voxel.
+    magnitudes: Vec<f32>,
     scratch: Scratch,
 }
 
-/// Per-kind squared distances (cells², capped) of the window being
-/// transformed: `[to the nearest obstacle, to the nearest free voxel]`.
+/// Squared distances (cells², capped) of the window being transformed.
 #[derive(Debug, Clone, Default)]
 struct Scratch {
-    /// After the x and y passes: `v + ny·(u + mu·w)`, for the window's rows
-    /// `v`, layers `w` and its `mu` written columns `u` (y's lines contiguous).
-    layers: [Vec<i32>; 2],
-    /// After the z pass: `v + ny·(w + nz·u)`, one slab per written column.
-    slabs: [Vec<i32>; 2],
+    /// To the nearest obstacle after the x pass: `v + ny·(u + mu·w)`, for
+    /// the window's rows `v`, layers `w` and its `mu` written columns `u`
+    /// (y's lines contiguous).
+    layers: Vec<i32>,
+    /// To the nearest obstacle after the y and z passes: `v + ny·(w + nz·u)`,
+    /// one slab per written column.
+    slabs: Vec<i32>,
+    /// To the nearest free voxel, at obstacle voxels: after the x pass (then
+    /// the z pass) and after the y pass, at `u + mu·(v + rows·w)` over
+    /// [`DistanceField3d::inside_box`].
+    inside: [Vec<i32>; 2],
 }
 
 impl DistanceField3d {
@@ -75,6 +91,7 @@ impl DistanceField3d {
             values: Vec::new(),
             max_distance,
             reach: 0,
+            magnitudes: Vec::new(),
             scratch: Scratch::default(),
         };
         field.set_max_distance(max_distance);
@@ -104,6 +121,8 @@ impl DistanceField3d {
         // cell to spare against rounding.
         self.reach = ((max_distance / self.grid.voxel_size).ceil() as i64 + 1).min(MAX_REACH_CELLS);
         self.values = vec![max_distance as f32; self.grid.len()];
+        let tabled = (self.reach * self.reach).min(MAX_TABLED_SQUARED);
+        self.magnitudes = (0..=tabled).map(|squared| self.signed(false, squared)).collect();
     }
 
     /// The map grid the field covers.
@@ -254,23 +273,42 @@ impl DistanceField3d {
         let tiles_x = grid.nx.div_ceil(tile) as usize;
         let mut tiles: Vec<Option<VoxelBox>> = vec![None; tiles_x * grid.ny.div_ceil(tile) as usize];
         let (i0, i1) = (region.min[0] as usize, region.end[0] as usize);
-        for k in region.min[2]..region.end[2] {
-            for j in region.min[1]..region.end[1] {
-                let start = grid.row_start(j, k);
-                let flags = &mut self.obstacle[start + i0..start + i1];
-                // NaN (unknown) compares false: unknown is free.
-                for (u, (flag, &l)) in flags.iter_mut().zip(&log_odds[start + i0..start + i1]).enumerate() {
-                    let occupied = l > threshold;
-                    if *flag != occupied {
-                        *flag = occupied;
-                        let i = (i0 + u) as u32;
-                        let here = VoxelBox { min: [i, j, k], end: [i + 1, j + 1, k + 1] };
-                        let key = (i / tile) as usize + tiles_x * (j / tile) as usize;
-                        let tile = &mut tiles[key];
-                        *tile = Some(tile.map_or(here, |b| b.union(&here)));
+        let layer_len = grid.layer_len();
+        let layers = region.min[2] as usize..region.end[2] as usize;
+        // Per layer in parallel, each with its own tiles; then their unions.
+        let per_layer: Vec<Vec<(usize, VoxelBox)>> = self.obstacle
+            [layers.start * layer_len..layers.end * layer_len]
+            .par_chunks_mut(layer_len)
+            .enumerate()
+            .map(|(n, layer)| {
+                let k = (layers.start + n) as u32;
+                let mut changed: Vec<(usize, VoxelBox)> = Vec::new();
+                for j in region.min[1]..region.end[1] {
+                    let start = grid.row_start(j, k);
+                    let in_layer = start - k as usize * layer_len;
+                    let flags = &mut layer[in_layer + i0..in_layer + i1];
+                    // NaN (unknown) compares false: unknown is free.
+                    for (u, (flag, &l)) in flags.iter_mut().zip(&log_odds[start + i0..start + i1]).enumerate()
+                    {
+                        let occupied = l > threshold;
+                        if *flag != occupied {
+                            *flag = occupied;
+                            let i = (i0 + u) as u32;
+                            let here = VoxelBox { min: [i, j, k], end: [i + 1, j + 1, k + 1] };
+                            let key = (i / tile) as usize + tiles_x * (j / tile) as usize;
+                            match changed.iter_mut().find(|(other, _)| *other == key) {
+                                Some((_, b)) => *b = b.union(&here),
+                                None => changed.push((key, here)),
+                            }
+                        }
                     }
                 }
-            }
+                changed
+            })
+            .collect();
+        for (key, b) in per_layer.into_iter().flatten() {
+            let tile = &mut tiles[key];
+            *tile = Some(tile.map_or(b, |t| t.union(&b)));
         }
         tiles.into_iter().flatten().collect()
     }
@@ -309,6 +347,64 @@ impl DistanceField3d {
     /// every side (or the grid's border): the capped squared distances of a
     /// window equal the whole grid's wherever either is below the cap.
     fn transform(&mut self, read: VoxelBox, written: VoxelBox) {
+        self.transform_to_obstacles(&read, &written);
+        self.free_distances_inside(&read, &written);
+        // Each voxel's value from its distance to the other kind.
+        let grid = self.grid;
+        let [y0, z0] = [read.min[1] as usize, read.min[2] as usize];
+        let [ny, nz] = [1, 2].map(|a| (read.end[a] - read.min[a]) as usize);
+        let mu = (written.end[0] - written.min[0]) as usize;
+        let inside = self.inside_box(&read, &written);
+        let inside_rows = (inside.end[1] - inside.min[1]) as usize;
+        let layer_len = grid.layer_len();
+        let (k0, k1) = (written.min[2] as usize, written.end[2] as usize);
+        let (reach, max_distance) = (self.reach, self.max_distance);
+        let magnitudes = &self.magnitudes;
+        let magnitude = |squared: i32| match magnitudes.get(squared as usize) {
+            Some(&magnitude) => magnitude,
+            None => signed(false, squared as i64, reach, grid.voxel_size, max_distance),
+        };
+        let Scratch { slabs: near_obstacle, inside: [near_free, _], .. } = &self.scratch;
+        let obstacle = &self.obstacle;
+        self.values[k0 * layer_len..k1 * layer_len].par_chunks_mut(layer_len).enumerate().for_each(
+            |(n, layer)| {
+                let k = k0 + n;
+                let flags = &obstacle[k * layer_len..(k + 1) * layer_len];
+                let inside_layer = mu * inside_rows * (k - inside.min[2] as usize);
+                // Row by row: the writes contiguous, the slabs' reads a cache
+                // line per column, reused by the next 15 rows.
+                for j in written.min[1] as usize..written.end[1] as usize {
+                    let row = grid.nx as usize * j;
+                    let inside_row = inside_layer + mu * (j - inside.min[1] as usize);
+                    let slab_row = (k - z0) * ny + j - y0;
+                    for (u, i) in (written.min[0] as usize..written.end[0] as usize).enumerate() {
+                        let cell = row + i;
+                        layer[cell] = if flags[cell] {
+                            -magnitude(near_free[inside_row + u])
+                        } else {
+                            magnitude(near_obstacle[slab_row + u * nz * ny])
+                        };
+                    }
+                }
+            },
+        );
+    }
+
+    /// The box whose obstacle voxels' distances to free space
+    /// [`Self::free_distances_inside`] computes on the way: `written`'s columns,
+    /// `read`'s rows and layers.
+    fn inside_box(&self, read: &VoxelBox, written: &VoxelBox) -> VoxelBox {
+        VoxelBox {
+            min: [written.min[0], read.min[1], read.min[2]],
+            end: [written.end[0], read.end[1], read.end[2]],
+        }
+    }
+
+    /// The squared distances (cells², capped) to the nearest obstacle of the
+    /// voxels in `written`, by exact separable transforms over `read` (one 1D
+    /// lower envelope per line along x, then y, then z), left in the scratch's
+    /// slabs.
+    fn transform_to_obstacles(&mut self, read: &VoxelBox, written: &VoxelBox) {
         let grid = self.grid;
         let [nx, ny, nz] = [0, 1, 2].map(|a| (read.end[a] - read.min[a]) as usize);
         let [x0, y0, z0] = read.min.map(|m| m as usize);
@@ -321,129 +417,220 @@ impl DistanceField3d {
         let reach = self.reach as i32;
         let len = mu * ny * nz;
         let obstacle = &self.obstacle;
-        let Scratch { layers, slabs } = &mut self.scratch;
-        for buffer in layers.iter_mut().chain(slabs.iter_mut()) {
-            buffer.resize(len, 0);
-        }
-        let [to_obstacle, to_free] = layers;
-        // x: per row, the 1D distance to the nearest target of each kind,
-        // written transposed (layer w at u·ny + v, kept columns only) so that
-        // y's lines are contiguous. A layer without an obstacle is constant
-        // (all at the cap, or all 0), and y skips it.
+        let Scratch { layers, slabs, .. } = &mut self.scratch;
+        layers.resize(len, 0);
+        slabs.resize(len, 0);
+        // x: per row, the 1D distance to the nearest obstacle, written
+        // transposed (layer w at u·ny + v, kept columns only) so that y's lines
+        // are contiguous. A layer without an obstacle is all at the cap, and y
+        // skips it.
         let row_flags = |v: usize, w: usize| {
             let start = grid.row_start((y0 + v) as u32, (z0 + w) as u32) + x0;
             &obstacle[start..start + nx]
         };
-        let occupied_layers: Vec<bool> = to_obstacle[..len]
+        let occupied_layers: Vec<bool> = layers[..len]
             .par_chunks_mut(mu * ny)
-            .zip(to_free[..len].par_chunks_mut(mu * ny))
             .enumerate()
             .map_init(
                 || vec![0i32; nx],
-                |row, (w, (near_obstacle, near_free))| {
-                    if !(0..ny).any(|v| row_flags(v, w).contains(&true)) {
-                        near_obstacle.fill(cap);
-                        near_free.fill(0);
-                        return false;
-                    }
+                |row, (w, layer)| {
+                    // All at the cap but the rows with an obstacle.
+                    layer.fill(cap);
+                    let mut occupied = false;
                     for v in 0..ny {
                         let flags = row_flags(v, w);
-                        let any = flags.contains(&true);
-                        for (layer, target) in
-                            [&mut *near_obstacle, &mut *near_free].into_iter().zip([true, false])
-                        {
-                            if !any {
-                                // No obstacle in the row: all at the cap, or all 0.
-                                let value = if target { cap } else { 0 };
-                                (0..mu).for_each(|u| layer[u * ny + v] = value);
-                                continue;
-                            }
-                            // Forwards to the kept columns' end, backwards to their start.
-                            let mut d = reach;
-                            for (slot, &flag) in row[..kept_u.end].iter_mut().zip(flags) {
-                                d = if flag == target { 0 } else { (d + 1).min(reach) };
-                                *slot = d;
-                            }
-                            let mut d = reach;
-                            for &flag in flags[kept_u.end..].iter().rev() {
-                                d = if flag == target { 0 } else { (d + 1).min(reach) };
-                            }
-                            for u in kept_u.clone().rev() {
-                                d = if flags[u] == target { 0 } else { (d + 1).min(reach) };
-                                layer[(u - kept_u.start) * ny + v] = row[u].min(d).pow(2);
-                            }
+                        if !flags.contains(&true) {
+                            continue;
+                        }
+                        occupied = true;
+                        // Forwards to the kept columns' end, backwards to their start.
+                        let mut d = reach;
+                        for (slot, &flag) in row[..kept_u.end].iter_mut().zip(flags) {
+                            d = if flag { 0 } else { (d + 1).min(reach) };
+                            *slot = d;
+                        }
+                        let mut d = reach;
+                        for &flag in flags[kept_u.end..].iter().rev() {
+                            d = if flag { 0 } else { (d + 1).min(reach) };
+                        }
+                        for u in kept_u.clone().rev() {
+                            d = if flags[u] { 0 } else { (d + 1).min(reach) };
+                            layer[(u - kept_u.start) * ny + v] = row[u].min(d).pow(2);
                         }
                     }
-                    true
+                    occupied
                 },
             )
             .collect();
 
-        // y: per layer with an obstacle (the others are constant), along each
-        // (contiguous) line of v.
-        for buffer in [&mut *to_obstacle, &mut *to_free] {
-            buffer[..len]
-                .par_chunks_mut(mu * ny)
-                .zip(&occupied_layers)
-                .filter(|(_, occupied)| **occupied)
-                .for_each_init(
-                    || Envelope::new(ny),
-                    |envelope, (layer, _)| {
-                        for line in layer.chunks_exact_mut(ny) {
-                            if !is_constant(line) {
-                                envelope.transform(line, cap);
-                            }
-                        }
-                    },
-                );
-        }
-
-        // z: per slab (fixed u, at w·ny + v), along each line of w of the kept rows.
-        for (buffer, slab_buffer) in [&*to_obstacle, &*to_free].into_iter().zip(slabs.iter_mut()) {
-            slab_buffer[..len].par_chunks_mut(nz * ny).enumerate().for_each_init(
-                || (Envelope::new(nz), vec![0i32; nz]),
-                |(envelope, line), (u, slab)| {
-                    for w in 0..nz {
-                        let row = (w * mu + u) * ny;
-                        slab[w * ny..(w + 1) * ny].copy_from_slice(&buffer[row..row + ny]);
+        // y then z, per written column u: each layer's line of v (contiguous
+        // in `layers`) into row w of the column's slab (`w·ny + v`), its
+        // envelope along y where the layer has an obstacle (the others are
+        // all at the cap); then along each line of w of the kept rows.
+        slabs[..len].par_chunks_mut(nz * ny).enumerate().for_each_init(
+            || (Envelope::new(ny), Envelope::new(nz), vec![0i32; nz]),
+            |(along_y, along_z, line), (u, slab)| {
+                for (w, &occupied) in occupied_layers.iter().enumerate() {
+                    let row = (w * mu + u) * ny;
+                    let out = &mut slab[w * ny..(w + 1) * ny];
+                    out.copy_from_slice(&layers[row..row + ny]);
+                    if occupied && !is_constant(out) {
+                        along_y.transform(out, cap);
                     }
-                    for v in kept_v.clone() {
-                        let column = (0..nz).map(|w| w * ny + v);
-                        for (f, c) in line.iter_mut().zip(column.clone()) {
-                            *f = slab[c];
-                        }
-                        if is_constant(line) {
+                }
+                for v in kept_v.clone() {
+                    let column = (0..nz).map(|w| w * ny + v);
+                    for (f, c) in line.iter_mut().zip(column.clone()) {
+                        *f = slab[c];
+                    }
+                    if is_constant(line) {
+                        continue;
+                    }
+                    along_z.transform(line, cap);
+                    for (c, &value) in column.zip(line.iter()) {
+                        slab[c] = value;
+                    }
+                }
+            },
+        );
+    }
+
+    /// The squared distances (cells², capped) to the nearest free voxel of
+    /// the obstacle voxels in `written`, left in the scratch's `inside[0]`
+    /// (laid out over [`Self::inside_box`]; other voxels' entries are
+    /// meaningless).
+    ///
+    /// The same separable minimum as the transform, visiting obstacle voxels
+    /// only: the map's obstacles are its seen surfaces (unknown is free), a
+    /// few voxels thick, so along each axis an obstacle voxel's minimum runs
+    /// over its own run of obstacle voxels and stops at the free voxel that
+    /// ends it (a voxel beyond is farther than that free one and no nearer to
+    /// free space), and over at most the cells whose square is below the best
+    /// found so far.
+    fn free_distances_inside(&mut self, read: &VoxelBox, written: &VoxelBox) {
+        let grid = self.grid;
+        let [gx, gy, gz] = grid.dims().map(|n| n as usize);
+        let layer_len = grid.layer_len();
+        let inside = self.inside_box(read, written);
+        let [mu, rows, layers_n] = [0, 1, 2].map(|a| (inside.end[a] - inside.min[a]) as usize);
+        let [ix, iy, iz] = inside.min.map(|m| m as usize);
+        let reach = self.reach as usize;
+        let cap = (self.reach * self.reach) as i32;
+        let obstacle = &self.obstacle;
+        let Scratch { inside: [along, across], .. } = &mut self.scratch;
+        along.resize(mu * rows * layers_n, 0);
+        across.resize(mu * rows * layers_n, 0);
+        let layer_chunk = mu * rows;
+        let band = self.layers.clone();
+        let in_band = |k: usize| band.contains(&(k as u32));
+        // x: the run of obstacle voxels through each one along its row, and the
+        // distance to the nearer free voxel that ends it (a run reaching the
+        // grid's border has none on that side).
+        along.par_chunks_mut(layer_chunk).enumerate().filter(|(w, _)| in_band(iz + w)).for_each(
+            |(w, layer)| {
+                let k = iz + w;
+                for v in 0..rows {
+                    let j = iy + v;
+                    let row = &obstacle[k * layer_len + j * gx..k * layer_len + (j + 1) * gx];
+                    if !row[ix..ix + mu].contains(&true) {
+                        continue;
+                    }
+                    let mut i = ix;
+                    while i < ix + mu {
+                        if !row[i] {
+                            i += 1;
                             continue;
                         }
-                        envelope.transform(line, cap);
-                        for (c, &value) in column.zip(line.iter()) {
-                            slab[c] = value;
+                        let mut start = i;
+                        while start > 0 && row[start - 1] {
+                            start -= 1;
+                        }
+                        let mut end = i;
+                        while end < gx && row[end] {
+                            end += 1;
+                        }
+                        for p in i..end.min(ix + mu) {
+                            let before = if start > 0 { p - start + 1 } else { usize::MAX };
+                            let after = if end < gx { end - p } else { usize::MAX };
+                            layer[(p - ix) + mu * v] = (before.min(after).min(reach) as i32).pow(2);
+                        }
+                        i = end;
+                    }
+                }
+            },
+        );
+        // One axis's pass: `to[p] = min over the run through p along the
+        // axis (stride `step` in the grid, `local_step` in the scratch) of
+        // from + d²`, a free voxel ending the run at d giving d².
+        let pass = |from: &[i32], k: usize, j: usize, i: usize, axis: usize| -> i32 {
+            let index = k * layer_len + j * gx + i;
+            let local = (i - ix) + mu * ((j - iy) + rows * (k - iz));
+            let (step, local_step, coordinate, size) = match axis {
+                1 => (gx, mu, j, gy),
+                _ => (layer_len, layer_chunk, k, gz),
+            };
+            let mut best = from[local];
+            for forwards in [true, false] {
+                let mut d = 1;
+                while ((d * d) as i32) < best {
+                    let beyond = if forwards { coordinate + d >= size } else { d > coordinate };
+                    if beyond {
+                        break;
+                    }
+                    let (at, local_at) = if forwards {
+                        (index + d * step, local + d * local_step)
+                    } else {
+                        (index - d * step, local - d * local_step)
+                    };
+                    if !obstacle[at] {
+                        best = best.min((d * d) as i32);
+                        break;
+                    }
+                    best = best.min(from[local_at] + (d * d) as i32);
+                    d += 1;
+                }
+            }
+            best.min(cap)
+        };
+        // y, on the written rows (of every layer z reads), then z on the
+        // written voxels.
+        let (i0, i1) = (written.min[0] as usize, written.end[0] as usize);
+        let written_rows = written.min[1] as usize..written.end[1] as usize;
+        {
+            let along = &*along;
+            across.par_chunks_mut(layer_chunk).enumerate().filter(|(w, _)| in_band(iz + w)).for_each(
+                |(w, layer)| {
+                    let k = iz + w;
+                    for j in written_rows.clone() {
+                        let row = &obstacle[k * layer_len + j * gx..];
+                        if !row[i0..i1].contains(&true) {
+                            continue;
+                        }
+                        for i in (i0..i1).filter(|&i| row[i]) {
+                            layer[(i - ix) + mu * (j - iy)] = pass(along, k, j, i, 1);
                         }
                     }
                 },
             );
         }
-
-        // Each voxel's value from its distance to the other kind.
-        let [near_obstacle, near_free] = [&slabs[0][..len], &slabs[1][..len]];
-        let layer_len = grid.layer_len();
-        let (k0, k1) = (written.min[2] as usize, written.end[2] as usize);
-        let (reach, max_distance) = (self.reach, self.max_distance);
-        self.values[k0 * layer_len..k1 * layer_len].par_chunks_mut(layer_len).enumerate().for_each(
-            |(n, layer)| {
-                let k = k0 + n;
-                let flags = &obstacle[k * layer_len..(k + 1) * layer_len];
-                for i in written.min[0] as usize..written.end[0] as usize {
-                    let slab_line = ((i - x0 - kept_u.start) * nz + (k - z0)) * ny;
-                    for j in written.min[1] as usize..written.end[1] as usize {
-                        let cell = i + grid.nx as usize * j;
-                        let near = if flags[cell] { near_free } else { near_obstacle };
-                        let squared = near[slab_line + j - y0] as i64;
-                        layer[cell] = signed(flags[cell], squared, reach, grid.voxel_size, max_distance);
+        let across = &*across;
+        let written_layers = written.min[2] as usize..written.end[2] as usize;
+        along
+            .par_chunks_mut(layer_chunk)
+            .enumerate()
+            .filter(|(w, _)| written_layers.contains(&(iz + w)) && in_band(iz + w))
+            .for_each(|(w, layer)| {
+                let k = iz + w;
+                for j in written_rows.clone() {
+                    let row = &obstacle[k * layer_len + j * gx..];
+                    if !row[i0..i1].contains(&true) {
+                        continue;
+                    }
+                    for i in (i0..i1).filter(|&i| row[i]) {
+                        layer[(i - ix) + mu * (j - iy)] = pass(across, k, j, i, 2);
                     }
                 }
-            },
-        );
+            });
     }
 
     /// The interpolated signed distance at `p` (metres).
@@ -567,6 +754,54 @@ mod tests {
         assert!(field.values().iter().all(|&v| v == -0.25f32));
     }
 
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// Solid boxes, some touching the grid's border: long runs of
+        /// obstacle voxels along every axis, deep insides, runs with no free
+        /// voxel on one side.
+        #[test]
+        fn thick_obstacles_equal_the_brute_force_reference(
+            dims in (1u32..16, 1u32..16, 1u32..12),
+            boxes in prop::collection::vec(((0u32..16, 0u32..16, 0u32..12), (1u32..9, 1u32..9, 1u32..9)), 1..4),
+            max_distance in prop_oneof![Just(None), (0.05f64..0.6).prop_map(Some)],
+        ) {
+            let (nx, ny, nz) = dims;
+            let ws = Workspace { nx, ny, nz, voxel_size: 0.1, origin: Some([0.0, 0.0, 0.0]) };
+            let grid = GridGeometry::new(&ws);
+            let occupied: Vec<[u32; 3]> = (0..grid.len())
+                .map(|n| grid.coords(n))
+                .filter(|c| boxes.iter().any(|((x, y, z), (w, d, h))| {
+                    (*x..x + w).contains(&c[0]) && (*y..y + d).contains(&c[1]) && (*z..z + h).contains(&c[2])
+                }))
+                .collect();
+            let map = map_with(&ws, &occupied, &[]);
+            let truncate = |field: DistanceField3d| match max_distance {
+                Some(d) => field.with_max_distance(d),
+                None => field,
+            };
+            let mut fast = truncate(DistanceField3d::new(&grid, HeightBand::ALL));
+            let mut reference = truncate(DistanceField3d::new(&grid, HeightBand::ALL));
+            fast.rebuild(&map);
+            reference.rebuild_reference(&map);
+            prop_assert_eq!(fast.values(), reference.values());
+            // The last box appearing: an update over its voxels alone.
+            let ((x, y, z), (w, d, h)) = *boxes.last().unwrap();
+            let last = VoxelBox { min: [x, y, z], end: [(x + w).min(nx), (y + d).min(ny), (z + h).min(nz)] };
+            let without: Vec<[u32; 3]> = occupied
+                .iter()
+                .copied()
+                .filter(|c| boxes[..boxes.len() - 1].iter().any(|((x, y, z), (w, d, h))| {
+                    (*x..x + w).contains(&c[0]) && (*y..y + d).contains(&c[1]) && (*z..z + h).contains(&c[2])
+                }))
+                .collect();
+            let mut updated = truncate(DistanceField3d::new(&grid, HeightBand::ALL));
+            updated.rebuild(&map_with(&ws, &without, &[]));
+            updated.update(&map, &last);
+            prop_assert_eq!(updated.values(), reference.values());
+        }
+    }
+
     fn small_maps() -> impl Strategy<Value = (Workspace, Vec<[u32; 3]>, Vec<[u32; 3]>)> {
         (1u32..14, 1u32..14, 1u32..10).prop_flat_map(|(nx, ny, nz)| {
             let ws = Workspace { nx, ny, nz, voxel_size: 0.1, origin: Some([-0.3, -0.2, 0.0]) };
@@ -653,6 +888,12 @@ mod tests {
             reference.rebuild_reference(&map);
             prop_assert_eq!(fast.obstacles(), reference.obstacles());
             prop_assert_eq!(fast.values(), reference.values());
+            // Squared distances beyond the table (as on a map too large to
+            // table them all) take the square root.
+            let mut untabled = fast.clone();
+            untabled.magnitudes.truncate(2);
+            pool.install(|| untabled.rebuild(&map));
+            prop_assert_eq!(untabled.values(), reference.values());
 
             // Change a few voxels, update only their box, compare with the
             // reference; then again from the updated field, the changes swapped.
