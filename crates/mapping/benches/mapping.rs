@@ -211,6 +211,17 @@ fn benches(c: &mut Criterion) {
             b.iter(|| field.rebuild(&room_map))
         });
     }
+    // The same room with every box solid (a map known beforehand, as the
+    // planner's bench voxelises its room): thick obstacles, the free-space
+    // distances' worst case (they visit every obstacle voxel).
+    c.bench_function("distance field 3D rebuild (room's boxes solid, truncated at 0.87 m)", |b| {
+        let mut field =
+            DistanceField3d::new(room_map.grid(), HeightBand::ABOVE_FLOOR).with_max_distance(0.87);
+        let boxes = room();
+        let solid =
+            |p: &Point3<f64>| boxes.iter().any(|(lo, hi)| (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]));
+        b.iter(|| field.rebuild_from_obstacles(solid))
+    });
     // Update: one 10 Hz check of the sweeping drive at 160 × 120 (three
     // frames' regions), truncated at 0.87 m, in steady state; with the head
     // tilted down as in the sensor bench, and level with structured-light
