@@ -569,10 +569,12 @@ impl DistanceField3d {
                 1 => (gx, mu, j, gy),
                 _ => (layer_len, layer_chunk, k, gz),
             };
-            let mut best = from[local];
+            // In i64: a value and a square each up to the cap (2³¹ − 1 at the
+            // largest truncation) would overflow i32 summed.
+            let mut best = from[local] as i64;
             for forwards in [true, false] {
                 let mut d = 1;
-                while ((d * d) as i32) < best {
+                while ((d * d) as i64) < best {
                     let beyond = if forwards { coordinate + d >= size } else { d > coordinate };
                     if beyond {
                         break;
@@ -583,14 +585,14 @@ impl DistanceField3d {
                         (index - d * step, local - d * local_step)
                     };
                     if !obstacle[at] {
-                        best = best.min((d * d) as i32);
+                        best = best.min((d * d) as i64);
                         break;
                     }
-                    best = best.min(from[local_at] + (d * d) as i32);
+                    best = best.min(from[local_at] as i64 + (d * d) as i64);
                     d += 1;
                 }
             }
-            best.min(cap)
+            best.min(cap as i64) as i32
         };
         // y, on the written rows (of every layer z reads), then z on the
         // written voxels.
