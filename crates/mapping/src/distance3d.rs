@@ -595,44 +595,30 @@ impl DistanceField3d {
             best.min(cap as i64) as i32
         };
         // y, on the written rows (of every layer z reads), then z on the
-        // written voxels.
+        // written voxels: `to` at each obstacle voxel of the written rows and
+        // columns of the layers `wanted` takes, from `from`, its minimum along `axis`.
         let (i0, i1) = (written.min[0] as usize, written.end[0] as usize);
         let written_rows = written.min[1] as usize..written.end[1] as usize;
-        {
-            let along = &*along;
-            across.par_chunks_mut(layer_chunk).enumerate().filter(|(w, _)| in_band(iz + w)).for_each(
-                |(w, layer)| {
-                    let k = iz + w;
-                    for j in written_rows.clone() {
-                        let row = &obstacle[k * layer_len + j * gx..];
-                        if !row[i0..i1].contains(&true) {
-                            continue;
+        let along_axis =
+            |to: &mut [i32], from: &[i32], axis: usize, wanted: &(dyn Fn(usize) -> bool + Sync)| {
+                to.par_chunks_mut(layer_chunk).enumerate().filter(|(w, _)| wanted(iz + w)).for_each(
+                    |(w, layer)| {
+                        let k = iz + w;
+                        for j in written_rows.clone() {
+                            let row = &obstacle[k * layer_len + j * gx..];
+                            if !row[i0..i1].contains(&true) {
+                                continue;
+                            }
+                            for i in (i0..i1).filter(|&i| row[i]) {
+                                layer[(i - ix) + mu * (j - iy)] = pass(from, k, j, i, axis);
+                            }
                         }
-                        for i in (i0..i1).filter(|&i| row[i]) {
-                            layer[(i - ix) + mu * (j - iy)] = pass(along, k, j, i, 1);
-                        }
-                    }
-                },
-            );
-        }
-        let across = &*across;
+                    },
+                );
+            };
         let written_layers = written.min[2] as usize..written.end[2] as usize;
-        along
-            .par_chunks_mut(layer_chunk)
-            .enumerate()
-            .filter(|(w, _)| written_layers.contains(&(iz + w)) && in_band(iz + w))
-            .for_each(|(w, layer)| {
-                let k = iz + w;
-                for j in written_rows.clone() {
-                    let row = &obstacle[k * layer_len + j * gx..];
-                    if !row[i0..i1].contains(&true) {
-                        continue;
-                    }
-                    for i in (i0..i1).filter(|&i| row[i]) {
-                        layer[(i - ix) + mu * (j - iy)] = pass(across, k, j, i, 2);
-                    }
-                }
-            });
+        along_axis(across, along, 1, &in_band);
+        along_axis(along, across, 2, &|k| written_layers.contains(&k) && in_band(k));
     }
 
     /// The interpolated signed distance at `p` (metres).

@@ -614,6 +614,18 @@ mod tests {
         crate::place_spheres(&config.body_spheres, &robot, &Default::default()).unwrap()
     }
 
+    /// The base's problem on `field` over the states `x`, from `start` to a
+    /// goal past the box, with the default weights.
+    fn base_problem<'a>(
+        field: &'a BoxField,
+        body: &'a [SphereInBase],
+        x: &[Vector6<f64>],
+        start: Vector6<f64>,
+    ) -> Problem<'a, BoxField> {
+        let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
+        Problem::new(field, Body::Base(body), weights(&PlannerConfig::default()), 0.5, x.len(), start, goal)
+    }
+
     fn field() -> BoxField {
         BoxField::new(vec![BoxFootprint { centre: [1.0, 0.45], half_extents: [0.2, 0.15], yaw: 0.4 }])
     }
@@ -753,12 +765,8 @@ mod tests {
 
         #[test]
         fn analytic_jacobian_matches_finite_differences(noise in proptest::collection::vec(-1.0..1.0f64, 48)) {
-            let config = PlannerConfig::default();
-            let field = field();
-            let x = states(&noise);
-            let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
-            let body = body(&config);
-            let problem = Problem::new(&field, Body::Base(&body), weights(&config), 0.5, x.len(), x[0] * 0.9, goal);
+            let (field, body, x) = (field(), body(&PlannerConfig::default()), states(&noise));
+            let problem = base_problem(&field, &body, &x, x[0] * 0.9);
             let (r, _) = dense(&problem, &x);
             prop_assert!(r.iter().filter(|&&v| v != 0.0).count() > 50, "too few active rows");
             let (error, skipped) = jacobian_error(&problem, &x);
@@ -771,12 +779,8 @@ mod tests {
             noise in proptest::collection::vec(-1.0..1.0f64, 48),
             lambda in 1e-2..1e3f64,
         ) {
-            let config = PlannerConfig::default();
-            let field = field();
-            let x = states(&noise);
-            let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
-            let body = body(&config);
-            let problem = Problem::new(&field, Body::Base(&body), weights(&config), 0.5, x.len(), x[0], goal);
+            let (field, body, x) = (field(), body(&PlannerConfig::default()), states(&noise));
+            let problem = base_problem(&field, &body, &x, x[0]);
             check_normal_equations(&problem, &x, lambda)?;
         }
 
@@ -858,12 +862,8 @@ mod tests {
             noise in proptest::collection::vec(-1.0..1.0f64, 48),
             other in proptest::collection::vec(-1.0..1.0f64, 48),
         ) {
-            let config = PlannerConfig::default();
-            let field = field();
-            let x = states(&noise);
-            let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
-            let body = body(&config);
-            let problem = Problem::new(&field, Body::Base(&body), weights(&config), 0.5, x.len(), x[0], goal);
+            let (field, body, x) = (field(), body(&PlannerConfig::default()), states(&noise));
+            let problem = base_problem(&field, &body, &x, x[0]);
             let mut answers = FieldAnswers::default();
             let cost = problem.cost_recording(&x, &mut answers, f64::INFINITY);
             prop_assert_eq!(cost.to_bits(), problem.cost(&x).to_bits());
@@ -886,12 +886,8 @@ mod tests {
             noise in proptest::collection::vec(-1.0..1.0f64, 48),
             fraction in 0.0..2.0f64,
         ) {
-            let config = PlannerConfig::default();
-            let field = field();
-            let x = states(&noise);
-            let goal = Vector6::new(2.0, 0.0, 1.5, 0.0, 0.0, 0.0);
-            let body = body(&config);
-            let problem = Problem::new(&field, Body::Base(&body), weights(&config), 0.5, x.len(), x[0], goal);
+            let (field, body, x) = (field(), body(&PlannerConfig::default()), states(&noise));
+            let problem = base_problem(&field, &body, &x, x[0]);
             let full = problem.cost(&x);
             let bound = fraction * full;
             let mut answers = FieldAnswers::default();
