@@ -666,8 +666,13 @@ fn register_font() -> Result<(), String> {
         .clone()
 }
 
-const COLOURS: [RGBColor; 4] =
-    [RGBColor(31, 119, 180), RGBColor(255, 127, 14), RGBColor(44, 160, 44), RGBColor(214, 39, 40)];
+const COLOURS: [RGBColor; GazeMethod::ALL.len()] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+];
 
 fn colour(method: GazeMethod) -> RGBColor {
     COLOURS[GazeMethod::ALL.iter().position(|m| *m == method).unwrap_or(0)]

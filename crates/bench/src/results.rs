@@ -197,6 +197,15 @@ impl RunConfig {
     fn same_run(&self, other: &RunConfig) -> bool {
         self.benchmark == other.benchmark && self.methods == other.methods && self.params == other.params
     }
+
+    /// The same run (shard included) with every method of `existing` and more:
+    /// a new method compared against a finished run's rows, not rerunning them.
+    fn extends(&self, existing: &RunConfig) -> bool {
+        self.benchmark == existing.benchmark
+            && self.params == existing.params
+            && self.shard == existing.shard
+            && existing.methods.iter().all(|m| self.methods.contains(m))
+    }
 }
 
 /// Reads `DIR/config.json`; `None` when there is none.
@@ -272,11 +281,15 @@ pub struct ResultStore {
 
 impl ResultStore {
     /// Opens (creating) `dir` for `config`. An existing directory must hold
-    /// the same run (the same configuration, shard included); its rows are kept.
+    /// the same run (the same configuration, shard included), or the same run
+    /// with fewer methods (its configuration then takes `config`'s methods);
+    /// its rows are kept.
     pub fn open(dir: &Path, config: &RunConfig) -> Result<(Self, Vec<Row>), BenchError> {
         std::fs::create_dir_all(dir).map_err(|err| BenchError::io(dir, err))?;
         match read_config(dir)? {
-            Some(existing) if existing != *config => {
+            Some(existing) if existing == *config => {}
+            Some(existing) if config.extends(&existing) => write_config(dir, config)?,
+            Some(existing) => {
                 return Err(BenchError::Invalid(format!(
                     "{} holds another run ({} {}, shard {}); use a new --out directory",
                     dir.display(),
@@ -285,7 +298,6 @@ impl ResultStore {
                     existing.shard
                 )));
             }
-            Some(_) => {}
             None => write_config(dir, config)?,
         }
         let path = dir.join(RESULTS_FILE);
@@ -394,4 +406,35 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<usize, BenchError> {
     }
     std::fs::write(&path, text).map_err(|err| BenchError::io(&path, err))?;
     Ok(merged.len())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(methods: &[GazeMethod], tasks: u32) -> RunConfig {
+        RunConfig {
+            benchmark: "dynamic".into(),
+            methods: methods.to_vec(),
+            params: serde_json::json!({ "tasks": tasks }),
+            shard: Shard::WHOLE,
+        }
+    }
+
+    #[test]
+    fn a_run_reopens_with_more_methods_but_not_with_fewer_or_other_parameters() {
+        let dir = tempfile::tempdir().unwrap();
+        let paper = config(&GazeMethod::PAPER, 200);
+        drop(ResultStore::open(dir.path(), &paper).unwrap());
+        drop(ResultStore::open(dir.path(), &paper).unwrap());
+        let more = config(&GazeMethod::ALL, 200);
+        drop(ResultStore::open(dir.path(), &more).expect("a method added"));
+        assert_eq!(read_config(dir.path()).unwrap(), Some(more.clone()));
+        let fewer = config(&GazeMethod::PAPER, 200);
+        assert!(matches!(ResultStore::open(dir.path(), &fewer), Err(BenchError::Invalid(_))));
+        let other = config(&GazeMethod::ALL, 40);
+        assert!(matches!(ResultStore::open(dir.path(), &other), Err(BenchError::Invalid(_))));
+        let shard = RunConfig { shard: Shard { index: 1, count: 2 }, ..more };
+        assert!(matches!(ResultStore::open(dir.path(), &shard), Err(BenchError::Invalid(_))));
+    }
 }

@@ -17,15 +17,15 @@ fn the_optimised_head_picks_without_contact_over_eight_seeds() {
     let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../scenes/pick.ron");
     let settings = RunSettings {
         out: out.path(),
-        methods: &GazeMethod::ALL,
+        methods: &GazeMethod::PAPER,
         shard: Shard::WHOLE,
         jobs: 2,
         progress: false,
     };
     run_scenes("scenes", &[scene], 8, 1, &settings, &AtomicBool::new(false)).expect("the pick runs");
     let rows = read_rows(out.path()).unwrap();
-    assert_eq!(rows.len(), 8 * GazeMethod::ALL.len());
-    let report: Vec<String> = GazeMethod::ALL
+    assert_eq!(rows.len(), 8 * GazeMethod::PAPER.len());
+    let report: Vec<String> = GazeMethod::PAPER
         .iter()
         .map(|&method| {
             let mine: Vec<_> = rows.iter().filter(|r| r.method == method).collect();

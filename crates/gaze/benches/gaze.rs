@@ -6,6 +6,8 @@
 //! the first part of the path (so ages span fresh, recent and old).
 //! 2D: a 1000 × 1000 × 1 map, 17 absolute pans, opening π/2, range 200 cells.
 //!
+//! The 3D case also times the receding-horizon decision (H = 3).
+//!
 //! Each is measured on a rayon pool of one thread and of two.
 
 use std::f64::consts::FRAC_PI_2;
@@ -16,8 +18,8 @@ use sightline_core::world::Workspace;
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::GazeConfig;
 use sightline_gaze::{
-    CameraPlacement, GazeContext, GazeController, Observations, Optimised, OptimisedConfig, RewardMap,
-    score_frustum,
+    CameraPlacement, GazeContext, GazeController, Horizon, HorizonConfig, Observations, Optimised,
+    OptimisedConfig, RewardMap, score_frustum,
 };
 use sightline_mapping::{Frustum, SweptVolume, VoxelBox, VoxelMap};
 
@@ -169,8 +171,35 @@ fn bench_case(c: &mut Criterion, case: &Case) {
     });
 }
 
+/// The receding-horizon decision on the 3D case: H = 3 decisions, the
+/// default beam of 8, one decision every 0.5 s (one plan step), the HSR's head speeds.
+fn bench_horizon(c: &mut Criterion, case: &Case) {
+    let ctx = case.ctx();
+    let robot = RobotModel::builtin_hsr();
+    let gaze = GazeConfig::default();
+    let config = HorizonConfig {
+        greedy: case.config.clone(),
+        decisions: gaze.horizon_decisions,
+        beam: gaze.horizon_beam,
+        period_s: gaze.period_s,
+        pan_speed: robot.head_pan_limits().velocity,
+        tilt_speed: robot.head_tilt_limits().velocity,
+    };
+    let mut horizon = Horizon::new(config).expect("valid configuration");
+    horizon.decide(&ctx);
+    eprintln!("{}: horizon H = 3 plans {:?}", case.name, horizon.sequence());
+    for threads in [1, 2] {
+        let pool = pool(threads);
+        c.bench_function(&format!("{}: horizon H=3 decision ({threads} thread)", case.name), |b| {
+            b.iter(|| pool.install(|| horizon.decide(&ctx)))
+        });
+    }
+}
+
 fn benches(c: &mut Criterion) {
-    bench_case(c, &case_3d());
+    let case = case_3d();
+    bench_case(c, &case);
+    bench_horizon(c, &case);
     bench_case(c, &case_2d());
 }
 

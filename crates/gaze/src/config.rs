@@ -4,6 +4,8 @@ use serde::{Deserialize, Serialize};
 use sightline_core::field::{self, FieldError};
 
 use crate::LookAhead;
+#[cfg(doc)]
+use crate::MAX_HORIZON_DECISIONS;
 use crate::reward::RewardParams;
 
 /// Longest time between gaze decisions, and longest head latency (s).
@@ -28,10 +30,21 @@ pub enum GazeMethod {
     LookAhead,
     #[default]
     Optimised,
+    Horizon,
 }
 
 impl GazeMethod {
-    pub const ALL: [GazeMethod; 4] =
+    /// Every method, in the order reports list them.
+    pub const ALL: [GazeMethod; 5] = [
+        GazeMethod::Constant,
+        GazeMethod::Panning,
+        GazeMethod::LookAhead,
+        GazeMethod::Optimised,
+        GazeMethod::Horizon,
+    ];
+
+    /// The paper's four methods: what the benchmarks compare unless told otherwise.
+    pub const PAPER: [GazeMethod; 4] =
         [GazeMethod::Constant, GazeMethod::Panning, GazeMethod::LookAhead, GazeMethod::Optimised];
 
     /// The name used on the command line and in results.
@@ -41,6 +54,7 @@ impl GazeMethod {
             GazeMethod::Panning => "panning",
             GazeMethod::LookAhead => "look-ahead",
             GazeMethod::Optimised => "optimised",
+            GazeMethod::Horizon => "horizon",
         }
     }
 }
@@ -57,7 +71,10 @@ impl std::str::FromStr for GazeMethod {
         GazeMethod::ALL
             .into_iter()
             .find(|m| m.as_str() == s || (s == "look_ahead" && *m == GazeMethod::LookAhead))
-            .ok_or_else(|| format!("unknown gaze method `{s}` (constant, panning, look-ahead, optimised)"))
+            .ok_or_else(|| {
+                let names: Vec<&str> = GazeMethod::ALL.iter().map(GazeMethod::as_str).collect();
+                format!("unknown gaze method `{s}` ({})", names.join(", "))
+            })
     }
 }
 
@@ -103,6 +120,10 @@ pub struct GazeConfig {
     /// Panning: pan speed (rad/s) and the pan interval it sweeps.
     pub panning_rate: f64,
     pub panning_range: [f64; 2],
+    /// Horizon: H, the decisions each search plans ahead (1 = the greedy optimiser).
+    pub horizon_decisions: u32,
+    /// Horizon: the partial sequences its beam search keeps after each decision.
+    pub horizon_beam: u32,
 }
 
 impl Default for GazeConfig {
@@ -131,6 +152,8 @@ impl Default for GazeConfig {
             look_ahead_s: 2.0,
             panning_rate: 1.1,
             panning_range: [-3.5, 1.6],
+            horizon_decisions: 3,
+            horizon_beam: 8,
         }
     }
 }
@@ -174,7 +197,8 @@ impl GazeConfig {
     /// a finite view range ≥ 0, finite candidate offsets of at most
     /// [`MAX_CANDIDATE_OFFSET`] with at most [`MAX_CANDIDATES`] candidates,
     /// ordered finite ranges, a finite look-ahead ≥ 0, and a positive panning
-    /// rate of at most [`MAX_PANNING_RATE`].
+    /// rate of at most [`MAX_PANNING_RATE`], 1 to [`MAX_HORIZON_DECISIONS`]
+    /// horizon decisions and a beam of 1 to [`MAX_CANDIDATES`].
     pub fn validate(&self) -> Result<(), FieldError> {
         field::positive_at_most("period_s", self.period_s, MAX_PERIOD_S)?;
         field::non_negative("head_latency_s", self.head_latency_s)?;
@@ -210,6 +234,12 @@ impl GazeConfig {
         LookAhead::check(self.look_ahead_s)?;
         field::positive_at_most("panning_rate", self.panning_rate, MAX_PANNING_RATE)?;
         field::interval("panning_range", self.panning_range, true)?;
+        crate::horizon::check_horizon(
+            "horizon_decisions",
+            self.horizon_decisions,
+            "horizon_beam",
+            self.horizon_beam,
+        )?;
         Ok(())
     }
 }
@@ -249,5 +279,8 @@ mod tests {
         assert_eq!(with(&|c| c.look_ahead_s = f64::NEG_INFINITY), "look_ahead_s");
         assert_eq!(with(&|c| c.panning_rate = 1e12), "panning_rate");
         assert_eq!(with(&|c| c.panning_range = [1.0, 1.0]), "panning_range");
+        assert_eq!(with(&|c| c.horizon_decisions = 0), "horizon_decisions");
+        assert_eq!(with(&|c| c.horizon_decisions = 9), "horizon_decisions");
+        assert_eq!(with(&|c| c.horizon_beam = 0), "horizon_beam");
     }
 }

@@ -10,7 +10,11 @@
 //! - [`Optimised`]: the paper's greedy search (Finean et al., RA-L 2022, Sec. III):
 //!   a per-voxel reward (Eq. 2) from the swept volume of the plan and the map's
 //!   "last observed" stamps, summed over each candidate head pose's field-of-view
-//!   frustum, the best candidate wins.
+//!   frustum, the best candidate wins;
+//! - [`Horizon`]: a receding-horizon search beyond the paper: the best sequence
+//!   of views over the next H decisions (beam search over the same primitives,
+//!   each view's voxels counted as observed for the views after it, within the
+//!   head's joint speeds), the first executed.
 //!
 //! Scoring is exact and fast: the reward map is built once per decision as
 //! per-row prefix sums ([`RewardMap`]), and each candidate's frustum (the
@@ -26,6 +30,7 @@
 
 mod baselines;
 mod config;
+mod horizon;
 mod optimised;
 mod reward;
 mod view;
@@ -37,6 +42,7 @@ pub use baselines::{Constant, LookAhead, Panning};
 pub use config::{
     GazeConfig, GazeMethod, MAX_CANDIDATE_OFFSET, MAX_CANDIDATES, MAX_PANNING_RATE, MAX_PERIOD_S, Primitives,
 };
+pub use horizon::{Horizon, HorizonConfig, MAX_HORIZON_DECISIONS, PlannedView};
 pub use optimised::{Candidates, Optimised, OptimisedConfig};
 pub use reward::{MAX_REWARD, RewardMap, RewardParams, score_frustum, score_frustum_reference};
 pub use sightline_mapping::Frustum;
@@ -188,5 +194,6 @@ pub fn controller(config: &GazeConfig, rig: &Rig) -> Result<Box<dyn GazeControll
         GazeMethod::Optimised => {
             Box::new(Optimised::new(OptimisedConfig::from_config(config, rig.camera, rig.placement))?)
         }
+        GazeMethod::Horizon => Box::new(Horizon::new(HorizonConfig::from_config(config, rig))?),
     })
 }

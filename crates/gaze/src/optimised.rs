@@ -277,7 +277,7 @@ impl GazeController for Optimised {
     }
 }
 
-fn workspace_of(grid: &GridGeometry) -> Workspace {
+pub(crate) fn workspace_of(grid: &GridGeometry) -> Workspace {
     Workspace {
         nx: grid.nx,
         ny: grid.ny,

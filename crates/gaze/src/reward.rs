@@ -144,7 +144,34 @@ impl RewardMap {
         params: &RewardParams,
         region: VoxelBox,
     ) {
-        let grid = observations.grid;
+        let (update_count, params) = (observations.update_count, *params);
+        self.build_with(observations, swept, region, |stamp, v| {
+            params.reward(params.age(stamp, update_count), v)
+        });
+    }
+
+    /// As [`Self::build`], with every voxel just observed (age 0): what a
+    /// voxel is worth once a view has seen it.
+    pub fn build_just_observed(
+        &mut self,
+        observations: &Observations,
+        swept: &[u16],
+        params: &RewardParams,
+        region: VoxelBox,
+    ) {
+        let params = *params;
+        self.build_with(observations, swept, region, |_, v| params.reward(0, v));
+    }
+
+    /// The prefix sums of `reward(stamp, swept time index)` over `region`.
+    fn build_with(
+        &mut self,
+        observations: &Observations,
+        swept: &[u16],
+        region: VoxelBox,
+        reward: impl Fn(u32, u16) -> f64 + Sync,
+    ) {
+        let (grid, stamps) = (observations.grid, observations.stamps);
         assert_eq!(swept.len(), grid.len(), "one swept time index per voxel");
         let region = VoxelBox { min: region.min, end: [0, 1, 2].map(|a| region.end[a].min(grid.dims()[a])) };
         self.grid = Some(grid);
@@ -160,7 +187,6 @@ impl RewardMap {
         self.rows_per_layer = y1 - y0;
         let layer_len = self.stride * self.rows_per_layer;
         self.prefix.resize(layer_len * (z1 - z0), 0.0);
-        let (stamps, update_count, params) = (observations.stamps, observations.update_count, *params);
         let stride = self.stride;
         self.prefix.par_chunks_mut(layer_len).enumerate().for_each(|(dk, layer)| {
             for (dj, row) in layer.chunks_exact_mut(stride).enumerate() {
@@ -169,7 +195,7 @@ impl RewardMap {
                 let mut sum = 0.0;
                 row[0] = 0.0;
                 for ((out, &stamp), &v) in row[1..].iter_mut().zip(row_stamps).zip(row_swept) {
-                    sum += params.reward(params.age(stamp, update_count), v);
+                    sum += reward(stamp, v);
                     *out = sum;
                 }
             }

@@ -47,6 +47,14 @@ impl VoxelBox {
         }
     }
 
+    /// The voxels in both (empty when they do not meet).
+    pub fn intersection(&self, other: &VoxelBox) -> VoxelBox {
+        VoxelBox {
+            min: [0, 1, 2].map(|a| self.min[a].max(other.min[a])),
+            end: [0, 1, 2].map(|a| self.end[a].min(other.end[a])),
+        }
+    }
+
     pub fn contains(&self, [i, j, k]: [u32; 3]) -> bool {
         (self.min[0]..self.end[0]).contains(&i)
             && (self.min[1]..self.end[1]).contains(&j)

@@ -249,8 +249,8 @@ struct Reps {
 
 #[derive(Debug, Args)]
 struct RunArgs {
-    /// Comma-separated gaze methods (default: all four).
-    #[arg(long, value_delimiter = ',', default_values_t = GazeMethod::ALL.map(|m| m.as_str().to_owned()))]
+    /// Comma-separated gaze methods (default: the paper's four).
+    #[arg(long, value_delimiter = ',', default_values_t = GazeMethod::PAPER.map(|m| m.as_str().to_owned()))]
     methods: Vec<String>,
     /// Episodes run in parallel (default: all cores).
     #[arg(long)]

@@ -121,7 +121,7 @@ struct Args {
     /// Override the scene's seed.
     #[arg(long)]
     seed: Option<u64>,
-    /// Override the scene's gaze method: constant, panning, look-ahead, optimised.
+    /// Override the scene's gaze method: constant, panning, look-ahead, optimised, horizon.
     #[arg(long)]
     method: Option<GazeMethod>,
     /// No progress bar and no summary line.
