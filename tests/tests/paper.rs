@@ -99,7 +99,7 @@ fn assert_success_direction(runs: &[Summary], min_optimised: usize) {
     t.print("the runs");
     let opt = t.successes(GazeMethod::Optimised);
     assert!(opt >= min_optimised, "optimised {opt} < {min_optimised}: {:#?}", humans(runs));
-    for m in GazeMethod::ALL.into_iter().filter(|&m| m != GazeMethod::Optimised) {
+    for m in GazeMethod::PAPER.into_iter().filter(|&m| m != GazeMethod::Optimised) {
         assert!(opt >= t.successes(m), "optimised {opt} < {m} {}: {:#?}", t.successes(m), humans(runs));
     }
 }
@@ -132,7 +132,7 @@ fn assert_coverage_ratio(runs: &[Summary], factor: f64) {
 /// 2× the best baseline's coverage.
 #[test]
 fn occluded_optimised_succeeds_at_least_as_often_as_each_baseline_and_covers_twice_the_best() {
-    let runs = repetitions("occluded.ron", SEEDS, &GazeMethod::ALL);
+    let runs = repetitions("occluded.ron", SEEDS, &GazeMethod::PAPER);
     assert_success_direction(&runs, 7);
     assert_coverage_ratio(&runs, 2.0);
 }
@@ -140,7 +140,7 @@ fn occluded_optimised_succeeds_at_least_as_often_as_each_baseline_and_covers_twi
 /// Free (the paper: every method succeeds; Optimised 2–3× the coverage).
 #[test]
 fn free_every_method_always_succeeds_and_optimised_covers_twice_the_best_baseline() {
-    let runs = repetitions("free.ron", SEEDS, &GazeMethod::ALL);
+    let runs = repetitions("free.ron", SEEDS, &GazeMethod::PAPER);
     for summary in &runs {
         assert!(summary.success, "{}", summary.human());
         assert!(summary.age_at_occupancy.total() > 1000, "the body enters voxels: {}", summary.human());
@@ -154,7 +154,7 @@ fn free_every_method_always_succeeds_and_optimised_covers_twice_the_best_baselin
 fn first_dynamic_tasks() -> Tally {
     let params = ParamsDynamic::DEFAULT;
     let tasks: Vec<(usize, GazeMethod)> =
-        (0..12).flat_map(|k| GazeMethod::ALL.map(move |m| (k, m))).collect();
+        (0..12).flat_map(|k| GazeMethod::PAPER.map(move |m| (k, m))).collect();
     let runs: Vec<Summary> = tasks
         .into_par_iter()
         .map(|(k, method)| {
@@ -187,7 +187,7 @@ fn on_the_first_dynamic_benchmark_tasks_optimised_succeeds_more_often_than_look_
 fn on_the_first_dynamic_benchmark_tasks_optimised_succeeds_at_least_as_often_as_each_baseline() {
     let t = first_dynamic_tasks();
     let opt = t.successes(GazeMethod::Optimised);
-    for m in GazeMethod::ALL.into_iter().filter(|&m| m != GazeMethod::Optimised) {
+    for m in GazeMethod::PAPER.into_iter().filter(|&m| m != GazeMethod::Optimised) {
         assert!(opt >= t.successes(m), "optimised {opt} < {m} {} of 12", t.successes(m));
     }
 }

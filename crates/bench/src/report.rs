@@ -672,6 +672,8 @@ const COLOURS: [RGBColor; GazeMethod::ALL.len()] = [
     RGBColor(44, 160, 44),
     RGBColor(214, 39, 40),
     RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
 ];
 
 fn colour(method: GazeMethod) -> RGBColor {

@@ -184,6 +184,7 @@ fn bench_horizon(c: &mut Criterion, case: &Case) {
         period_s: gaze.period_s,
         pan_speed: robot.head_pan_limits().velocity,
         tilt_speed: robot.head_tilt_limits().velocity,
+        prediction: None,
     };
     let mut horizon = Horizon::new(config).expect("valid configuration");
     horizon.decide(&ctx);

@@ -31,16 +31,20 @@ pub enum GazeMethod {
     #[default]
     Optimised,
     Horizon,
+    Predictive,
+    HorizonPredictive,
 }
 
 impl GazeMethod {
     /// Every method, in the order reports list them.
-    pub const ALL: [GazeMethod; 5] = [
+    pub const ALL: [GazeMethod; 7] = [
         GazeMethod::Constant,
         GazeMethod::Panning,
         GazeMethod::LookAhead,
         GazeMethod::Optimised,
         GazeMethod::Horizon,
+        GazeMethod::Predictive,
+        GazeMethod::HorizonPredictive,
     ];
 
     /// The paper's four methods: what the benchmarks compare unless told otherwise.
@@ -55,6 +59,8 @@ impl GazeMethod {
             GazeMethod::LookAhead => "look-ahead",
             GazeMethod::Optimised => "optimised",
             GazeMethod::Horizon => "horizon",
+            GazeMethod::Predictive => "predictive",
+            GazeMethod::HorizonPredictive => "horizon-predictive",
         }
     }
 }
@@ -68,13 +74,12 @@ impl std::fmt::Display for GazeMethod {
 impl std::str::FromStr for GazeMethod {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        GazeMethod::ALL
-            .into_iter()
-            .find(|m| m.as_str() == s || (s == "look_ahead" && *m == GazeMethod::LookAhead))
-            .ok_or_else(|| {
+        GazeMethod::ALL.into_iter().find(|m| m.as_str() == s || m.as_str().replace('-', "_") == s).ok_or_else(
+            || {
                 let names: Vec<&str> = GazeMethod::ALL.iter().map(GazeMethod::as_str).collect();
                 format!("unknown gaze method `{s}` ({})", names.join(", "))
-            })
+            },
+        )
     }
 }
 
@@ -124,6 +129,16 @@ pub struct GazeConfig {
     pub horizon_decisions: u32,
     /// Horizon: the partial sequences its beam search keeps after each decision.
     pub horizon_beam: u32,
+    /// Predictive: the reward of a voxel on a moving obstacle's predicted path
+    /// to the plan, at full confidence.
+    pub predict_reward: f64,
+    /// Predictive: path voxels observed fewer sensor updates ago earn nothing.
+    pub predict_tau: u32,
+    /// Predictive: a predicted position meets the plan where the plan sweeps
+    /// one of its columns within this many seconds of it.
+    pub predict_conflict_s: f64,
+    /// Predictive: tracks slower than this (m/s) count as standing.
+    pub predict_min_speed: f64,
 }
 
 impl Default for GazeConfig {
@@ -154,6 +169,12 @@ impl Default for GazeConfig {
             panning_range: [-3.5, 1.6],
             horizon_decisions: 3,
             horizon_beam: 8,
+            // As much as an unobserved voxel of the near sweep (c1): a mover on its way is an obstacle to come.
+            predict_reward: 1e6,
+            // Half a second at 30 Hz: a mover's path is worth a fresh look twice a second.
+            predict_tau: 15,
+            predict_conflict_s: 2.0,
+            predict_min_speed: 0.02,
         }
     }
 }
@@ -198,7 +219,8 @@ impl GazeConfig {
     /// [`MAX_CANDIDATE_OFFSET`] with at most [`MAX_CANDIDATES`] candidates,
     /// ordered finite ranges, a finite look-ahead ≥ 0, and a positive panning
     /// rate of at most [`MAX_PANNING_RATE`], 1 to [`MAX_HORIZON_DECISIONS`]
-    /// horizon decisions and a beam of 1 to [`MAX_CANDIDATES`].
+    /// horizon decisions and a beam of 1 to [`MAX_CANDIDATES`], and the
+    /// prediction term's ([`crate::PredictionParams::validate`]).
     pub fn validate(&self) -> Result<(), FieldError> {
         field::positive_at_most("period_s", self.period_s, MAX_PERIOD_S)?;
         field::non_negative("head_latency_s", self.head_latency_s)?;
@@ -240,6 +262,7 @@ impl GazeConfig {
             "horizon_beam",
             self.horizon_beam,
         )?;
+        crate::PredictionParams::from_config(self).validate()?;
         Ok(())
     }
 }
@@ -250,6 +273,16 @@ mod tests {
 
     fn field_of(config: GazeConfig) -> String {
         config.validate().expect_err("a bad value").field
+    }
+
+    #[test]
+    fn every_method_parses_from_its_name_and_its_snake_case() {
+        for method in GazeMethod::ALL {
+            assert_eq!(method.as_str().parse::<GazeMethod>(), Ok(method));
+            assert_eq!(method.as_str().replace('-', "_").parse::<GazeMethod>(), Ok(method));
+        }
+        let err = "greedy".parse::<GazeMethod>().unwrap_err();
+        assert!(err.contains("horizon-predictive"), "{err}");
     }
 
     #[test]
@@ -282,5 +315,8 @@ mod tests {
         assert_eq!(with(&|c| c.horizon_decisions = 0), "horizon_decisions");
         assert_eq!(with(&|c| c.horizon_decisions = 9), "horizon_decisions");
         assert_eq!(with(&|c| c.horizon_beam = 0), "horizon_beam");
+        assert_eq!(with(&|c| c.predict_reward = 0.0), "predict_reward");
+        assert_eq!(with(&|c| c.predict_conflict_s = f64::NAN), "predict_conflict_s");
+        assert_eq!(with(&|c| c.predict_min_speed = -1.0), "predict_min_speed");
     }
 }

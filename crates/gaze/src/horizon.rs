@@ -7,7 +7,8 @@ use sightline_core::field::FieldError;
 use sightline_core::{BasePose, JointState};
 use sightline_mapping::{Frustum, GridGeometry, RowSpan, SweptVolume, VoxelBox};
 
-use crate::optimised::workspace_of;
+use crate::optimised::{bonus_inside_reference, workspace_of};
+use crate::predictive::{PredictionParams, Predictor};
 use crate::reward::{RewardMap, score_frustum_reference};
 use crate::{
     GazeConfig, GazeContext, GazeController, GazeDecision, GazeError, GazeMethod, HeadTarget, Optimised,
@@ -32,6 +33,8 @@ pub struct HorizonConfig {
     /// period's travel of the one before it.
     pub pan_speed: f64,
     pub tilt_speed: f64,
+    /// The prediction term (`horizon-predictive`), if any.
+    pub prediction: Option<PredictionParams>,
 }
 
 impl HorizonConfig {
@@ -44,6 +47,8 @@ impl HorizonConfig {
             period_s: config.period_s,
             pan_speed: rig.robot.head_pan_limits().velocity,
             tilt_speed: rig.robot.head_tilt_limits().velocity,
+            prediction: (config.method == GazeMethod::HorizonPredictive)
+                .then(|| PredictionParams::from_config(config)),
         }
     }
 
@@ -51,6 +56,9 @@ impl HorizonConfig {
     pub fn validate(&self) -> Result<(), GazeError> {
         self.greedy.validate().map_err(|GazeError::InvalidConfig(err)| err.within("greedy"))?;
         check_horizon("decisions", self.decisions, "beam", self.beam)?;
+        if let Some(prediction) = &self.prediction {
+            prediction.validate().map_err(|err| err.within("prediction"))?;
+        }
         for (name, x) in
             [("period_s", self.period_s), ("pan_speed", self.pan_speed), ("tilt_speed", self.tilt_speed)]
         {
@@ -142,6 +150,9 @@ pub struct Horizon {
     rewards: RewardMap,
     just_observed: RewardMap,
     sequence: Vec<PlannedView>,
+    predictor: Option<Predictor>,
+    /// The prediction bonus of the last decision (voxel index, reward).
+    bonus: Vec<(usize, f64)>,
 }
 
 /// A view scored at one decision of the search.
@@ -167,12 +178,14 @@ impl Horizon {
         config.validate()?;
         let greedy = Optimised::new(config.greedy.clone())?;
         Ok(Self {
+            predictor: config.prediction.map(Predictor::new),
             config,
             greedy,
             sweeps: Vec::new(),
             rewards: RewardMap::new(),
             just_observed: RewardMap::new(),
             sequence: Vec::new(),
+            bonus: Vec::new(),
         })
     }
 
@@ -183,6 +196,11 @@ impl Horizon {
     /// The sequence the last decision planned (empty when it held the head).
     pub fn sequence(&self) -> &[PlannedView] {
         &self.sequence
+    }
+
+    /// The prediction bonus of the last decision (empty without the term).
+    pub fn bonus(&self) -> &[(usize, f64)] {
+        &self.bonus
     }
 
     /// The plan indices of decision `d`'s view and of the robot then.
@@ -202,8 +220,9 @@ impl Horizon {
     /// Reference for the gains of sequences of heads (each one head per
     /// decision, from decision 0): every voxel of the map tested against every
     /// view, rewards added one by one, the sweeps recomputed voxel by voxel
-    /// (once per decision for all the sequences). Speed limits and ranges are
-    /// not checked.
+    /// (once per decision for all the sequences), the last decision's
+    /// prediction bonus added where no earlier view saw the voxel. Speed limits
+    /// and ranges are not checked.
     pub fn sequence_gains_reference(
         &self,
         ctx: &GazeContext,
@@ -235,18 +254,20 @@ impl Horizon {
                 .map(|d| {
                     let times = sweeps[d].times();
                     if d == 0 {
-                        return score_frustum_reference(&ctx.observations, times, &params, &frusta[0]);
+                        return score_frustum_reference(&ctx.observations, times, &params, &frusta[0])
+                            + bonus_inside_reference(&grid, &self.bonus, &frusta[0]);
                     }
                     (0..grid.len())
                         .filter(|&n| frusta[d].contains(&grid.centre_of_index(n)))
                         .map(|n| {
                             let centre = grid.centre_of_index(n);
-                            let age = if frusta[..d].iter().any(|f| f.contains(&centre)) {
-                                0
-                            } else {
-                                params.age(ctx.observations.stamps[n], ctx.observations.update_count)
-                            };
-                            params.reward(age, times[n])
+                            if frusta[..d].iter().any(|f| f.contains(&centre)) {
+                                return params.reward(0, times[n]);
+                            }
+                            let age = params.age(ctx.observations.stamps[n], ctx.observations.update_count);
+                            let bonus =
+                                self.bonus.binary_search_by_key(&n, |b| b.0).map_or(0.0, |b| self.bonus[b].1);
+                            params.reward(age, times[n]) + bonus
                         })
                         .sum()
                 })
@@ -340,9 +361,17 @@ fn view_of(
 
 impl GazeController for Horizon {
     fn decide(&mut self, ctx: &GazeContext) -> GazeDecision {
-        let first = self.greedy.decide(ctx);
         self.sequence.clear();
-        let (Some(s), Some(chosen)) = (first.view_index, first.chosen) else { return first };
+        let Some(s) = self.greedy.sweep(ctx) else { return GazeDecision::hold(&ctx.joints) };
+        self.bonus = match &mut self.predictor {
+            Some(predictor) => {
+                let swept = self.greedy.swept_volume().expect("swept above");
+                predictor.update(ctx, swept, s, &self.config.greedy.reward)
+            }
+            None => Vec::new(),
+        };
+        let first = self.greedy.decide_swept(ctx, s, &self.bonus, false);
+        let Some(chosen) = first.chosen else { return first };
         let head_of = |n: usize| HeadTarget { pan: first.candidates[n].pan, tilt: first.candidates[n].tilt };
         if self.config.decisions == 1 {
             let gain = first.candidates[chosen].score;
@@ -420,6 +449,7 @@ impl GazeController for Horizon {
                 self.greedy.swept_volume().expect("the greedy swept").times()
             };
             self.rewards.build(&ctx.observations, times, &params, region);
+            self.rewards.add_bonus(&self.bonus);
             self.just_observed.build_just_observed(&ctx.observations, times, &params, region);
             let rewards = &self.rewards;
             scored
@@ -490,6 +520,6 @@ impl GazeController for Horizon {
     }
 
     fn method(&self) -> GazeMethod {
-        GazeMethod::Horizon
+        if self.predictor.is_some() { GazeMethod::HorizonPredictive } else { GazeMethod::Horizon }
     }
 }

@@ -14,7 +14,11 @@
 //! - [`Horizon`]: a receding-horizon search beyond the paper: the best sequence
 //!   of views over the next H decisions (beam search over the same primitives,
 //!   each view's voxels counted as observed for the views after it, within the
-//!   head's joint speeds), the first executed.
+//!   head's joint speeds), the first executed;
+//! - [`Predictive`]: the optimised search with moving obstacles in the reward
+//!   ([`Predictor`]: clusters of the map tracked under a constant-velocity
+//!   model, the voxels of a path that meets the plan soon worth observing);
+//!   `horizon-predictive` is the horizon search with the same term.
 //!
 //! Scoring is exact and fast: the reward map is built once per decision as
 //! per-row prefix sums ([`RewardMap`]), and each candidate's frustum (the
@@ -32,6 +36,7 @@ mod baselines;
 mod config;
 mod horizon;
 mod optimised;
+mod predictive;
 mod reward;
 mod view;
 
@@ -43,9 +48,11 @@ pub use config::{
     GazeConfig, GazeMethod, MAX_CANDIDATE_OFFSET, MAX_CANDIDATES, MAX_PANNING_RATE, MAX_PERIOD_S, Primitives,
 };
 pub use horizon::{Horizon, HorizonConfig, MAX_HORIZON_DECISIONS, PlannedView};
-pub use optimised::{Candidates, Optimised, OptimisedConfig};
+pub use optimised::{Candidates, Optimised, OptimisedConfig, bonus_inside_reference};
+pub use predictive::{PredictionParams, Predictive, Predictor};
 pub use reward::{MAX_REWARD, RewardMap, RewardParams, score_frustum, score_frustum_reference};
 pub use sightline_mapping::Frustum;
+pub use sightline_mapping::{Track, TrackerParams};
 pub use view::{CameraPlacement, aim_at, tilt_for_elevation};
 
 /// The paper's Panning baseline: the optical axis meets the floor at this angle.
@@ -61,20 +68,43 @@ pub struct Observations<'a> {
     pub stamps: &'a [u32],
     /// Sensor updates so far; a voxel's age is `update_count − stamp`.
     pub update_count: u32,
+    /// The map's occupancy, for controllers that track moving obstacles.
+    pub occupancy: Option<OccupancyView<'a>>,
+}
+
+/// A map's occupancy as plain data.
+#[derive(Debug, Clone, Copy)]
+pub struct OccupancyView<'a> {
+    /// Per voxel, log-odds occupancy; NaN = unknown.
+    pub log_odds: &'a [f32],
+    /// Above this a voxel is occupied.
+    pub occupied_above: f32,
 }
 
 impl<'a> Observations<'a> {
+    /// Stamps without occupancy.
+    ///
     /// # Panics
     /// If `stamps` does not hold one value per voxel of `grid`.
     pub fn new(grid: GridGeometry, stamps: &'a [u32], update_count: u32) -> Self {
         assert_eq!(stamps.len(), grid.len(), "one stamp per voxel");
-        Self { grid, stamps, update_count }
+        Self { grid, stamps, update_count, occupancy: None }
+    }
+
+    /// # Panics
+    /// If `occupancy` does not hold one value per voxel.
+    pub fn with_occupancy(self, occupancy: OccupancyView<'a>) -> Self {
+        assert_eq!(occupancy.log_odds.len(), self.grid.len(), "one log-odds per voxel");
+        Self { occupancy: Some(occupancy), ..self }
     }
 }
 
 impl<'a> From<&'a VoxelMap> for Observations<'a> {
     fn from(map: &'a VoxelMap) -> Self {
-        Self::new(*map.grid(), map.stamps(), map.update_count())
+        Self::new(*map.grid(), map.stamps(), map.update_count()).with_occupancy(OccupancyView {
+            log_odds: map.log_odds(),
+            occupied_above: map.occupied_log_odds(),
+        })
     }
 }
 
@@ -194,6 +224,12 @@ pub fn controller(config: &GazeConfig, rig: &Rig) -> Result<Box<dyn GazeControll
         GazeMethod::Optimised => {
             Box::new(Optimised::new(OptimisedConfig::from_config(config, rig.camera, rig.placement))?)
         }
-        GazeMethod::Horizon => Box::new(Horizon::new(HorizonConfig::from_config(config, rig))?),
+        GazeMethod::Horizon | GazeMethod::HorizonPredictive => {
+            Box::new(Horizon::new(HorizonConfig::from_config(config, rig))?)
+        }
+        GazeMethod::Predictive => Box::new(Predictive::new(
+            OptimisedConfig::from_config(config, rig.camera, rig.placement),
+            PredictionParams::from_config(config),
+        )?),
     })
 }

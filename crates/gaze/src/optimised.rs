@@ -188,14 +188,26 @@ impl Optimised {
     /// Reference for [`GazeController::decide`]: the per-voxel reference sweep,
     /// and every candidate scored by testing every voxel of the map.
     pub fn decide_reference(&mut self, ctx: &GazeContext) -> GazeDecision {
-        self.decide_with(ctx, true)
+        match self.sweep_reference(ctx) {
+            Some(s) => self.decide_swept(ctx, s, &[], true),
+            None => GazeDecision::hold(&ctx.joints),
+        }
     }
 
-    fn decide_with(&mut self, ctx: &GazeContext, reference: bool) -> GazeDecision {
-        let Some(s) = self.view_index(ctx) else { return GazeDecision::hold(&ctx.joints) };
-        let grid = ctx.observations.grid;
+    /// Step 1: the swept volume from `plan[s]` (time index 1 at `plan[s]`),
+    /// kept for [`Self::decide_swept`]; `s`, or `None` without a plan.
+    pub fn sweep(&mut self, ctx: &GazeContext) -> Option<usize> {
+        self.sweep_with(ctx, false)
+    }
 
-        // 1. The swept volume from plan[s], time index 1 at plan[s].
+    /// Reference for [`Self::sweep`]: the per-voxel reference sweep.
+    pub fn sweep_reference(&mut self, ctx: &GazeContext) -> Option<usize> {
+        self.sweep_with(ctx, true)
+    }
+
+    fn sweep_with(&mut self, ctx: &GazeContext, reference: bool) -> Option<usize> {
+        let s = self.view_index(ctx)?;
+        let grid = ctx.observations.grid;
         let swept = match &mut self.swept {
             Some(swept) if *swept.grid() == grid => swept,
             slot => slot.insert(SweptVolume::new(&workspace_of(&grid))),
@@ -211,8 +223,24 @@ impl Optimised {
         };
         // The only error is a trajectory longer than u16::MAX states, cut above.
         computed.expect("at most u16::MAX swept states");
+        Some(s)
+    }
 
-        // 2–3. Candidates, their frusta and scores.
+    /// Steps 2–4 on the sweep of the last [`Self::sweep`] from view index `s`,
+    /// each voxel's reward raised by `bonus` (voxel index and a whole-number
+    /// reward, sorted by index, each index once; empty for the paper's rewards).
+    ///
+    /// # Panics
+    /// Without a sweep of this grid.
+    pub fn decide_swept(
+        &mut self,
+        ctx: &GazeContext,
+        s: usize,
+        bonus: &[(usize, f64)],
+        reference: bool,
+    ) -> GazeDecision {
+        let grid = ctx.observations.grid;
+        let swept = self.swept.as_ref().filter(|w| *w.grid() == grid).expect("a sweep of this grid");
         let config = &self.config;
         let heads = config.candidates.head_poses(&ctx.joints);
         let frusta: Vec<Option<Frustum>> = heads
@@ -226,6 +254,7 @@ impl Optimised {
                 .map(|f| {
                     f.map_or(f64::NEG_INFINITY, |f| {
                         score_frustum_reference(&ctx.observations, swept.times(), &params, &f)
+                            + bonus_inside_reference(&grid, bonus, &f)
                     })
                 })
                 .collect()
@@ -235,6 +264,7 @@ impl Optimised {
                 .flatten()
                 .fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, f| b.union(&f.bounding_box(&grid)));
             self.rewards.build(&ctx.observations, swept.times(), &params, region);
+            self.rewards.add_bonus(bonus);
             let rewards = &self.rewards;
             frusta
                 .par_iter()
@@ -262,9 +292,18 @@ impl Optimised {
     }
 }
 
+/// Reference for a bonus's share of a frustum's score: every bonus voxel's
+/// centre tested against the frustum.
+pub fn bonus_inside_reference(grid: &GridGeometry, bonus: &[(usize, f64)], frustum: &Frustum) -> f64 {
+    bonus.iter().filter(|(n, _)| frustum.contains(&grid.centre_of_index(*n))).map(|(_, b)| b).sum()
+}
+
 impl GazeController for Optimised {
     fn decide(&mut self, ctx: &GazeContext) -> GazeDecision {
-        self.decide_with(ctx, false)
+        match self.sweep(ctx) {
+            Some(s) => self.decide_swept(ctx, s, &[], false),
+            None => GazeDecision::hold(&ctx.joints),
+        }
     }
 
     /// The swept volume of the last decision (time indices from the sweep's start).

@@ -202,6 +202,45 @@ impl RewardMap {
         });
     }
 
+    /// Raises the rewards of single voxels: `bonus` holds voxel indices (sorted,
+    /// each once) and whole-number rewards to add; voxels outside the region
+    /// are left out (no frustum scored on this map reaches them).
+    pub fn add_bonus(&mut self, bonus: &[(usize, f64)]) {
+        let Some(grid) = self.grid else { return };
+        let r = self.region;
+        if r.is_empty() {
+            return;
+        }
+        let (nx, layer) = (grid.nx as usize, grid.layer_len());
+        let width = self.stride - 1;
+        let mut n = 0;
+        while n < bonus.len() {
+            // The entries of one grid row, and the running sum along it.
+            let row_of = |index: usize| index / nx;
+            let row = row_of(bonus[n].0);
+            let end = n + bonus[n..].iter().take_while(|(index, _)| row_of(*index) == row).count();
+            let (j, k) = ((row % (layer / nx)) as u32, (row / (layer / nx)) as u32);
+            if r.contains([r.min[0], j, k]) {
+                let start =
+                    ((k - r.min[2]) as usize * self.rows_per_layer + (j - r.min[1]) as usize) * self.stride;
+                let prefix = &mut self.prefix[start..start + self.stride];
+                let mut entries = bonus[n..end]
+                    .iter()
+                    .map(|&(index, b)| ((index % nx) as u32, b))
+                    .filter(|&(i, _)| r.min[0] <= i && i < r.end[0])
+                    .peekable();
+                let mut added = 0.0;
+                for x in 0..width {
+                    while let Some((_, b)) = entries.next_if(|&(i, _)| (i - r.min[0]) as usize == x) {
+                        added += b;
+                    }
+                    prefix[x + 1] += added;
+                }
+            }
+            n = end;
+        }
+    }
+
     /// The total reward of one row span inside the region.
     ///
     /// # Panics

@@ -25,6 +25,7 @@ fn horizon_config(gaze: &GazeConfig, robot: &RobotModel) -> HorizonConfig {
         period_s: gaze.period_s,
         pan_speed: robot.head_pan_limits().velocity,
         tilt_speed: robot.head_tilt_limits().velocity,
+        prediction: None,
     }
 }
 

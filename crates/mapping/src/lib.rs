@@ -13,7 +13,9 @@
 //! - [`DistanceField3d`]: the whole-body planner's signed distance to occupied
 //!   space, a 3D field over every occupied voxel;
 //! - [`SweptVolume`]: the earliest time index at which a planned trajectory's
-//!   body occupies each voxel (the paper's Eq. 1).
+//!   body occupies each voxel (the paper's Eq. 1);
+//! - [`MotionTracker`]: moving obstacles tracked from the map alone (clusters of
+//!   occupied ground cells that appear and vanish, constant-velocity tracks).
 //!
 //! It does not cast rays into the scene (the sensor does), score gaze
 //! candidates (the gaze crate does) or plan (the planner does). Every fast
@@ -25,6 +27,7 @@ mod frustum;
 mod grid;
 mod map;
 mod swept;
+mod tracking;
 
 pub use distance::{DistanceField, HeightBand};
 pub use distance3d::DistanceField3d;
@@ -32,6 +35,7 @@ pub use frustum::{Frustum, RowSpan};
 pub use grid::{GridGeometry, VoxelBox};
 pub use map::{IntegrationReport, Occupancy, OccupancyParams, RegionCoverage, VoxelMap};
 pub use swept::SweptVolume;
+pub use tracking::{GroundView, MotionTracker, Track, TrackerParams};
 
 /// Errors of the mapping operations.
 #[derive(Debug, thiserror::Error)]
