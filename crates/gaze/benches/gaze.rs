@@ -6,7 +6,8 @@
 //! the first part of the path (so ages span fresh, recent and old).
 //! 2D: a 1000 × 1000 × 1 map, 17 absolute pans, opening π/2, range 200 cells.
 //!
-//! The 3D case also times the receding-horizon decision (H = 3).
+//! The 3D case also times the receding-horizon decision (H = 3) and the
+//! predictive one.
 //!
 //! Each is measured on a rayon pool of one thread and of two.
 
@@ -19,7 +20,7 @@ use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::GazeConfig;
 use sightline_gaze::{
     CameraPlacement, GazeContext, GazeController, Horizon, HorizonConfig, Observations, Optimised,
-    OptimisedConfig, RewardMap, score_frustum,
+    OptimisedConfig, PredictionParams, Predictive, RewardMap, score_frustum,
 };
 use sightline_mapping::{Frustum, SweptVolume, VoxelBox, VoxelMap};
 
@@ -195,6 +196,15 @@ fn bench_horizon(c: &mut Criterion, case: &Case) {
             b.iter(|| pool.install(|| horizon.decide(&ctx)))
         });
     }
+    // The prediction term's own cost: the tracker's ground view of the
+    // map's band and its clusters (the map's occupancy is unknown here, so
+    // no track and no bonus), on top of the optimised decision.
+    let mut predictive = Predictive::new(case.config.clone(), PredictionParams::from_config(&gaze))
+        .expect("valid configuration");
+    let pool = pool(1);
+    c.bench_function(&format!("{}: predictive decision, no movers (1 thread)", case.name), |b| {
+        b.iter(|| pool.install(|| predictive.decide(&ctx)))
+    });
 }
 
 fn benches(c: &mut Criterion) {
