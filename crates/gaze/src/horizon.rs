@@ -133,7 +133,9 @@ pub struct PlannedView {
 /// `beam` best partial sequences after each decision (decision 0: the greedy's
 /// best candidates in its own order); the sequence with the highest summed gain
 /// wins (ties: the smaller first head motion, then the earlier candidates) and
-/// its first view is the target. With H = 1 the decision is the greedy's.
+/// its first view is the target. With H = 1 the decision is the greedy's. The
+/// decision's `candidates` carry their one-step (greedy) scores, so the chosen
+/// one need not score highest; [`Horizon::sequence`] holds the planned views.
 ///
 /// Each view's gain is exact: its frustum's row spans summed on per-row
 /// prefix sums of the reward and of the just-observed reward, the spans it
