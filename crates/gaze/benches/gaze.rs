@@ -178,15 +178,7 @@ fn bench_horizon(c: &mut Criterion, case: &Case) {
     let ctx = case.ctx();
     let robot = RobotModel::builtin_hsr();
     let gaze = GazeConfig::default();
-    let config = HorizonConfig {
-        greedy: case.config.clone(),
-        decisions: gaze.horizon_decisions,
-        beam: gaze.horizon_beam,
-        period_s: gaze.period_s,
-        pan_speed: robot.head_pan_limits().velocity,
-        tilt_speed: robot.head_tilt_limits().velocity,
-        prediction: None,
-    };
+    let config = HorizonConfig::around(case.config.clone(), &gaze, &robot);
     let mut horizon = Horizon::new(config).expect("valid configuration");
     horizon.decide(&ctx);
     eprintln!("{}: horizon H = 3 plans {:?}", case.name, horizon.sequence());

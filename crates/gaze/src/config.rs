@@ -223,13 +223,7 @@ impl GazeConfig {
     /// prediction term's ([`crate::PredictionParams::validate`]).
     pub fn validate(&self) -> Result<(), FieldError> {
         field::positive_at_most("period_s", self.period_s, MAX_PERIOD_S)?;
-        field::non_negative("head_latency_s", self.head_latency_s)?;
-        if self.head_latency_s > MAX_PERIOD_S {
-            return Err(FieldError::new(
-                "head_latency_s",
-                format!("must be at most {MAX_PERIOD_S}, got {}", self.head_latency_s),
-            ));
-        }
+        field::within("head_latency_s", self.head_latency_s, 0.0, MAX_PERIOD_S)?;
         RewardParams::from_config(self).validate()?;
         field::non_negative("view_range_m", self.view_range_m)?;
         for (deltas, name) in [(&self.pan_deltas, "pan_deltas"), (&self.tilt_deltas, "tilt_deltas")] {

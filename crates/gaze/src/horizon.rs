@@ -4,7 +4,7 @@
 
 use rayon::prelude::*;
 use sightline_core::field::FieldError;
-use sightline_core::{BasePose, JointState};
+use sightline_core::{BasePose, JointState, RobotModel};
 use sightline_mapping::{Frustum, GridGeometry, RowSpan, SweptVolume, VoxelBox};
 
 use crate::optimised::{bonus_inside_reference, workspace_of};
@@ -40,13 +40,19 @@ pub struct HorizonConfig {
 impl HorizonConfig {
     /// The scene's gaze section on a rig, the head speeds from its robot model.
     pub fn from_config(config: &GazeConfig, rig: &Rig) -> Self {
+        Self::around(OptimisedConfig::from_config(config, rig.camera, rig.placement), config, rig.robot)
+    }
+
+    /// The horizon of `config` (and its prediction term with `horizon-predictive`)
+    /// around a greedy configuration, the head speeds from `robot`.
+    pub fn around(greedy: OptimisedConfig, config: &GazeConfig, robot: &RobotModel) -> Self {
         Self {
-            greedy: OptimisedConfig::from_config(config, rig.camera, rig.placement),
+            greedy,
             decisions: config.horizon_decisions,
             beam: config.horizon_beam,
             period_s: config.period_s,
-            pan_speed: rig.robot.head_pan_limits().velocity,
-            tilt_speed: rig.robot.head_tilt_limits().velocity,
+            pan_speed: robot.head_pan_limits().velocity,
+            tilt_speed: robot.head_tilt_limits().velocity,
             prediction: (config.method == GazeMethod::HorizonPredictive)
                 .then(|| PredictionParams::from_config(config)),
         }

@@ -44,13 +44,7 @@ impl PredictionParams {
     /// [`MAX_PERIOD_S`] and a finite speed ≥ 0; field names as in the scene file.
     pub fn validate(&self) -> Result<(), FieldError> {
         field::positive_at_most("predict_reward", self.reward, MAX_REWARD)?;
-        field::non_negative("predict_conflict_s", self.conflict_s)?;
-        if self.conflict_s > MAX_PERIOD_S {
-            return Err(FieldError::new(
-                "predict_conflict_s",
-                format!("must be at most {MAX_PERIOD_S}, got {}", self.conflict_s),
-            ));
-        }
+        field::within("predict_conflict_s", self.conflict_s, 0.0, MAX_PERIOD_S)?;
         field::non_negative("predict_min_speed", self.min_speed)?;
         Ok(())
     }

@@ -18,15 +18,7 @@ fn camera() -> PinholeCamera {
 }
 
 fn horizon_config(gaze: &GazeConfig, robot: &RobotModel) -> HorizonConfig {
-    HorizonConfig {
-        greedy: OptimisedConfig::from_config(gaze, &camera(), CameraPlacement::Robot),
-        decisions: gaze.horizon_decisions,
-        beam: gaze.horizon_beam,
-        period_s: gaze.period_s,
-        pan_speed: robot.head_pan_limits().velocity,
-        tilt_speed: robot.head_tilt_limits().velocity,
-        prediction: None,
-    }
+    HorizonConfig::around(OptimisedConfig::from_config(gaze, &camera(), CameraPlacement::Robot), gaze, robot)
 }
 
 /// The room map after `updates` stamps of a head sweeping from `plan[0]`, so

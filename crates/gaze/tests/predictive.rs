@@ -74,6 +74,16 @@ impl Crossing {
     fn gaze_config(&self, method: GazeMethod) -> GazeConfig {
         GazeConfig { method, ..GazeConfig::default() }
     }
+
+    /// The predictive controller and the optimised one it extends, on the default gaze.
+    fn controllers(&self) -> (Predictive, Optimised) {
+        let config = self.gaze_config(GazeMethod::Predictive);
+        let greedy = OptimisedConfig::from_config(&config, &camera(), CameraPlacement::Robot);
+        (
+            Predictive::new(greedy.clone(), PredictionParams::from_config(&config)).unwrap(),
+            Optimised::new(greedy).unwrap(),
+        )
+    }
 }
 
 /// Runs `decide` at decisions 1..=12 on the crossing and returns the last
@@ -92,11 +102,7 @@ fn run_to_the_last_decision(crossing: &Crossing, mut decide: impl FnMut(&sightli
 #[test]
 fn the_mover_is_tracked_and_its_path_to_the_plan_draws_the_head_that_eq_2_sends_elsewhere() {
     let crossing = Crossing::new();
-    let config = crossing.gaze_config(GazeMethod::Predictive);
-    let greedy_config = OptimisedConfig::from_config(&config, &camera(), CameraPlacement::Robot);
-    let mut predictive =
-        Predictive::new(greedy_config.clone(), PredictionParams::from_config(&config)).unwrap();
-    let mut optimised = Optimised::new(greedy_config).unwrap();
+    let (mut predictive, mut optimised) = crossing.controllers();
     let mut last = None;
     run_to_the_last_decision(&crossing, |ctx| {
         let decision = predictive.decide(ctx);
@@ -121,11 +127,7 @@ fn the_mover_is_tracked_and_its_path_to_the_plan_draws_the_head_that_eq_2_sends_
 #[test]
 fn a_standing_box_earns_no_bonus() {
     let crossing = Crossing::new();
-    let config = crossing.gaze_config(GazeMethod::Predictive);
-    let greedy_config = OptimisedConfig::from_config(&config, &camera(), CameraPlacement::Robot);
-    let mut predictive =
-        Predictive::new(greedy_config.clone(), PredictionParams::from_config(&config)).unwrap();
-    let mut optimised = Optimised::new(greedy_config).unwrap();
+    let (mut predictive, mut optimised) = crossing.controllers();
     for f in 1..=12u32 {
         // The box of decision 6 (y = −1.9), standing.
         let (log_odds, _, _) = crossing.map(6, false);
@@ -144,16 +146,9 @@ fn a_standing_box_earns_no_bonus() {
 fn the_horizon_with_prediction_plans_exact_gains() {
     let crossing = Crossing::new();
     let config = crossing.gaze_config(GazeMethod::HorizonPredictive);
-    let robot = &crossing.robot;
-    let horizon_config = HorizonConfig {
-        greedy: OptimisedConfig::from_config(&config, &camera(), CameraPlacement::Robot),
-        decisions: 3,
-        beam: 4,
-        period_s: 0.5,
-        pan_speed: robot.head_pan_limits().velocity,
-        tilt_speed: robot.head_tilt_limits().velocity,
-        prediction: Some(PredictionParams::from_config(&config)),
-    };
+    let config = GazeConfig { horizon_decisions: 3, horizon_beam: 4, ..config };
+    let greedy = OptimisedConfig::from_config(&config, &camera(), CameraPlacement::Robot);
+    let horizon_config = HorizonConfig::around(greedy, &config, &crossing.robot);
     let mut horizon = Horizon::new(horizon_config).unwrap();
     assert_eq!(horizon.method(), GazeMethod::HorizonPredictive);
     let mut checked = 0;
