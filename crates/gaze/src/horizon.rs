@@ -220,9 +220,7 @@ impl Horizon {
 
     /// The states a decision's sweep covers and the robot's volume it leaves out.
     fn sweep_states(ctx: &GazeContext, view: usize, now: usize) -> SweepStates {
-        let states =
-            (view..ctx.plan.len()).take(u16::MAX as usize).map(|i| (ctx.plan[i], ctx.joints_at(i))).collect();
-        (states, (ctx.plan[now], ctx.joints_at(now)))
+        (ctx.states_from(view), (ctx.plan[now], ctx.joints_at(now)))
     }
 
     /// Reference for the gains of sequences of heads (each one head per

@@ -137,6 +137,12 @@ impl GazeContext<'_> {
     pub fn joints_at(&self, i: usize) -> JointState {
         JointState { arm: self.plan_arm.get(i).copied().unwrap_or(self.joints.arm), ..self.joints }
     }
+
+    /// The plan's states from index `first` on, the whole body where the plan
+    /// has it (at most `u16::MAX`: the swept volume's time indices).
+    pub fn states_from(&self, first: usize) -> Vec<(BasePose, JointState)> {
+        (first..self.plan.len()).take(u16::MAX as usize).map(|i| (self.plan[i], self.joints_at(i))).collect()
+    }
 }
 
 /// A head goal: pan and tilt joint positions (rad).

@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 use sightline_core::field::{self, FieldError};
 use sightline_core::world::Workspace;
-use sightline_core::{BasePose, JointState, PinholeCamera};
+use sightline_core::{JointState, PinholeCamera};
 use sightline_mapping::{Frustum, GridGeometry, SweptVolume, VoxelBox};
 
 use crate::reward::{RewardMap, RewardParams, score_frustum, score_frustum_reference};
@@ -212,9 +212,7 @@ impl Optimised {
             Some(swept) if *swept.grid() == grid => swept,
             slot => slot.insert(SweptVolume::new(&workspace_of(&grid))),
         };
-        // The whole body where the plan has it: the arm's planned joints, if any.
-        let states: Vec<(BasePose, JointState)> =
-            (s..ctx.plan.len()).take(u16::MAX as usize).map(|i| (ctx.plan[i], ctx.joints_at(i))).collect();
+        let states = ctx.states_from(s);
         let current = (ctx.base, ctx.joints);
         let computed = if reference {
             swept.compute_reference(ctx.robot, &states, 1, Some(&current))
