@@ -22,8 +22,9 @@ use crate::grid::{GridGeometry, VoxelBox, WIDEN, index_range};
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Frustum {
     world_from_camera: Isometry3<f64>,
-    hfov: f64,
-    vfov: f64,
+    /// The bounds of the view in the optical frame: `x/z` in `[tangents[0], tangents[1]]`
+    /// and `y/z` in `[tangents[2], tangents[3]]` (`∓tan(hfov/2)`, `∓tan(vfov/2)` for [`Frustum::new`]).
+    tangents: [f64; 4],
     range: f64,
     apex: Point3<f64>,
     /// Outward unit normals of the right, left, lower and upper side planes, in the world.
@@ -73,18 +74,30 @@ impl Frustum {
         assert!(range >= 0.0 && range.is_finite(), "frustum range must be finite and ≥ 0: {range}");
         let th = (hfov / 2.0).tan();
         let tv = (vfov / 2.0).tan();
-        // In the optical frame: x ≤ z·th, −x ≤ z·th, y ≤ z·tv, −y ≤ z·tv.
+        Self::window(world_from_camera, [-th, th], [-tv, tv], range)
+    }
+
+    /// The frustum of a window of the image plane: the points whose optical-frame
+    /// coordinates have `x/z` in `[x[0], x[1]]` and `y/z` in `[y[0], y[1]]`
+    /// (so `z ≥ 0`), cut off at `range`. [`Frustum::new`] is the symmetric window.
+    ///
+    /// # Panics
+    /// If a window is empty or not finite, or the range is negative or not finite.
+    pub fn window(world_from_camera: Isometry3<f64>, x: [f64; 2], y: [f64; 2], range: f64) -> Self {
+        let valid = |[lo, hi]: [f64; 2]| lo.is_finite() && hi.is_finite() && lo < hi;
+        assert!(valid(x) && valid(y), "frustum windows must be finite and non-empty: {x:?}, {y:?}");
+        assert!(range >= 0.0 && range.is_finite(), "frustum range must be finite and ≥ 0: {range}");
+        // In the optical frame: x ≤ z·x₁, −x ≤ −z·x₀, y ≤ z·y₁, −y ≤ −z·y₀.
         let in_camera = [
-            Vector3::new(1.0, 0.0, -th),
-            Vector3::new(-1.0, 0.0, -th),
-            Vector3::new(0.0, 1.0, -tv),
-            Vector3::new(0.0, -1.0, -tv),
+            Vector3::new(1.0, 0.0, -x[1]),
+            Vector3::new(-1.0, 0.0, x[0]),
+            Vector3::new(0.0, 1.0, -y[1]),
+            Vector3::new(0.0, -1.0, y[0]),
         ];
         let normals = in_camera.map(|n| world_from_camera.rotation * n.normalize());
         Self {
             world_from_camera,
-            hfov,
-            vfov,
+            tangents: [x[0], x[1], y[0], y[1]],
             range,
             apex: Point3::from(world_from_camera.translation.vector),
             normals,
@@ -106,14 +119,6 @@ impl Frustum {
     /// The optical axis (camera z) in the world, unit length.
     pub fn axis(&self) -> Vector3<f64> {
         self.world_from_camera.rotation * Vector3::z()
-    }
-
-    pub fn hfov(&self) -> f64 {
-        self.hfov
-    }
-
-    pub fn vfov(&self) -> f64 {
-        self.vfov
     }
 
     pub fn range(&self) -> f64 {
@@ -221,14 +226,11 @@ impl Frustum {
     /// (conservative: rows of the box may be empty). Empty if the frustum misses the grid.
     pub fn bounding_box(&self, grid: &GridGeometry) -> VoxelBox {
         let r = self.range;
-        let th = (self.hfov / 2.0).tan();
-        let tv = (self.vfov / 2.0).tan();
         // The region lies in the pyramid truncated at depth `range`: the hull of
         // the apex and the four far corners; it also lies in the ball of radius `range`.
         let mut lo = self.apex.coords;
         let mut hi = self.apex.coords;
-        for (sx, sy) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
-            let corner = self.world_from_camera * Point3::new(sx * r * th, sy * r * tv, r);
+        for corner in self.far_corners() {
             lo = lo.inf(&corner.coords);
             hi = hi.sup(&corner.coords);
         }
@@ -266,9 +268,10 @@ impl Frustum {
 
     /// The four corners of the pyramid's base at depth `range`, in the world frame.
     pub(crate) fn far_corners(&self) -> [Point3<f64>; 4] {
-        let (r, th, tv) = (self.range, (self.hfov / 2.0).tan(), (self.vfov / 2.0).tan());
-        [(1.0, 1.0), (1.0, -1.0), (-1.0, -1.0), (-1.0, 1.0)]
-            .map(|(sx, sy)| self.world_from_camera * Point3::new(sx * r * th, sy * r * tv, r))
+        let r = self.range;
+        let [x_lo, x_hi, y_lo, y_hi] = self.tangents;
+        [(x_hi, y_hi), (x_hi, y_lo), (x_lo, y_lo), (x_lo, y_hi)]
+            .map(|(x, y)| self.world_from_camera * Point3::new(r * x, r * y, r))
     }
 
     /// The rows `j` of layer `k` that can hold an inside centre (conservative):
@@ -420,15 +423,33 @@ pub(crate) mod tests {
                 (0..n).prop_map(move |i| [grid.centre_x(i), grid.centre_y(i), grid.centre_z(i)][axis]),
             ]
         };
-        (coord(grid.nx, 0), coord(grid.ny, 1), coord(grid.nz, 2), angle, tilt, roll, fov.clone(), fov)
-            .prop_flat_map(move |(x, y, z, yaw, pitch, roll, hfov, vfov)| {
+        // Some frusta are off-centre windows of the image plane (tangent bounds
+        // lo < lo + width, either side of the axis or straddling it).
+        let window = (-2.0f64..2.0, 0.01f64..2.0);
+        let windows = prop::option::weighted(0.3, (window.clone(), window));
+        (
+            coord(grid.nx, 0),
+            coord(grid.ny, 1),
+            coord(grid.nz, 2),
+            angle,
+            tilt,
+            roll,
+            fov.clone(),
+            fov,
+            windows,
+        )
+            .prop_flat_map(move |(x, y, z, yaw, pitch, roll, hfov, vfov, windows)| {
                 let n_max = grid.nx.max(grid.ny).max(grid.nz);
                 let max_range = 1.5 * n_max as f64 * grid.voxel_size;
                 // Whole numbers of voxels put centres on the range boundary.
                 let range =
                     prop_oneof![0.0..max_range, (0..n_max).prop_map(move |n| n as f64 * grid.voxel_size)];
                 range.prop_map(move |range| {
-                    Frustum::new(camera_pose(Point3::new(x, y, z), yaw, pitch, roll), hfov, vfov, range)
+                    let pose = camera_pose(Point3::new(x, y, z), yaw, pitch, roll);
+                    match windows {
+                        Some(((x0, w), (y0, h))) => Frustum::window(pose, [x0, x0 + w], [y0, y0 + h], range),
+                        None => Frustum::new(pose, hfov, vfov, range),
+                    }
                 })
             })
     }

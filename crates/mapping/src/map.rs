@@ -151,8 +151,8 @@ pub struct IntegrationReport {
 /// sensor updates, and a never-observed voxel has age `update_count`. A voxel is
 /// *ever observed* exactly when its stamp is non-zero; coverage counts those.
 ///
-/// Memory: 8 bytes per voxel plus a hit bitset (1 bit per voxel) and per-frame
-/// scratch: about 35 MiB for the default 256 × 256 × 64 map.
+/// Memory: 8 bytes per voxel plus two bitsets (hits, free clamp: 1 bit per
+/// voxel each) and per-frame scratch: about 36 MiB for the default 256 × 256 × 64 map.
 #[derive(Debug, Clone)]
 pub struct VoxelMap {
     grid: GridGeometry,
@@ -164,16 +164,28 @@ pub struct VoxelMap {
     observed: u64,
     /// One bit per voxel: the voxel holds a return of the frame being integrated.
     /// All clear between calls.
-    hit_marks: Vec<u64>,
+    hit_marks: RowBits,
+    /// One bit per voxel: its log-odds is at the free clamp (a miss leaves it
+    /// as it is), so the free-space pass skips 64 such voxels a word.
+    at_free_clamp: RowBits,
     /// Per image row of the frame being integrated: its distinct-in-a-run hit
     /// voxels, packed at the row's start, and how many there are (scratch).
     pixel_voxels: Vec<u32>,
     row_counts: Vec<usize>,
+    /// Per image row and tile column of the frame being integrated: the
+    /// largest optical depth its pixels see free space up to (scratch).
+    row_reach: Vec<f32>,
     /// Distinct hit voxels of the frame being integrated (scratch).
     hit_list: Vec<u32>,
 }
 
 const NO_VOXEL: u32 = u32::MAX;
+
+/// The free-space pass cuts the image into up to this many tiles a side and
+/// visits each tile's voxels only out to the farthest point its pixels see
+/// free space to, not to the camera's whole range: most rays end on the floor
+/// or a wall well within it.
+const TILES_PER_SIDE: u32 = 8;
 
 impl VoxelMap {
     /// An empty map (all unknown, never observed) with the default occupancy model.
@@ -201,9 +213,11 @@ impl VoxelMap {
             stamps: vec![0; len],
             update_count: 0,
             observed: 0,
-            hit_marks: vec![0; len.div_ceil(64)],
+            hit_marks: RowBits::new(&grid),
+            at_free_clamp: RowBits::new(&grid),
             pixel_voxels: Vec::new(),
             row_counts: Vec::new(),
+            row_reach: Vec::new(),
             hit_list: Vec::new(),
         })
     }
@@ -220,9 +234,10 @@ impl VoxelMap {
     pub fn memory_bytes(&self) -> usize {
         self.log_odds.capacity() * 4
             + self.stamps.capacity() * 4
-            + self.hit_marks.capacity() * 8
+            + (self.hit_marks.words.capacity() + self.at_free_clamp.words.capacity()) * 8
             + self.pixel_voxels.capacity() * 4
             + self.row_counts.capacity() * 8
+            + self.row_reach.capacity() * 4
             + self.hit_list.capacity() * 4
     }
 
@@ -346,6 +361,7 @@ impl VoxelMap {
             let index = self.grid.index(i, j, k);
             self.log_odds[index] = self.log.min;
         }
+        self.at_free_clamp.rebuild(&self.grid, &self.log_odds, self.log.min);
     }
 
     /// Sets every voxel's log-odds for tests: unknown, either clamp, just
@@ -369,6 +385,15 @@ impl VoxelMap {
                 _ => log.min + (log.max - log.min) * between as f32,
             };
         }
+        self.at_free_clamp.rebuild(&self.grid, &self.log_odds, log.min);
+    }
+
+    /// Whether the free-clamp bits are exactly the voxels at the free clamp.
+    #[cfg(test)]
+    pub(crate) fn free_clamp_bits_agree(&self) -> bool {
+        let mut expected = RowBits::new(&self.grid);
+        expected.rebuild(&self.grid, &self.log_odds, self.log.min);
+        expected.words == self.at_free_clamp.words
     }
 
     /// Integrates one depth frame: every voxel holding a return gets one hit
@@ -387,17 +412,22 @@ impl VoxelMap {
         let frustum = projector.frustum();
         let grid = self.grid;
         let (width, height) = (frame.image.width as usize, frame.image.height as usize);
+        let columns = TileEdges::new(frame.image.width);
+        let rows = TileEdges::new(frame.image.height);
 
         // 1. The voxel of each pixel's return, in parallel by image row; each row
         //    keeps only the first of a run of equal voxels (neighbouring pixels
-        //    mostly share one), packed at the start of its slice.
+        //    mostly share one), packed at the start of its slice. Beside it, how
+        //    deep each tile column of the row sees free space.
         self.pixel_voxels.resize(width * height, NO_VOXEL);
         self.row_counts.resize(height, 0);
+        self.row_reach.resize(height * columns.count(), 0.0);
         self.pixel_voxels
             .par_chunks_mut(width.max(1))
             .zip(self.row_counts.par_iter_mut())
+            .zip(self.row_reach.par_chunks_mut(columns.count().max(1)))
             .enumerate()
-            .for_each(|(v, (row, count))| {
+            .for_each(|(v, ((row, count), reach))| {
                 let mut n = 0;
                 let mut previous = NO_VOXEL;
                 for u in 0..row.len() {
@@ -409,6 +439,11 @@ impl VoxelMap {
                     previous = index;
                 }
                 *count = n;
+                for (t, reach) in reach.iter_mut().enumerate() {
+                    let pixels = v * width..v * width + width;
+                    let depth = &frame.image.depth[pixels][columns.range(t)];
+                    *reach = depth.iter().map(|&d| projector.free_reach(d)).fold(0.0, f32::max);
+                }
             });
 
         // 2. Distinct hit voxels, in pixel order, marked in the bitset.
@@ -416,51 +451,74 @@ impl VoxelMap {
         let mut hit_box = VoxelBox { min: [0; 3], end: [0; 3] };
         for (row, &count) in self.pixel_voxels.chunks(width.max(1)).zip(&self.row_counts) {
             for &index in &row[..count] {
-                let (word, bit) = (index as usize / 64, 1u64 << (index % 64));
-                if self.hit_marks[word] & bit == 0 {
-                    self.hit_marks[word] |= bit;
+                let c = grid.coords(index as usize);
+                if !self.hit_marks.get(&grid, c) {
+                    self.hit_marks.set(&grid, c, true);
                     self.hit_list.push(index);
-                    let c = grid.coords(index as usize);
                     hit_box = hit_box.union(&VoxelBox { min: c, end: c.map(|x| x + 1) });
                 }
             }
         }
 
-        // 3. Miss updates over the frustum's voxels, in parallel by layer. A
-        //    voxel already at the free clamp is skipped without projecting it:
-        //    a miss would leave it as it is, and in a room seen for a while
+        // 3. Miss updates over the frustum's voxels, tile by tile of the image,
+        //    in parallel by layer. Each tile's voxels are visited out to the
+        //    farthest free depth of its pixels, and a voxel is updated by the
+        //    tile its centre projects into (tiles overlap by a rounding margin).
+        //    A voxel already at the free clamp is skipped without projecting
+        //    it: a miss would leave it as it is, and in a room seen for a while
         //    most of the frustum is such voxels.
         let bounds = frustum.bounding_box(&grid);
-        let corners = frustum.far_corners();
+        let tiles: Vec<Tile> = (0..rows.count())
+            .flat_map(|tv| (0..columns.count()).map(move |tu| (tu, tv)))
+            .filter_map(|(tu, tv)| {
+                let reach =
+                    rows.range(tv).map(|v| self.row_reach[v * columns.count() + tu]).fold(0.0, f32::max);
+                Tile::new(&projector, &grid, columns.range(tu), rows.range(tv), reach)
+            })
+            .collect();
         let marks = &self.hit_marks;
         let log = self.log;
-        let layer_len = grid.layer_len();
         let nx = grid.nx as usize;
+        let layer_words = self.at_free_clamp.layer_words(&grid);
         let free_voxels: usize = self
             .log_odds
-            .par_chunks_mut(layer_len)
+            .par_chunks_mut(grid.layer_len())
+            .zip(self.at_free_clamp.words.par_chunks_mut(layer_words))
             .enumerate()
             .filter(|(k, _)| (bounds.min[2] as usize..bounds.end[2] as usize).contains(k))
-            .map(|(k, layer)| {
+            .map(|(k, (layer, clamped))| {
                 let k = k as u32;
-                let layer_start = k as usize * layer_len;
                 let mut freed = 0;
-                for RowSpan { j, first, end, .. } in frustum.layer_spans(&grid, &bounds, &corners, k) {
-                    let row = j as usize * nx;
-                    let view = projector.row_view(&grid, j, k);
-                    for i in first..end {
-                        let in_layer = row + i as usize;
-                        // A miss leaves a voxel at the free clamp as it is.
-                        if layer[in_layer] == log.min {
-                            continue;
-                        }
-                        let index = layer_start + in_layer;
-                        if marks[index / 64] & (1 << (index % 64)) != 0 {
-                            continue;
-                        }
-                        if view.sees_free(grid.centre_x(i)) {
-                            layer[in_layer] = log.apply(layer[in_layer], log.miss);
-                            freed += 1;
+                for tile in tiles.iter().filter(|t| (t.bounds.min[2]..t.bounds.end[2]).contains(&k)) {
+                    let spans = tile.frustum.layer_spans(&grid, &tile.bounds, &tile.corners, k);
+                    for RowSpan { j, first, end, .. } in spans {
+                        let row = j as usize * nx;
+                        let row_words = j as usize * marks.words_per_row;
+                        let hits = &marks.words[marks.row(&grid, j, k)..];
+                        let view = projector.row_view(&grid, j, k);
+                        for w in first as usize / 64..=(end as usize - 1) / 64 {
+                            // The span's voxels of this word, less those at the
+                            // free clamp and those holding a return.
+                            let (lo, hi) = ((w * 64).max(first as usize), ((w + 1) * 64).min(end as usize));
+                            let span = (u64::MAX >> (64 - (hi - lo))) << (lo - w * 64);
+                            let mut todo = span & !clamped[row_words + w] & !hits[w];
+                            while todo != 0 {
+                                let i = w * 64 + todo.trailing_zeros() as usize;
+                                todo &= todo - 1;
+                                let q = view.in_camera(grid.centre_x(i as u32));
+                                let Some(pixel) = projector.pixel_of(q) else { continue };
+                                if tile.owns(pixel)
+                                    && projector.passes_in_front(pixel, q[2])
+                                    && frustum.contains(&grid.centre(i as u32, j, k))
+                                {
+                                    let value = log.apply(layer[row + i], log.miss);
+                                    layer[row + i] = value;
+                                    if value == log.min {
+                                        clamped[row_words + w] |= 1 << (i % 64);
+                                    }
+                                    freed += 1;
+                                }
+                            }
                         }
                     }
                 }
@@ -468,11 +526,13 @@ impl VoxelMap {
             })
             .sum();
 
-        // 4. Hit updates; clear the marks for the next frame.
+        // 4. Hit updates (no voxel stays at the free clamp); clear the marks for the next frame.
         for &index in &self.hit_list {
             let index = index as usize;
+            let c = grid.coords(index);
             self.log_odds[index] = log.apply(self.log_odds[index], log.hit);
-            self.hit_marks[index / 64] = 0;
+            self.at_free_clamp.set(&grid, c, self.log_odds[index] == log.min);
+            self.hit_marks.set(&grid, c, false);
         }
 
         Ok(IntegrationReport { hit_voxels: self.hit_list.len(), free_voxels, region: bounds.union(&hit_box) })
@@ -510,6 +570,7 @@ impl VoxelMap {
             self.log_odds[index] = self.log.apply(self.log_odds[index], self.log.hit);
             touch(self.grid.coords(index));
         }
+        self.at_free_clamp.rebuild(&self.grid, &self.log_odds, self.log.min);
         Ok(IntegrationReport { hit_voxels: hits.len(), free_voxels, region })
     }
 }
@@ -625,22 +686,36 @@ impl<'a> Projector<'a> {
         let qz = r[(2, 0)] * dx + (r[(2, 1)] * dy + r[(2, 2)] * dz);
         let qx = r[(0, 0)] * dx + (r[(0, 1)] * dy + r[(0, 2)] * dz);
         let qy = r[(1, 0)] * dx + (r[(1, 1)] * dy + r[(1, 2)] * dz);
-        self.sees_free_in_camera(qx, qy, qz)
+        self.sees_free_in_camera([qx, qy, qz])
     }
 
-    /// [`Self::sees_free`] for a point at `(qx, qy, qz)` in the optical frame.
+    /// [`Self::sees_free`] for a point at `q = (qx, qy, qz)` in the optical frame.
     #[inline]
-    fn sees_free_in_camera(&self, qx: f64, qy: f64, qz: f64) -> bool {
+    fn sees_free_in_camera(&self, q: [f64; 3]) -> bool {
+        self.pixel_of(q).is_some_and(|pixel| self.passes_in_front(pixel, q[2]))
+    }
+
+    /// The pixel `(u, v)` a point at `q` in the optical frame projects to, if
+    /// it is in front of the camera and inside the image.
+    #[inline]
+    fn pixel_of(&self, [qx, qy, qz]: [f64; 3]) -> Option<(u32, u32)> {
         if qz.is_nan() || qz <= 0.0 {
-            return false;
+            return None;
         }
         let camera = &self.frame.camera;
         let inv = 1.0 / qz;
         let u = camera.fx * (qx * inv) + camera.cx;
         let v = camera.fy * (qy * inv) + camera.cy;
-        if !(u >= 0.0 && v >= 0.0 && u < camera.width as f64 && v < camera.height as f64) {
-            return false;
-        }
+        let inside = u >= 0.0 && v >= 0.0 && u < camera.width as f64 && v < camera.height as f64;
+        inside.then_some((u as u32, v as u32))
+    }
+
+    /// Whether `pixel`'s ray passes in front of optical depth `qz`: the pixel's
+    /// return is farther, or its ray met nothing in range, `qz` is beyond the
+    /// minimum range and such rays clear.
+    #[inline]
+    fn passes_in_front(&self, (u, v): (u32, u32), qz: f64) -> bool {
+        let camera = &self.frame.camera;
         let depth = self.frame.image.depth[v as usize * camera.width as usize + u as usize];
         if depth.is_finite() && depth > 0.0 {
             qz < depth as f64
@@ -649,6 +724,140 @@ impl<'a> Projector<'a> {
         } else {
             false
         }
+    }
+
+    /// The largest optical depth a pixel reading `depth` sees free space to
+    /// ([`Self::passes_in_front`]): its return, infinity for a clearing ray
+    /// that met nothing in range, and 0 when it clears nothing.
+    #[inline]
+    fn free_reach(&self, depth: f32) -> f32 {
+        if depth.is_finite() && depth > 0.0 {
+            depth
+        } else if depth == DepthImage::NOTHING_IN_RANGE && self.clear_beyond_range {
+            f32::INFINITY
+        } else {
+            0.0
+        }
+    }
+}
+
+/// One bit per voxel, each grid row starting a new word (so that a layer's
+/// words are its own, and a row span's voxels are a few words' bits).
+#[derive(Debug, Clone)]
+struct RowBits {
+    words_per_row: usize,
+    words: Vec<u64>,
+}
+
+impl RowBits {
+    fn new(grid: &GridGeometry) -> Self {
+        let words_per_row = (grid.nx as usize).div_ceil(64);
+        Self { words_per_row, words: vec![0; words_per_row * grid.ny as usize * grid.nz as usize] }
+    }
+
+    fn layer_words(&self, grid: &GridGeometry) -> usize {
+        self.words_per_row * grid.ny as usize
+    }
+
+    /// The first word of row `(j, k)`.
+    #[inline]
+    fn row(&self, grid: &GridGeometry, j: u32, k: u32) -> usize {
+        (k as usize * grid.ny as usize + j as usize) * self.words_per_row
+    }
+
+    #[inline]
+    fn get(&self, grid: &GridGeometry, [i, j, k]: [u32; 3]) -> bool {
+        self.words[self.row(grid, j, k) + i as usize / 64] & (1 << (i % 64)) != 0
+    }
+
+    #[inline]
+    fn set(&mut self, grid: &GridGeometry, [i, j, k]: [u32; 3], value: bool) {
+        let index = self.row(grid, j, k) + i as usize / 64;
+        let word = &mut self.words[index];
+        let bit = 1u64 << (i % 64);
+        if value { *word |= bit } else { *word &= !bit }
+    }
+
+    /// Sets exactly the bits of the voxels whose value equals `value`.
+    fn rebuild(&mut self, grid: &GridGeometry, values: &[f32], value: f32) {
+        self.words.fill(0);
+        for (n, &v) in values.iter().enumerate() {
+            if v == value {
+                self.set(grid, grid.coords(n), true);
+            }
+        }
+    }
+}
+
+/// Where the tiles of one image side start and end: `count` near-equal runs of
+/// pixels (fewer when the side is shorter than [`TILES_PER_SIDE`]).
+#[derive(Debug, Clone, Copy)]
+struct TileEdges {
+    pixels: u32,
+    count: u32,
+}
+
+impl TileEdges {
+    fn new(pixels: u32) -> Self {
+        Self { pixels, count: TILES_PER_SIDE.min(pixels) }
+    }
+
+    fn count(&self) -> usize {
+        self.count as usize
+    }
+
+    /// The pixels of tile `t`.
+    fn range(&self, t: usize) -> std::ops::Range<usize> {
+        let edge = |t: usize| t * self.pixels as usize / self.count as usize;
+        edge(t)..edge(t + 1)
+    }
+}
+
+/// One image tile of the free-space pass: a frustum that holds every voxel
+/// centre projecting into the tile's pixels and in front of their farthest
+/// free depth.
+#[derive(Debug)]
+struct Tile {
+    u: std::ops::Range<u32>,
+    v: std::ops::Range<u32>,
+    frustum: Frustum,
+    bounds: VoxelBox,
+    corners: [Point3<f64>; 4],
+}
+
+impl Tile {
+    /// The tile of pixels `u` × `v` whose pixels see free space to optical
+    /// depth `reach` at most, or `None` if it frees nothing.
+    fn new(
+        projector: &Projector,
+        grid: &GridGeometry,
+        u: std::ops::Range<usize>,
+        v: std::ops::Range<usize>,
+        reach: f32,
+    ) -> Option<Self> {
+        let camera = &projector.frame.camera;
+        if reach <= 0.0 || u.is_empty() || v.is_empty() {
+            return None;
+        }
+        // A centre projecting to pixel column u has x/z in [(u − cx)/fx, (u + 1 − cx)/fx)
+        // up to rounding; the window is widened far beyond the rounding.
+        let widen = |[lo, hi]: [f64; 2]| [lo - 1e-7 * (1.0 + lo.abs()), hi + 1e-7 * (1.0 + hi.abs())];
+        let x = widen([(u.start as f64 - camera.cx) / camera.fx, (u.end as f64 - camera.cx) / camera.fx]);
+        let y = widen([(v.start as f64 - camera.cy) / camera.fy, (v.end as f64 - camera.cy) / camera.fy]);
+        // A point at optical depth z inside the window is at most z·spread from the apex.
+        let spread = (1.0 + x[0].abs().max(x[1].abs()).powi(2) + y[0].abs().max(y[1].abs()).powi(2)).sqrt();
+        let covering = projector.frustum.range();
+        let range = (f64::from(reach) * spread * (1.0 + 1e-6)).min(covering);
+        let frustum = Frustum::window(projector.frame.world_from_camera, x, y, range);
+        let bounds = frustum.bounding_box(grid);
+        let to_u32 = |r: std::ops::Range<usize>| r.start as u32..r.end as u32;
+        Some(Self { u: to_u32(u), v: to_u32(v), frustum, bounds, corners: frustum.far_corners() })
+    }
+
+    /// Whether the tile holds `pixel`.
+    #[inline]
+    fn owns(&self, (u, v): (u32, u32)) -> bool {
+        self.u.contains(&u) && self.v.contains(&v)
     }
 }
 
@@ -662,13 +871,14 @@ struct RowView<'a> {
 }
 
 impl RowView<'_> {
-    /// [`Projector::sees_free`] at the row's centre with world x coordinate `x`.
+    /// The row's centre with world x coordinate `x` in the optical frame, as
+    /// [`Projector::sees_free`] computes it.
     #[inline]
-    fn sees_free(&self, x: f64) -> bool {
+    fn in_camera(&self, x: f64) -> [f64; 3] {
         let dx = x - self.projector.apex.x;
         let [ax, ay, az] = self.along;
         let [rx, ry, rz] = self.rest;
-        self.projector.sees_free_in_camera(ax * dx + rx, ay * dx + ry, az * dx + rz)
+        [ax * dx + rx, ay * dx + ry, az * dx + rz]
     }
 }
 
@@ -940,7 +1150,13 @@ pub(crate) mod tests {
     }
 
     fn small_grid() -> impl Strategy<Value = Workspace> {
-        (2u32..12, 2u32..12, 1u32..8, 0.08f64..0.3).prop_map(|(nx, ny, nz, voxel_size)| Workspace {
+        // Some grids have rows of several bitset words (nx > 64) of fine voxels,
+        // so that the cameras' views cross word boundaries.
+        let shape = prop_oneof![
+            3 => (2u32..12, 2u32..12, 0.08f64..0.3),
+            1 => (60u32..150, 10u32..60, 0.01f64..0.03),
+        ];
+        (shape, 1u32..8).prop_map(|((nx, ny, voxel_size), nz)| Workspace {
             nx,
             ny,
             nz,
@@ -954,7 +1170,7 @@ pub(crate) mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(128))]
+        #![proptest_config(ProptestConfig::with_cases(512))]
 
         #[test]
         fn fast_stamping_equals_the_per_voxel_reference(
@@ -1024,6 +1240,7 @@ pub(crate) mod tests {
                 let got2 = pool2.install(|| two.integrate(&frame)).unwrap();
                 prop_assert_eq!(bits(&one), bits(&reference));
                 prop_assert_eq!(bits(&two), bits(&reference));
+                prop_assert!(one.free_clamp_bits_agree() && two.free_clamp_bits_agree());
                 prop_assert_eq!((got1.hit_voxels, got1.free_voxels), (expected.hit_voxels, expected.free_voxels));
                 prop_assert_eq!(got1, got2);
                 prop_assert!(expected.region.is_empty() || got1.region.union(&expected.region) == got1.region);
