@@ -55,6 +55,8 @@ impl std::fmt::Debug for Target<'_> {
 #[derive(Debug)]
 pub(crate) struct FrameTargets<'a> {
     targets: Vec<Target<'a>>,
+    /// The camera ray's x of each pixel column, computed once per frame.
+    columns: Vec<f64>,
 }
 
 /// The obstacles one image row may see, nearest first, and the world's query
@@ -63,6 +65,9 @@ pub(crate) struct RowTargets<'s, 'a> {
     targets: Vec<&'s Target<'a>>,
     pipeline: QueryPipeline<'a>,
     v: u32,
+    /// The camera ray's x of each pixel column and y of this row (`PinholeCamera::ray_in_camera`).
+    columns: &'s [f64],
+    y: f64,
 }
 
 impl std::fmt::Debug for RowTargets<'_, '_> {
@@ -123,12 +128,13 @@ impl<'a> FrameTargets<'a> {
             })
             .collect();
         targets.sort_by(|a, b| a.near.total_cmp(&b.near));
-        Self { targets }
+        let columns = (0..model.width).map(|u| model.ray_in_camera(u, 0).x).collect();
+        Self { targets, columns }
     }
 
-    pub(crate) fn row(&self, v: u32, pipeline: QueryPipeline<'a>) -> RowTargets<'_, 'a> {
+    pub(crate) fn row(&self, v: u32, pipeline: QueryPipeline<'a>, rig: &Rig) -> RowTargets<'_, 'a> {
         let targets = self.targets.iter().filter(|t| (t.v[0]..=t.v[1]).contains(&v)).collect();
-        RowTargets { targets, pipeline, v }
+        RowTargets { targets, pipeline, v, columns: &self.columns, y: rig.model.ray_in_camera(0, v).y }
     }
 }
 
@@ -136,7 +142,8 @@ impl RowTargets<'_, '_> {
     /// The depth of the first hit through pixel `(u, self.v)` within the
     /// camera's maximum range, before the range limits and noise.
     pub(crate) fn depth(&self, rig: &Rig, u: u32) -> Option<f64> {
-        let ray = rig.ray(u, self.v);
+        // `rig.ray(u, v)`, with the divisions of the pixel's ray taken once per column and row.
+        let ray = rig.ray_through(Vector3::new(self.columns[u as usize], self.y, 1.0));
         // As `World::cast_ray` does: normalise in f64, then cast in f32.
         let dir = to_glam(&ray.dir_in_world.normalize());
         let max = ray.max_distance as f32;

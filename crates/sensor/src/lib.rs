@@ -84,7 +84,7 @@ impl DepthCamera {
         let pipeline = world.query_pipeline();
         let scene = cast::FrameTargets::new(&pipeline, &rig);
         self.render(world, &rig, |v| {
-            let row = scene.row(v, world.query_pipeline());
+            let row = scene.row(v, world.query_pipeline(), &rig);
             move |u| row.depth(&rig, u)
         })
     }
@@ -168,7 +168,12 @@ impl Rig {
     }
 
     fn ray(&self, u: u32, v: u32) -> PixelRay {
-        let ray_in_camera = self.model.ray_in_camera(u, v);
+        self.ray_through(self.model.ray_in_camera(u, v))
+    }
+
+    /// The ray along `ray_in_camera`, a camera ray scaled to z = 1.
+    #[inline]
+    fn ray_through(&self, ray_in_camera: Vector3<f64>) -> PixelRay {
         let length = ray_in_camera.norm();
         PixelRay {
             dir_in_world: self.world_from_camera.rotation * ray_in_camera,

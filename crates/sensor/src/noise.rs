@@ -28,10 +28,14 @@ impl PixelNoise {
     /// The next pixel's measured depth given its true one.
     pub(crate) fn apply(&mut self, depth: Option<f64>) -> Option<f64> {
         let drop: f64 = self.rng.random();
-        // Box–Muller; 1 − u lies in (0, 1], so the logarithm is finite.
         let (u1, u2): (f64, f64) = (self.rng.random(), self.rng.random());
-        let gaussian = (-2.0 * (1.0 - u1).ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
         let depth = depth?;
-        (drop >= self.params.dropout).then_some(depth + self.params.sigma_per_m2 * depth * depth * gaussian)
+        if drop < self.params.dropout {
+            return None;
+        }
+        // Box–Muller (only for a kept return: the logarithm and cosine are most
+        // of the noise's cost); 1 − u lies in (0, 1], so the logarithm is finite.
+        let gaussian = (-2.0 * (1.0 - u1).ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+        Some(depth + self.params.sigma_per_m2 * depth * depth * gaussian)
     }
 }
