@@ -334,6 +334,24 @@ impl VoxelMap {
         self.log.occupied
     }
 
+    /// The indices of every voxel that reads [`Occupancy::Occupied`], in
+    /// increasing order (the same as filtering [`Self::occupancy`] over the
+    /// map, in parallel by layer).
+    pub fn occupied_indices(&self) -> Vec<usize> {
+        let (layer_len, occupied) = (self.grid.layer_len(), self.log.occupied);
+        let layers: Vec<Vec<usize>> = self
+            .log_odds
+            .par_chunks(layer_len.max(1))
+            .enumerate()
+            .map(|(k, layer)| {
+                // NaN (unknown) compares false.
+                let start = k * layer_len;
+                layer.iter().enumerate().filter(|(_, l)| **l > occupied).map(|(n, _)| start + n).collect()
+            })
+            .collect();
+        layers.concat()
+    }
+
     pub fn occupancy(&self, index: usize) -> Occupancy {
         let l = self.log_odds[index];
         if l.is_nan() {
@@ -1091,6 +1109,16 @@ pub(crate) mod tests {
         assert_eq!(at(1.975, -1.525), Occupancy::Free);
         assert_eq!(at(1.0, 1.5), Occupancy::Unknown, "outside the 90° wedge");
         assert_eq!(at(2.3, 0.0), Occupancy::Unknown, "behind the wall");
+    }
+
+    #[test]
+    fn occupied_indices_are_the_voxels_reading_occupied() {
+        let mut map = VoxelMap::new(&room_workspace());
+        map.scramble_log_odds_for_tests(3);
+        let expected: Vec<usize> =
+            (0..map.grid().len()).filter(|&n| map.occupancy(n) == Occupancy::Occupied).collect();
+        assert!(!expected.is_empty() && expected.len() < map.grid().len() / 2);
+        assert_eq!(map.occupied_indices(), expected);
     }
 
     #[test]

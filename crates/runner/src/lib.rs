@@ -129,7 +129,7 @@ pub struct Summary {
     /// For every voxel the robot's body entered: how many sensor updates ago it
     /// was last inside the camera's FOV frustum, clipped at [`AGE_CLIP`].
     pub age_at_occupancy: AgeHistogram,
-    /// Median and p95 wall-clock time per call of each stage.
+    /// Median and p95 wall-clock time per call of each stage, and its total.
     pub timings_ms: BTreeMap<String, StageTiming>,
 }
 

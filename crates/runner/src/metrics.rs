@@ -12,23 +12,29 @@ use sightline_mapping::{MappingError, SweptVolume, VoxelMap};
 /// Ages at occupancy are clipped here (sensor updates), as in the paper's Fig. 7.
 pub const AGE_CLIP: u32 = 100;
 
-/// Median and 95th percentile of one stage's time per call, in milliseconds.
+/// Median and 95th percentile of one stage's time per call, and the total
+/// over the episode, in milliseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct StageTiming {
     pub median: f64,
     pub p95: f64,
     pub calls: usize,
+    /// All calls together: what the stage cost the episode's wall time (rare
+    /// slow calls hide beyond the p95). Absent (0) in results written before it.
+    #[serde(default)]
+    pub total: f64,
 }
 
 impl StageTiming {
-    /// Median, p95 and count of the samples (ms); `None` when there are none.
+    /// Median, p95, count and sum of the samples (ms); `None` when there are none.
     pub fn of(samples: &mut [f64]) -> Option<Self> {
         if samples.is_empty() {
             return None;
         }
         samples.sort_by(f64::total_cmp);
         let at = |q: f64| samples[((samples.len() - 1) as f64 * q).round() as usize];
-        Some(Self { median: at(0.5), p95: at(0.95), calls: samples.len() })
+        let total = samples.iter().sum();
+        Some(Self { median: at(0.5), p95: at(0.95), calls: samples.len(), total })
     }
 }
 

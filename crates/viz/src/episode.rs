@@ -1,7 +1,7 @@
 //! An episode's events into a recording: the runner's [`Observer`] for rerun.
 
 use sightline_core::robot::JointState;
-use sightline_mapping::{Occupancy, VoxelMap};
+use sightline_mapping::VoxelMap;
 use sightline_runner::observer::{Contact, End, Frame, Gaze, Plan, Poses, Setup};
 use sightline_runner::{Observer, ObserverError};
 
@@ -26,8 +26,9 @@ impl<'r> EpisodeRecorder<'r> {
 
     fn occupied(&self, map: &VoxelMap) -> Result<(), VizError> {
         let grid = map.grid();
-        let centres: Vec<[f32; 3]> = (0..grid.len())
-            .filter(|&index| map.occupancy(index) == Occupancy::Occupied)
+        let centres: Vec<[f32; 3]> = map
+            .occupied_indices()
+            .into_iter()
             .map(|index| {
                 let c = grid.centre_of_index(index);
                 [c.x as f32, c.y as f32, c.z as f32]
