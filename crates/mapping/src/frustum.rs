@@ -29,8 +29,12 @@ pub struct Frustum {
     apex: Point3<f64>,
     /// Outward unit normals of the right, left, lower and upper side planes, in the world.
     normals: [Vector3<f64>; 4],
-    /// `−1 / normals[n].x`, or 0 where the plane is parallel to x (`row_interval`).
-    minus_inv_nx: [f64; 4],
+    /// The side planes by how they bound a grid row (`row_interval`): first
+    /// the `bounding_hi` planes with `n.x > 0` (an upper bound on x), then the
+    /// ones with `n.x < 0` up to `bounding` (a lower bound), then those parallel to x.
+    plane_order: [usize; 4],
+    bounding_hi: usize,
+    bounding: usize,
     range_sq: f64,
     /// √(rounding slack on `range_sq`) (`row_interval`).
     root_slack: f64,
@@ -41,11 +45,14 @@ pub struct Frustum {
 struct Layer {
     k: u32,
     dz_sq: f64,
-    /// `normals[n].z · dz`.
-    plane_z: [f64; 4],
     inv_voxel: f64,
     /// The apex's x in index units (centres at whole numbers).
     apex_t: f64,
+    /// Per plane of `plane_order`, the row's bound as `dy · slope + offset`:
+    /// in index units of x for the bounding planes (`x = −(n.y·dy + n.z·dz)/n.x`),
+    /// and `n.y·dy + n.z·dz` itself for the parallel ones.
+    slope: [f64; 4],
+    offset: [f64; 4],
 }
 
 /// One grid row's voxels inside a frustum: `first ≤ i < end` at `(j, k)`.
@@ -95,13 +102,24 @@ impl Frustum {
             Vector3::new(0.0, -1.0, y[0]),
         ];
         let normals = in_camera.map(|n| world_from_camera.rotation * n.normalize());
+        let kind = |n: &Vector3<f64>| match n.x {
+            x if x > PARALLEL => 0,
+            x if x < -PARALLEL => 1,
+            _ => 2,
+        };
+        let mut plane_order = [0, 1, 2, 3];
+        plane_order.sort_by_key(|&n| kind(&normals[n]));
+        let bounding_hi = normals.iter().filter(|n| kind(n) == 0).count();
+        let bounding = normals.iter().filter(|n| kind(n) < 2).count();
         Self {
             world_from_camera,
             tangents: [x[0], x[1], y[0], y[1]],
             range,
             apex: Point3::from(world_from_camera.translation.vector),
             normals,
-            minus_inv_nx: normals.map(|n| if n.x.abs() > PARALLEL { -1.0 / n.x } else { 0.0 }),
+            plane_order,
+            bounding_hi,
+            bounding,
             range_sq: range * range,
             root_slack: (1e-9 * (range * range + 1.0)).sqrt(),
         }
@@ -154,69 +172,78 @@ impl Frustum {
     fn layer(&self, grid: &GridGeometry, k: u32) -> Layer {
         let dz = grid.centre_z(k) - self.apex.z;
         let inv_voxel = 1.0 / grid.voxel_size;
-        Layer {
-            k,
-            dz_sq: dz * dz,
-            plane_z: self.normals.map(|n| n.z * dz),
-            inv_voxel,
-            apex_t: (self.apex.x - grid.origin.x) * inv_voxel - 0.5,
+        let apex_t = (self.apex.x - grid.origin.x) * inv_voxel - 0.5;
+        let (mut slope, mut offset) = ([0.0; 4], [0.0; 4]);
+        for (m, &n) in self.plane_order.iter().enumerate() {
+            let normal = self.normals[n];
+            if m < self.bounding {
+                let scale = -inv_voxel / normal.x;
+                (slope[m], offset[m]) = (normal.y * scale, apex_t + normal.z * dz * scale);
+            } else {
+                (slope[m], offset[m]) = (normal.y, normal.z * dz);
+            }
         }
+        Layer { k, dz_sq: dz * dz, inv_voxel, apex_t, slope, offset }
     }
 
     /// [`Self::row_interval`] of row `j` in `layer`.
+    #[inline]
     fn row_interval_in(&self, grid: &GridGeometry, layer: &Layer, j: u32) -> Option<(u32, u32)> {
-        let k = layer.k;
         let dy = grid.centre_y(j) - self.apex.y;
 
-        // A conservative interval of dx = x − apex.x, widened for rounding; the
-        // exact point test trims it afterwards. Beside it, an interval every
+        // A conservative interval of x (in index units), widened for rounding;
+        // the exact point test trims it afterwards. Beside it, an interval every
         // point of which is surely inside (the ball without the slack, the
         // planes only where they are not parallel to the row): centres a
-        // margin within it need no point test, so most rows need none.
-        let slack = self.root_slack * self.root_slack;
+        // margin within it need no point test, so most rows need none. The
+        // bounds' own rounding (a few ulps) is far inside the margin.
+        let (root_slack, slack) = (self.root_slack, self.root_slack * self.root_slack);
         let q = self.range_sq - dy * dy - layer.dz_sq;
         if q < -slack {
             return None;
         }
         // One square root per row: √(q ± slack) lies within √q ± √slack.
         let root = q.max(0.0).sqrt();
-        let root_slack = self.root_slack;
-        let half_width = root + root_slack;
-        let sure_half_width = if q > slack { root - root_slack } else { f64::NEG_INFINITY };
-        let (mut lo, mut hi) = (-half_width, half_width);
-        let (mut sure_lo, mut sure_hi) = (-sure_half_width, sure_half_width);
-        for ((n, &minus_inv_nx), &plane_z) in self.normals.iter().zip(&self.minus_inv_nx).zip(&layer.plane_z)
-        {
-            let b = n.y * dy + plane_z;
-            if minus_inv_nx != 0.0 {
-                let bound = b * minus_inv_nx;
-                if n.x > 0.0 { hi = hi.min(bound) } else { lo = lo.max(bound) }
-            } else if b > 2.0 * PARALLEL * (self.range + 1.0) {
+        let half_width = (root + root_slack) * layer.inv_voxel;
+        let (mut lo, mut hi) = (layer.apex_t - half_width, layer.apex_t + half_width);
+        let (sure_lo, mut sure_hi) = if q > slack {
+            let sure_half_width = (root - root_slack) * layer.inv_voxel;
+            (layer.apex_t - sure_half_width, layer.apex_t + sure_half_width)
+        } else {
+            (f64::INFINITY, f64::NEG_INFINITY)
+        };
+        // (No NaN below: every term is finite.)
+        for m in 0..self.bounding_hi {
+            let bound = dy * layer.slope[m] + layer.offset[m];
+            hi = if bound < hi { bound } else { hi };
+        }
+        for m in self.bounding_hi..self.bounding {
+            let bound = dy * layer.slope[m] + layer.offset[m];
+            lo = if bound > lo { bound } else { lo };
+        }
+        for m in self.bounding..4 {
+            if dy * layer.slope[m] + layer.offset[m] > 2.0 * PARALLEL * (self.range + 1.0) {
                 // Parallel plane: |n.x·dx| ≤ PARALLEL·range for any inside point,
                 // so a row this far outside has no voxel inside.
                 return None;
-            } else {
-                // Nearly parallel: whether it cuts the row depends on rounding.
-                sure_hi = f64::NEG_INFINITY;
             }
+            // Nearly parallel: whether it cuts the row depends on rounding.
+            sure_hi = f64::NEG_INFINITY;
         }
-        sure_lo = sure_lo.max(lo);
-        sure_hi = sure_hi.min(hi);
-        let to_t = |dx: f64| layer.apex_t + dx * layer.inv_voxel;
         let widen = |t: f64| WIDEN + 1e-9 * t.abs();
-        let (t_lo, t_hi) = (to_t(lo), to_t(hi));
-        let candidate = index_range(t_lo - widen(t_lo), t_hi + widen(t_hi), grid.nx);
+        let candidate = index_range(lo - widen(lo), hi + widen(hi), grid.nx);
+        let sure_lo = if lo > sure_lo { lo } else { sure_lo };
+        let sure_hi = if hi < sure_hi { hi } else { sure_hi };
+        let (sure_lo, sure_hi) = (sure_lo + widen(sure_lo), sure_hi - widen(sure_hi));
         let (mut first, mut end) = (candidate.start, candidate.end);
-        let (t_sure_lo, t_sure_hi) = (to_t(sure_lo), to_t(sure_hi));
-        let (t_sure_lo, t_sure_hi) = (t_sure_lo + widen(t_sure_lo), t_sure_hi - widen(t_sure_hi));
-        let inside = |i: u32| {
+        let sure = |i: u32| {
             let t = i as f64;
-            (t >= t_sure_lo && t <= t_sure_hi) || self.contains(&grid.centre(i, j, k))
+            t >= sure_lo && t <= sure_hi
         };
-        while first < end && !inside(first) {
+        while first < end && !sure(first) && !self.contains(&grid.centre(first, j, layer.k)) {
             first += 1;
         }
-        while end > first && !inside(end - 1) {
+        while end > first && !sure(end - 1) && !self.contains(&grid.centre(end - 1, j, layer.k)) {
             end -= 1;
         }
         (first < end).then_some((first, end))
