@@ -693,13 +693,7 @@ fn plots(dir: &Path, groups: &[GroupStats]) -> Result<Vec<PathBuf>, String> {
             let path = dir.join(format!("{name}.{ext}"));
             let size = (240 + 160 * groups.len() as u32, 420);
             let result = if ext == "png" {
-                bar_chart(
-                    BitMapBackend::new(&path, size).into_drawing_area(),
-                    groups,
-                    label,
-                    fixed_max,
-                    value,
-                )
+                png(&path, size, |area| bar_chart(area, groups, label, fixed_max, value))
             } else {
                 bar_chart(SVGBackend::new(&path, size).into_drawing_area(), groups, label, fixed_max, value)
             };
@@ -711,7 +705,7 @@ fn plots(dir: &Path, groups: &[GroupStats]) -> Result<Vec<PathBuf>, String> {
         for ext in ["png", "svg"] {
             let path = dir.join(format!("age_{}.{ext}", g.scene));
             let result = if ext == "png" {
-                age_chart(BitMapBackend::new(&path, (640, 420)).into_drawing_area(), g)
+                png(&path, (640, 420), |area| age_chart(area, g))
             } else {
                 age_chart(SVGBackend::new(&path, (640, 420)).into_drawing_area(), g)
             };
@@ -723,6 +717,18 @@ fn plots(dir: &Path, groups: &[GroupStats]) -> Result<Vec<PathBuf>, String> {
 }
 
 type DrawResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Draws a chart into an RGB buffer and writes it as a PNG file.
+fn png(
+    path: &Path,
+    (width, height): (u32, u32),
+    draw: impl FnOnce(DrawingArea<BitMapBackend, plotters::coord::Shift>) -> DrawResult,
+) -> DrawResult {
+    let mut pixels = vec![0u8; width as usize * height as usize * 3];
+    draw(BitMapBackend::with_buffer(&mut pixels, (width, height)).into_drawing_area())?;
+    image::save_buffer(path, &pixels, width, height, image::ExtendedColorType::Rgb8)?;
+    Ok(())
+}
 /// One number per method, plotted as a bar.
 type Metric = dyn Fn(&MethodStats) -> Option<f64>;
 

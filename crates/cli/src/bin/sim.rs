@@ -121,7 +121,8 @@ struct Args {
     /// Override the scene's seed.
     #[arg(long)]
     seed: Option<u64>,
-    /// Override the scene's gaze method: constant, panning, look-ahead, optimised, horizon.
+    /// Override the scene's gaze method: constant, panning, look-ahead, optimised (the paper's),
+    /// or horizon, predictive, horizon-predictive.
     #[arg(long)]
     method: Option<GazeMethod>,
     /// No progress bar and no summary line.
