@@ -142,6 +142,15 @@ fn distance(a: &[f64; 2], b: &[f64; 2]) -> f64 {
     (a[0] - b[0]).hypot(a[1] - b[1])
 }
 
+/// `distance(a, b) <= near`, with the square root only inside the square of
+/// side `2 near` around `b`: a hypotenuse (rounded faithfully, as glibc's is)
+/// is never below either side, so outside the square the answer is no. Every
+/// cell of a guide's grid asks this twice, and hardly any lies that near.
+fn within(a: &[f64; 2], b: &[f64; 2], near: f64) -> bool {
+    let (dx, dy) = (a[0] - b[0], a[1] - b[1]);
+    dx.abs() <= near && dy.abs() <= near && dx.hypot(dy) <= near
+}
+
 fn field_at(field: &(impl DistanceQuery + ?Sized), p: &[f64; 2]) -> f64 {
     field.footprint_distance(*p)
 }
@@ -182,10 +191,10 @@ impl Limits {
     fn limit(&self, p: &[f64; 2]) -> f64 {
         let near = self.radius + self.cell;
         let mut limit = self.radius;
-        if distance(p, &self.start) <= near {
+        if within(p, &self.start, near) {
             limit = limit.min(self.start_limit);
         }
-        if distance(p, &self.goal) <= near {
+        if within(p, &self.goal, near) {
             limit = limit.min(self.goal_limit);
         }
         limit
@@ -427,6 +436,23 @@ mod tests {
 
     fn search(radius: f64, band: f64) -> GuideSearch {
         GuideSearch { min: [-3.0, -3.0], max: [3.0, 3.0], cell: 0.1, radius, band }
+    }
+
+    proptest! {
+        /// The boxed test against the plain distance, also on the square's
+        /// edge and at points whose distance is `near` to rounding.
+        #[test]
+        fn within_is_the_distance_test(
+            b in prop::array::uniform2(-5.0f64..5.0),
+            near in 0.0f64..2.0,
+            angle in 0.0f64..std::f64::consts::TAU,
+            scale in prop_oneof![0.0f64..3.0, Just(1.0), 0.999_999_9f64..1.000_000_1],
+            on_axis in any::<bool>(),
+        ) {
+            let r = near * scale;
+            let a = if on_axis { [b[0] + r, b[1]] } else { [b[0] + r * angle.cos(), b[1] + r * angle.sin()] };
+            prop_assert_eq!(within(&a, &b, near), distance(&a, &b) <= near);
+        }
     }
 
     #[test]
