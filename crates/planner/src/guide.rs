@@ -234,18 +234,27 @@ impl Limits {
     }
 }
 
-/// The search grid: cell centres, their field values and passability.
-struct Grid {
+/// The search grid: cell centres, and their field values and passability,
+/// each read from the field the first time the search asks (A* touches a
+/// fraction of up to [`MAX_GUIDE_CELLS`] cells).
+struct Grid<'a, F: DistanceQuery + ?Sized> {
     origin: [f64; 2],
     cell: f64,
     nx: usize,
     ny: usize,
+    field: &'a F,
+    limits: &'a Limits,
     distance: Vec<f64>,
-    passable: Vec<bool>,
+    /// Per cell: [`UNREAD`], [`PASSABLE`] or [`BLOCKED`].
+    state: Vec<u8>,
 }
 
-impl Grid {
-    fn new(field: &(impl DistanceQuery + ?Sized), search: &GuideSearch, limits: &Limits) -> Option<Self> {
+const UNREAD: u8 = 0;
+const PASSABLE: u8 = 1;
+const BLOCKED: u8 = 2;
+
+impl<'a, F: DistanceQuery + ?Sized> Grid<'a, F> {
+    fn new(field: &'a F, search: &GuideSearch, limits: &'a Limits) -> Option<Self> {
         let (w, h) = (search.max[0] - search.min[0], search.max[1] - search.min[1]);
         if !(w > 0.0 && h > 0.0 && search.cell > 0.0) {
             return None;
@@ -256,18 +265,34 @@ impl Grid {
             cell *= 1.25;
         }
         let (nx, ny) = (((w / cell).ceil() as usize).max(1), ((h / cell).ceil() as usize).max(1));
-        let mut grid = Self { origin: search.min, cell, nx, ny, distance: Vec::new(), passable: Vec::new() };
-        grid.distance.reserve(nx * ny);
-        grid.passable.reserve(nx * ny);
-        for j in 0..ny {
-            for i in 0..nx {
-                let p = grid.centre(i + nx * j);
-                let d = field_at(field, &p);
-                grid.distance.push(d);
-                grid.passable.push(limits.passable(&p, d));
-            }
+        // Zeroed buffers come from the allocator already zeroed, page by page as touched.
+        let (distance, state) = (vec![0.0; nx * ny], vec![UNREAD; nx * ny]);
+        Some(Self { origin: search.min, cell, nx, ny, field, limits, distance, state })
+    }
+
+    fn len(&self) -> usize {
+        self.state.len()
+    }
+
+    /// Reads cell `c` from the field unless it has been.
+    fn read(&mut self, c: usize) {
+        if self.state[c] == UNREAD {
+            let p = self.centre(c);
+            let d = field_at(self.field, &p);
+            self.distance[c] = d;
+            self.state[c] = if self.limits.passable(&p, d) { PASSABLE } else { BLOCKED };
         }
-        Some(grid)
+    }
+
+    /// The field value at cell `c`'s centre.
+    fn distance(&mut self, c: usize) -> f64 {
+        self.read(c);
+        self.distance[c]
+    }
+
+    fn passable(&mut self, c: usize) -> bool {
+        self.read(c);
+        self.state[c] == PASSABLE
     }
 
     fn centre(&self, c: usize) -> [f64; 2] {
@@ -284,22 +309,23 @@ impl Grid {
 
     /// The passable neighbours of `c` and the step lengths; a diagonal step
     /// needs both cells it passes between.
-    fn neighbours(&self, c: usize, mut visit: impl FnMut(usize, f64)) {
+    fn neighbours(&mut self, c: usize, mut visit: impl FnMut(usize, f64)) {
         let (i, j) = ((c % self.nx) as isize, (c / self.nx) as isize);
-        let at = |di: isize, dj: isize| {
+        let step = self.cell;
+        let mut at = |di: isize, dj: isize| {
             let (a, b) = (i + di, j + dj);
             (a >= 0 && b >= 0 && (a as usize) < self.nx && (b as usize) < self.ny)
                 .then(|| a as usize + self.nx * b as usize)
-                .filter(|&n| self.passable[n])
+                .filter(|&n| self.passable(n))
         };
         for (di, dj) in [(1, 0), (-1, 0), (0, 1), (0, -1)] {
             if let Some(n) = at(di, dj) {
-                visit(n, self.cell);
+                visit(n, step);
             }
         }
         for (di, dj) in [(1, 1), (-1, 1), (1, -1), (-1, -1)] {
             if let (Some(n), Some(_), Some(_)) = (at(di, dj), at(di, 0), at(0, dj)) {
-                visit(n, self.cell * std::f64::consts::SQRT_2);
+                visit(n, step * std::f64::consts::SQRT_2);
             }
         }
     }
@@ -337,21 +363,20 @@ impl PartialOrd for Open {
 
 /// The least-cost cell path from `start` to `goal` and its cost; A* with the
 /// octile heuristic when `heuristic`, Dijkstra (the reference) otherwise.
-fn cheapest(
-    grid: &Grid,
-    limits: &Limits,
+fn cheapest<F: DistanceQuery + ?Sized>(
+    grid: &mut Grid<'_, F>,
     start: usize,
     goal: usize,
     heuristic: bool,
 ) -> Option<(Vec<usize>, f64)> {
-    let n = grid.distance.len();
+    let n = grid.len();
     let mut cost = vec![f64::INFINITY; n];
     let mut from = vec![usize::MAX; n];
     let mut closed = vec![false; n];
     let mut open = BinaryHeap::new();
-    let h = |c: usize| if heuristic { grid.octile(c, goal) } else { 0.0 };
+    let h = |grid: &Grid<'_, F>, c: usize| if heuristic { grid.octile(c, goal) } else { 0.0 };
     cost[start] = 0.0;
-    open.push(Open { f: h(start), cell: start });
+    open.push(Open { f: h(grid, start), cell: start });
     while let Some(Open { cell, .. }) = open.pop() {
         if closed[cell] {
             continue;
@@ -368,14 +393,19 @@ fn cheapest(
             return Some((path, cost[goal]));
         }
         closed[cell] = true;
+        let (mut steps, mut count) = ([(0, 0.0); 8], 0);
         grid.neighbours(cell, |next, length| {
-            let g = cost[cell] + length * (1.0 + BAND_WEIGHT * limits.penalty(grid.distance[next]));
+            steps[count] = (next, length);
+            count += 1;
+        });
+        for &(next, length) in &steps[..count] {
+            let g = cost[cell] + length * (1.0 + BAND_WEIGHT * grid.limits.penalty(grid.distance(next)));
             if g < cost[next] {
                 cost[next] = g;
                 from[next] = cell;
-                open.push(Open { f: g + h(next), cell: next });
+                open.push(Open { f: g + h(grid, next), cell: next });
             }
-        });
+        }
     }
     None
 }
@@ -393,12 +423,12 @@ pub fn find_guide(
     if d_goal.is_nan() || d_goal < 0.0 {
         return None;
     }
-    let grid = Grid::new(field, search, &limits)?;
+    let mut grid = Grid::new(field, search, &limits)?;
     let (from, to) = (grid.cell_of(&start)?, grid.cell_of(&goal)?);
-    if !grid.passable[to] {
+    if !grid.passable(to) {
         return None;
     }
-    let (cells, _) = cheapest(&grid, &limits, from, to, true)?;
+    let (cells, _) = cheapest(&mut grid, from, to, true)?;
     // The exact start and goal replace their cells' centres.
     let mut points = Vec::with_capacity(cells.len() + 1);
     points.push(start);
@@ -541,14 +571,23 @@ mod tests {
             let field = BoxField::new(boxes);
             let s = search(0.25, 0.4);
             let limits = Limits::new(&field, &s, [sx, sy], [gx, gy]);
-            let grid = Grid::new(&field, &s, &limits).unwrap();
+            let mut grid = Grid::new(&field, &s, &limits).unwrap();
             let (from, to) = (grid.cell_of(&[sx, sy]).unwrap(), grid.cell_of(&[gx, gy]).unwrap());
-            let fast = cheapest(&grid, &limits, from, to, true);
-            let reference = cheapest(&grid, &limits, from, to, false);
+            let fast = cheapest(&mut grid, from, to, true);
+            let reference = cheapest(&mut grid, from, to, false);
             prop_assert_eq!(fast.is_some(), reference.is_some());
+            // Cells read on demand hold what reading them all first gives.
+            for c in 0..grid.len() {
+                if grid.state[c] != UNREAD {
+                    let p = grid.centre(c);
+                    let d = field_at(&field, &p);
+                    prop_assert_eq!(grid.distance[c].to_bits(), d.to_bits());
+                    prop_assert_eq!(grid.state[c] == PASSABLE, limits.passable(&p, d));
+                }
+            }
             if let (Some((path, a)), Some((_, b))) = (fast, reference) {
                 prop_assert!((a - b).abs() <= 1e-9 * b.max(1.0), "A* {} against Dijkstra {}", a, b);
-                prop_assert!(path.iter().skip(1).all(|&c| grid.passable[c]));
+                prop_assert!(path.iter().skip(1).all(|&c| grid.passable(c)));
             }
         }
 
