@@ -55,7 +55,7 @@ use sightline_core::{
     BasePose, DepthFrame, DepthImage, JointLimits, JointState, PinholeCamera, RobotModel, wrap_angle,
 };
 use sightline_gaze::{CameraPlacement, GazeConfig, GazeMethod};
-use sightline_mapping::{GridGeometry, OccupancyParams};
+use sightline_mapping::{GridGeometry, OccupancyParams, RowBits};
 use sightline_planner::{BaseState, BodySphere, PlannerConfig};
 use sightline_runner::observer::{self, Observer, ObserverError};
 use sightline_runner::{Act, BaseAct, CollisionRecord, Episode, Plant, Sensor};
@@ -591,8 +591,7 @@ impl ReachableCells {
                 t.x.hypot(t.y)
             })
             .fold(0.0, f64::max);
-        let rows = grid.ny as usize * grid.nz as usize;
-        Self { grid: *grid, seen: RowBits::new(grid.nx, rows), count: 0, radius: range_m + offset + 1e-6 }
+        Self { grid: *grid, seen: RowBits::for_grid(grid), count: 0, radius: range_m + offset + 1e-6 }
     }
 
     fn percent(&self) -> f64 {
@@ -610,39 +609,6 @@ impl Observer for ReachableCells {
             self.count += self.seen.set_run(j as usize, grid.centre_range(0, x - half, x + half));
         }
         Ok(())
-    }
-}
-
-/// One bit per cell of a grid's rows, each row in whole words: a disc of
-/// 10⁵ cells is marked a word (64 cells) at a time.
-#[derive(Debug)]
-struct RowBits {
-    words_per_row: usize,
-    words: Vec<u64>,
-}
-
-impl RowBits {
-    fn new(width: u32, rows: usize) -> Self {
-        let words_per_row = (width as usize).div_ceil(64);
-        Self { words_per_row, words: vec![0; words_per_row * rows] }
-    }
-
-    /// Sets the bits `cells` of row `row`; returns how many were not set before.
-    fn set_run(&mut self, row: usize, cells: std::ops::Range<u32>) -> u64 {
-        let (start, end) = (cells.start as usize, cells.end as usize);
-        if start >= end {
-            return 0;
-        }
-        let words = &mut self.words[row * self.words_per_row..(row + 1) * self.words_per_row];
-        let mut new = 0;
-        let first = start / 64;
-        for (w, word) in (first..).zip(&mut words[first..=(end - 1) / 64]) {
-            let (lo, hi) = (start.max(w * 64) - w * 64, end.min(w * 64 + 64) - w * 64);
-            let mask = if hi - lo == 64 { u64::MAX } else { ((1u64 << (hi - lo)) - 1) << lo };
-            new += u64::from((mask & !*word).count_ones());
-            *word |= mask;
-        }
-        new
     }
 }
 
@@ -671,28 +637,6 @@ pub fn run_episode(
 mod tests {
     use super::*;
     use sightline_runner::HeadCommand;
-
-    proptest::proptest! {
-        /// The word-at-a-time marking against one flag per cell.
-        #[test]
-        fn row_bits_count_the_cells_a_run_newly_marks(
-            width in 1u32..300,
-            runs in proptest::collection::vec((0usize..3, 0u32..300, 0u32..300), 0..40),
-        ) {
-            let mut bits = RowBits::new(width, 3);
-            let mut flags = vec![false; 3 * width as usize];
-            for (row, a, b) in runs {
-                let cells = a.min(b).min(width)..a.max(b).min(width);
-                let mut new = 0;
-                for i in cells.clone() {
-                    let flag = &mut flags[row * width as usize + i as usize];
-                    new += u64::from(!*flag);
-                    *flag = true;
-                }
-                proptest::prop_assert_eq!(bits.set_run(row, cells), new);
-            }
-        }
-    }
 
     #[test]
     fn environments_are_seeded_prefixes_with_free_starts_and_goals() {

@@ -8,6 +8,8 @@
 //!   the gaze controller's scoring;
 //! - [`VoxelMap`]: log-odds occupancy integrated from depth frames, the per-voxel
 //!   "last observed" stamp set by the observation frustum, and coverage;
+//! - [`RowBits`]: one bit per cell of a grid's rows, a row's run of cells a few
+//!   words (the map's clamp and hit flags; the 2D bench's reachable cells);
 //! - [`DistanceField`]: the planner's signed distance to occupied space, a 2D
 //!   ground field over the occupied voxels in the robot's height band;
 //! - [`DistanceField3d`]: the whole-body planner's signed distance to occupied
@@ -21,6 +23,7 @@
 //! candidates (the gaze crate does) or plan (the planner does). Every fast
 //! path has a plain reference implementation beside it, tested to agree exactly.
 
+mod bits;
 mod distance;
 mod distance3d;
 mod frustum;
@@ -29,6 +32,7 @@ mod map;
 mod swept;
 mod tracking;
 
+pub use bits::RowBits;
 pub use distance::{DistanceField, HeightBand};
 pub use distance3d::DistanceField3d;
 pub use frustum::{Frustum, RowSpan};

@@ -9,6 +9,7 @@ use sightline_core::world::Workspace;
 use sightline_core::{DepthFrame, DepthImage};
 
 use crate::MappingError;
+use crate::bits::RowBits;
 use crate::frustum::{Frustum, RowSpan};
 use crate::grid::{GridGeometry, VoxelBox};
 
@@ -213,8 +214,8 @@ impl VoxelMap {
             stamps: vec![0; len],
             update_count: 0,
             observed: 0,
-            hit_marks: RowBits::new(&grid),
-            at_free_clamp: RowBits::new(&grid),
+            hit_marks: RowBits::for_grid(&grid),
+            at_free_clamp: RowBits::for_grid(&grid),
             pixel_voxels: Vec::new(),
             row_counts: Vec::new(),
             row_reach: Vec::new(),
@@ -234,7 +235,8 @@ impl VoxelMap {
     pub fn memory_bytes(&self) -> usize {
         self.log_odds.capacity() * 4
             + self.stamps.capacity() * 4
-            + (self.hit_marks.words.capacity() + self.at_free_clamp.words.capacity()) * 8
+            + self.hit_marks.memory_bytes()
+            + self.at_free_clamp.memory_bytes()
             + self.pixel_voxels.capacity() * 4
             + self.row_counts.capacity() * 8
             + self.row_reach.capacity() * 4
@@ -379,7 +381,7 @@ impl VoxelMap {
             let index = self.grid.index(i, j, k);
             self.log_odds[index] = self.log.min;
         }
-        self.at_free_clamp.rebuild(&self.grid, &self.log_odds, self.log.min);
+        self.at_free_clamp = bits_where(&self.grid, &self.log_odds, self.log.min);
     }
 
     /// Sets every voxel's log-odds for tests: unknown, either clamp, just
@@ -403,15 +405,13 @@ impl VoxelMap {
                 _ => log.min + (log.max - log.min) * between as f32,
             };
         }
-        self.at_free_clamp.rebuild(&self.grid, &self.log_odds, log.min);
+        self.at_free_clamp = bits_where(&self.grid, &self.log_odds, log.min);
     }
 
     /// Whether the free-clamp bits are exactly the voxels at the free clamp.
     #[cfg(test)]
     pub(crate) fn free_clamp_bits_agree(&self) -> bool {
-        let mut expected = RowBits::new(&self.grid);
-        expected.rebuild(&self.grid, &self.log_odds, self.log.min);
-        expected.words == self.at_free_clamp.words
+        bits_where(&self.grid, &self.log_odds, self.log.min) == self.at_free_clamp
     }
 
     /// Integrates one depth frame: every voxel holding a return gets one hit
@@ -469,9 +469,9 @@ impl VoxelMap {
         let mut hit_box = VoxelBox { min: [0; 3], end: [0; 3] };
         for (row, &count) in self.pixel_voxels.chunks(width.max(1)).zip(&self.row_counts) {
             for &index in &row[..count] {
-                let c = grid.coords(index as usize);
-                if !self.hit_marks.get(&grid, c) {
-                    self.hit_marks.set(&grid, c, true);
+                let c @ [i, j, k] = grid.coords(index as usize);
+                if !self.hit_marks.get(grid_row(&grid, j, k), i) {
+                    self.hit_marks.set(grid_row(&grid, j, k), i, true);
                     self.hit_list.push(index);
                     hit_box = hit_box.union(&VoxelBox { min: c, end: c.map(|x| x + 1) });
                 }
@@ -497,11 +497,11 @@ impl VoxelMap {
         let marks = &self.hit_marks;
         let log = self.log;
         let nx = grid.nx as usize;
-        let layer_words = self.at_free_clamp.layer_words(&grid);
+        let layer_words = self.at_free_clamp.words_per_row() * grid.ny as usize;
         let free_voxels: usize = self
             .log_odds
             .par_chunks_mut(grid.layer_len())
-            .zip(self.at_free_clamp.words.par_chunks_mut(layer_words))
+            .zip(self.at_free_clamp.words_mut().par_chunks_mut(layer_words))
             .enumerate()
             .filter(|(k, _)| (bounds.min[2] as usize..bounds.end[2] as usize).contains(k))
             .map(|(k, (layer, clamped))| {
@@ -511,8 +511,8 @@ impl VoxelMap {
                     let spans = tile.frustum.layer_spans(&grid, &tile.bounds, &tile.corners, k);
                     for RowSpan { j, first, end, .. } in spans {
                         let row = j as usize * nx;
-                        let row_words = j as usize * marks.words_per_row;
-                        let hits = &marks.words[marks.row(&grid, j, k)..];
+                        let row_words = j as usize * marks.words_per_row();
+                        let hits = marks.row(grid_row(&grid, j, k));
                         let view = projector.row_view(&grid, j, k);
                         for w in first as usize / 64..=(end as usize - 1) / 64 {
                             // The span's voxels of this word, less those at the
@@ -547,10 +547,10 @@ impl VoxelMap {
         // 4. Hit updates (no voxel stays at the free clamp); clear the marks for the next frame.
         for &index in &self.hit_list {
             let index = index as usize;
-            let c = grid.coords(index);
+            let [i, j, k] = grid.coords(index);
             self.log_odds[index] = log.apply(self.log_odds[index], log.hit);
-            self.at_free_clamp.set(&grid, c, self.log_odds[index] == log.min);
-            self.hit_marks.set(&grid, c, false);
+            self.at_free_clamp.set(grid_row(&grid, j, k), i, self.log_odds[index] == log.min);
+            self.hit_marks.set(grid_row(&grid, j, k), i, false);
         }
 
         Ok(IntegrationReport { hit_voxels: self.hit_list.len(), free_voxels, region: bounds.union(&hit_box) })
@@ -588,7 +588,7 @@ impl VoxelMap {
             self.log_odds[index] = self.log.apply(self.log_odds[index], self.log.hit);
             touch(self.grid.coords(index));
         }
-        self.at_free_clamp.rebuild(&self.grid, &self.log_odds, self.log.min);
+        self.at_free_clamp = bits_where(&self.grid, &self.log_odds, self.log.min);
         Ok(IntegrationReport { hit_voxels: hits.len(), free_voxels, region })
     }
 }
@@ -759,52 +759,22 @@ impl<'a> Projector<'a> {
     }
 }
 
-/// One bit per voxel, each grid row starting a new word (so that a layer's
-/// words are its own, and a row span's voxels are a few words' bits).
-#[derive(Debug, Clone)]
-struct RowBits {
-    words_per_row: usize,
-    words: Vec<u64>,
+/// The grid row of voxel `(·, j, k)` in a [`RowBits::for_grid`].
+#[inline]
+fn grid_row(grid: &GridGeometry, j: u32, k: u32) -> usize {
+    k as usize * grid.ny as usize + j as usize
 }
 
-impl RowBits {
-    fn new(grid: &GridGeometry) -> Self {
-        let words_per_row = (grid.nx as usize).div_ceil(64);
-        Self { words_per_row, words: vec![0; words_per_row * grid.ny as usize * grid.nz as usize] }
-    }
-
-    fn layer_words(&self, grid: &GridGeometry) -> usize {
-        self.words_per_row * grid.ny as usize
-    }
-
-    /// The first word of row `(j, k)`.
-    #[inline]
-    fn row(&self, grid: &GridGeometry, j: u32, k: u32) -> usize {
-        (k as usize * grid.ny as usize + j as usize) * self.words_per_row
-    }
-
-    #[inline]
-    fn get(&self, grid: &GridGeometry, [i, j, k]: [u32; 3]) -> bool {
-        self.words[self.row(grid, j, k) + i as usize / 64] & (1 << (i % 64)) != 0
-    }
-
-    #[inline]
-    fn set(&mut self, grid: &GridGeometry, [i, j, k]: [u32; 3], value: bool) {
-        let index = self.row(grid, j, k) + i as usize / 64;
-        let word = &mut self.words[index];
-        let bit = 1u64 << (i % 64);
-        if value { *word |= bit } else { *word &= !bit }
-    }
-
-    /// Sets exactly the bits of the voxels whose value equals `value`.
-    fn rebuild(&mut self, grid: &GridGeometry, values: &[f32], value: f32) {
-        self.words.fill(0);
-        for (n, &v) in values.iter().enumerate() {
-            if v == value {
-                self.set(grid, grid.coords(n), true);
-            }
+/// Bits set exactly at the voxels whose value equals `value`.
+fn bits_where(grid: &GridGeometry, values: &[f32], value: f32) -> RowBits {
+    let mut bits = RowBits::for_grid(grid);
+    for (n, &v) in values.iter().enumerate() {
+        if v == value {
+            let [i, j, k] = grid.coords(n);
+            bits.set(grid_row(grid, j, k), i, true);
         }
     }
+    bits
 }
 
 /// Where the tiles of one image side start and end: `count` near-equal runs of
