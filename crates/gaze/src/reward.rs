@@ -73,6 +73,14 @@ impl RewardParams {
         }
     }
 
+    /// Whether every reward is a whole number and a row of `width` voxels sums
+    /// to at most `u32::MAX`: then [`RewardMap`] keeps its sums in 32 bits.
+    fn whole_rows_fit_u32(&self, width: usize) -> bool {
+        let whole = [self.c1, self.c2, self.c3].iter().all(|c| c.fract() == 0.0);
+        let largest = self.c1.max(self.c2).max((self.c3 * self.max_age as f64).max(1.0));
+        whole && largest * width as f64 <= u32::MAX as f64
+    }
+
     /// Positive rewards of at most [`MAX_REWARD`], and `tau_c ≤ max_age`.
     pub fn validate(&self) -> Result<(), FieldError> {
         for (name, c) in [("c1", self.c1), ("c2", self.c2), ("c3", self.c3)] {
@@ -88,19 +96,63 @@ impl RewardParams {
     }
 }
 
+/// [`RewardParams::reward`] in whole numbers, for parameters whose rewards are
+/// whole and fit 32 bits ([`RewardParams::whole_rows_fit_u32`]): the same
+/// values, without a conversion per voxel.
+#[derive(Debug, Clone, Copy)]
+struct WholeRewards {
+    c1: u32,
+    c2: u32,
+    c3: u32,
+    near_steps: u32,
+    tau_c: u32,
+}
+
+impl WholeRewards {
+    fn new(params: &RewardParams) -> Self {
+        let whole = |c: f64| c as u32;
+        Self {
+            c1: whole(params.c1),
+            c2: whole(params.c2),
+            c3: whole(params.c3),
+            near_steps: params.near_steps,
+            tau_c: params.tau_c,
+        }
+    }
+
+    /// `t ≤ max_age`, so `c3 · t` fits (it is at most the largest reward).
+    #[inline]
+    fn reward(&self, t: u32, v: u16) -> u32 {
+        let v = u32::from(v);
+        if v > 0 && t >= self.tau_c {
+            if v <= self.near_steps { self.c1 } else { self.c2 }
+        } else {
+            (self.c3 * t).max(1)
+        }
+    }
+}
+
 /// Per-row prefix sums of the reward over a box of the grid.
 ///
 /// For row `(j, k)` of the box and `n = 0..=width`, `prefix` holds the sum of
 /// the rewards of voxels `min_x ≤ i < min_x + n`, so the voxels `first ≤ i < end`
 /// of the row sum to `prefix[end − min_x] − prefix[first − min_x]`. Built once per
-/// decision over the box that holds every candidate's frustum; the buffer is
+/// decision over the box that holds every candidate's frustum; the buffers are
 /// reused across decisions.
+///
+/// When every reward is a whole number and a row's total fits 32 bits (the
+/// paper's constants on its map), the sums are kept as `u32`: scoring is
+/// mostly these lookups, and half the bytes are half the cache misses. Either
+/// way every score is the same exact whole number.
 #[derive(Debug, Clone)]
 pub struct RewardMap {
     grid: Option<GridGeometry>,
     region: VoxelBox,
     stride: usize,
     rows_per_layer: usize,
+    /// Which of the two buffers holds the sums.
+    whole: bool,
+    prefix_whole: Vec<u32>,
     prefix: Vec<f64>,
 }
 
@@ -117,6 +169,8 @@ impl RewardMap {
             region: VoxelBox { min: [0; 3], end: [0; 3] },
             stride: 1,
             rows_per_layer: 0,
+            whole: false,
+            prefix_whole: Vec::new(),
             prefix: Vec::new(),
         }
     }
@@ -144,10 +198,8 @@ impl RewardMap {
         params: &RewardParams,
         region: VoxelBox,
     ) {
-        let (update_count, params) = (observations.update_count, *params);
-        self.build_with(observations, swept, region, |stamp, v| {
-            params.reward(params.age(stamp, update_count), v)
-        });
+        let (update_count, p) = (observations.update_count, *params);
+        self.build_with(observations, swept, region, params, |stamp| p.age(stamp, update_count));
     }
 
     /// As [`Self::build`], with every voxel just observed (age 0): what a
@@ -159,17 +211,17 @@ impl RewardMap {
         params: &RewardParams,
         region: VoxelBox,
     ) {
-        let params = *params;
-        self.build_with(observations, swept, region, |_, v| params.reward(0, v));
+        self.build_with(observations, swept, region, params, |_| 0);
     }
 
-    /// The prefix sums of `reward(stamp, swept time index)` over `region`.
+    /// The prefix sums of `params.reward(age(stamp), swept time index)` over `region`.
     fn build_with(
         &mut self,
         observations: &Observations,
         swept: &[u16],
         region: VoxelBox,
-        reward: impl Fn(u32, u16) -> f64 + Sync,
+        params: &RewardParams,
+        age: impl Fn(u32) -> u32 + Sync,
     ) {
         let (grid, stamps) = (observations.grid, observations.stamps);
         assert_eq!(swept.len(), grid.len(), "one swept time index per voxel");
@@ -177,6 +229,7 @@ impl RewardMap {
         self.grid = Some(grid);
         self.region = region;
         if region.is_empty() {
+            self.whole = false;
             self.prefix.clear();
             return;
         }
@@ -186,20 +239,42 @@ impl RewardMap {
         self.stride = width + 1;
         self.rows_per_layer = y1 - y0;
         let layer_len = self.stride * self.rows_per_layer;
-        self.prefix.resize(layer_len * (z1 - z0), 0.0);
+        let len = layer_len * (z1 - z0);
         let stride = self.stride;
-        self.prefix.par_chunks_mut(layer_len).enumerate().for_each(|(dk, layer)| {
-            for (dj, row) in layer.chunks_exact_mut(stride).enumerate() {
-                let start = grid.row_start((y0 + dj) as u32, (z0 + dk) as u32) + x0;
-                let (row_stamps, row_swept) = (&stamps[start..start + width], &swept[start..start + width]);
-                let mut sum = 0.0;
-                row[0] = 0.0;
-                for ((out, &stamp), &v) in row[1..].iter_mut().zip(row_stamps).zip(row_swept) {
-                    sum += reward(stamp, v);
-                    *out = sum;
+        let row_inputs = |dj: usize, dk: usize| {
+            let start = grid.row_start((y0 + dj) as u32, (z0 + dk) as u32) + x0;
+            (&stamps[start..start + width], &swept[start..start + width])
+        };
+        self.whole = params.whole_rows_fit_u32(width);
+        if self.whole {
+            let whole = WholeRewards::new(params);
+            self.prefix_whole.resize(len, 0);
+            self.prefix_whole.par_chunks_mut(layer_len).enumerate().for_each(|(dk, layer)| {
+                for (dj, row) in layer.chunks_exact_mut(stride).enumerate() {
+                    let (row_stamps, row_swept) = row_inputs(dj, dk);
+                    let mut sum = 0u32;
+                    row[0] = 0;
+                    for ((out, &stamp), &v) in row[1..].iter_mut().zip(row_stamps).zip(row_swept) {
+                        // The row's total fits (checked above).
+                        sum += whole.reward(age(stamp), v);
+                        *out = sum;
+                    }
                 }
-            }
-        });
+            });
+        } else {
+            self.prefix.resize(len, 0.0);
+            self.prefix.par_chunks_mut(layer_len).enumerate().for_each(|(dk, layer)| {
+                for (dj, row) in layer.chunks_exact_mut(stride).enumerate() {
+                    let (row_stamps, row_swept) = row_inputs(dj, dk);
+                    let mut sum = 0.0;
+                    row[0] = 0.0;
+                    for ((out, &stamp), &v) in row[1..].iter_mut().zip(row_stamps).zip(row_swept) {
+                        sum += params.reward(age(stamp), v);
+                        *out = sum;
+                    }
+                }
+            });
+        }
     }
 
     /// Raises the rewards of single voxels: `bonus` holds voxel indices (sorted,
@@ -208,8 +283,14 @@ impl RewardMap {
     pub fn add_bonus(&mut self, bonus: &[(usize, f64)]) {
         let Some(grid) = self.grid else { return };
         let r = self.region;
-        if r.is_empty() {
+        if r.is_empty() || bonus.is_empty() {
             return;
+        }
+        if self.whole {
+            // A bonus may be any size: the sums go on in f64.
+            self.prefix.clear();
+            self.prefix.extend(self.prefix_whole.iter().map(|&sum| f64::from(sum)));
+            self.whole = false;
         }
         let (nx, layer) = (grid.nx as usize, grid.layer_len());
         let width = self.stride - 1;
@@ -252,10 +333,24 @@ impl RewardMap {
             span.first >= r.min[0] && span.end <= r.end[0] && r.contains([span.first, span.j, span.k]),
             "row span {span:?} outside the reward map's region {r:?}"
         );
+        let [first, end] = self.span_offsets(span);
+        if self.whole {
+            f64::from(self.prefix_whole[end] - self.prefix_whole[first])
+        } else {
+            self.prefix[end] - self.prefix[first]
+        }
+    }
+
+    /// Where a span inside the region starts and ends in the prefix buffer.
+    #[inline]
+    fn span_offsets(&self, span: &RowSpan) -> [usize; 2] {
+        let r = &self.region;
+        debug_assert!(
+            span.first >= r.min[0] && span.end <= r.end[0] && r.contains([span.first, span.j, span.k])
+        );
         let row =
             ((span.k - r.min[2]) as usize * self.rows_per_layer + (span.j - r.min[1]) as usize) * self.stride;
-        self.prefix[row + (span.end - r.min[0]) as usize]
-            - self.prefix[row + (span.first - r.min[0]) as usize]
+        [row + (span.first - r.min[0]) as usize, row + (span.end - r.min[0]) as usize]
     }
 }
 
@@ -273,7 +368,22 @@ pub fn score_frustum(rewards: &RewardMap, frustum: &Frustum) -> f64 {
         "frustum box {bounds:?} outside the reward map's region {:?}",
         rewards.region
     );
-    frustum.rows(grid).map(|span| rewards.span_sum(&span)).sum()
+    // Every span lies in the frustum's box, checked inside the region above,
+    // so the spans need no check of their own. The sums are exact whole numbers
+    // (below 2⁵³), so adding them as u64 gives the f64 sum's value.
+    let spans = frustum.rows(grid).map(|span| rewards.span_offsets(&span));
+    if rewards.whole {
+        let prefix = &rewards.prefix_whole;
+        match spans.map(|[first, end]| u64::from(prefix[end] - prefix[first])).sum::<u64>() {
+            // Every voxel's reward is at least 1, so only a frustum without a
+            // voxel sums to 0: the f64 sum of nothing, −0.
+            0 => -0.0,
+            total => total as f64,
+        }
+    } else {
+        let prefix = &rewards.prefix;
+        spans.map(|[first, end]| prefix[end] - prefix[first]).sum()
+    }
 }
 
 /// Reference for [`score_frustum`]: every voxel centre of the map tested
@@ -320,6 +430,19 @@ mod tests {
         assert_eq!(p.age(5, 5), 0);
         assert_eq!(p.age(1, 5000), 1000);
         assert_eq!(p.age(7, 5), 0, "a stamp from the future is fresh");
+    }
+
+    #[test]
+    fn sums_are_kept_in_32_bits_only_when_whole_and_a_row_fits() {
+        let p = params();
+        // The largest reward is c1 = 10⁶: 4294 voxels fit, 4295 do not.
+        assert!(p.whole_rows_fit_u32(4294));
+        assert!(!p.whole_rows_fit_u32(4295));
+        assert!(!RewardParams { c3: 0.5, ..p }.whole_rows_fit_u32(10));
+        assert!(!RewardParams { c2: 1e3 + 0.25, ..p }.whole_rows_fit_u32(10));
+        // The exploration reward can be the largest: c3 · max_age.
+        let explore = RewardParams { c1: 1.0, c2: 1.0, c3: 1e6, max_age: 1000, ..p };
+        assert!(explore.whole_rows_fit_u32(4) && !explore.whole_rows_fit_u32(5));
     }
 
     #[test]

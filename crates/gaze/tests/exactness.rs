@@ -23,9 +23,12 @@ fn grid_strategy() -> impl Strategy<Value = GridGeometry> {
     )
 }
 
-/// Integer reward parameters (so that every sum is exact).
+/// Integer reward parameters (so that every sum is exact). A `c1` of 4·10⁸
+/// or more makes a row of 11 voxels or more overflow 32 bits, so the reward
+/// map keeps some grids' sums in `u32` and others' in `f64`.
 fn params_strategy() -> impl Strategy<Value = RewardParams> {
-    (1u32..2_000_000, 1u32..2_000, 1u32..5, 0u32..8, 0u32..12, 12u32..40).prop_map(
+    let c1 = prop_oneof![1u32..2_000_000, 400_000_000u32..1_000_000_000];
+    (c1, 1u32..2_000, 1u32..5, 0u32..8, 0u32..12, 12u32..40).prop_map(
         |(c1, c2, c3, near_steps, tau_c, max_age)| RewardParams {
             c1: c1 as f64,
             c2: c2 as f64,
@@ -104,7 +107,9 @@ proptest! {
         (grid, params, (update_count, stamps, swept), frusta) in scoring_case(),
         c3 in 0.01f64..3.0,
     ) {
-        let params = RewardParams { c3, c1: params.c1 + 0.37, ..params };
+        // A c1 of 10⁹ would put the prefix sums' rounding (relative to the row
+        // totals) above 1e-9 of a small score: the bound is for moderate rewards.
+        let params = RewardParams { c3, c1: params.c1.min(2e6) + 0.37, ..params };
         let observations = Observations::new(grid, &stamps, update_count);
         let mut rewards = RewardMap::new();
         rewards.build(&observations, &swept, &params, grid.full_box());

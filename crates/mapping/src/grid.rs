@@ -227,6 +227,7 @@ impl GridGeometry {
 pub(crate) const WIDEN: f64 = 1e-3;
 
 /// Integer `t` with `t_lo ≤ t ≤ t_hi`, clamped to `[0, n)`.
+#[inline]
 pub(crate) fn index_range(t_lo: f64, t_hi: f64, n: u32) -> std::ops::Range<u32> {
     if t_lo.is_nan() || t_hi.is_nan() || t_lo > t_hi || t_hi < 0.0 || t_lo >= n as f64 {
         return 0..0;
