@@ -65,12 +65,17 @@ impl RewardParams {
     /// `r_i` for age `t` and swept time index `v` (from the sweep's start).
     #[inline]
     pub fn reward(&self, t: u32, v: u16) -> f64 {
+        self.reward_as(t, v, [self.c1, self.c2], |t| (self.c3 * t as f64).max(1.0))
+    }
+
+    /// Eq. (2)'s cases, in one place for every number type the rewards are
+    /// kept in: `c1` or `c2` (`near_far`) for a swept voxel not recently
+    /// observed, else `explore(t)`.
+    #[inline]
+    fn reward_as<T>(&self, t: u32, v: u16, near_far: [T; 2], explore: impl Fn(u32) -> T) -> T {
         let v = u32::from(v);
-        if v > 0 && t >= self.tau_c {
-            if v <= self.near_steps { self.c1 } else { self.c2 }
-        } else {
-            (self.c3 * t as f64).max(1.0)
-        }
+        let [near, far] = near_far;
+        if v > 0 && t >= self.tau_c { if v <= self.near_steps { near } else { far } } else { explore(t) }
     }
 
     /// Whether every reward is a whole number and a row of `width` voxels sums
@@ -101,34 +106,22 @@ impl RewardParams {
 /// values, without a conversion per voxel.
 #[derive(Debug, Clone, Copy)]
 struct WholeRewards {
+    params: RewardParams,
     c1: u32,
     c2: u32,
     c3: u32,
-    near_steps: u32,
-    tau_c: u32,
 }
 
 impl WholeRewards {
     fn new(params: &RewardParams) -> Self {
         let whole = |c: f64| c as u32;
-        Self {
-            c1: whole(params.c1),
-            c2: whole(params.c2),
-            c3: whole(params.c3),
-            near_steps: params.near_steps,
-            tau_c: params.tau_c,
-        }
+        Self { params: *params, c1: whole(params.c1), c2: whole(params.c2), c3: whole(params.c3) }
     }
 
     /// `t ≤ max_age`, so `c3 · t` fits (it is at most the largest reward).
     #[inline]
     fn reward(&self, t: u32, v: u16) -> u32 {
-        let v = u32::from(v);
-        if v > 0 && t >= self.tau_c {
-            if v <= self.near_steps { self.c1 } else { self.c2 }
-        } else {
-            (self.c3 * t).max(1)
-        }
+        self.params.reward_as(t, v, [self.c1, self.c2], |t| (self.c3 * t).max(1))
     }
 }
 
@@ -247,32 +240,14 @@ impl RewardMap {
         };
         self.whole = params.whole_rows_fit_u32(width);
         if self.whole {
+            // The rows' totals fit (checked above).
             let whole = WholeRewards::new(params);
-            self.prefix_whole.resize(len, 0);
-            self.prefix_whole.par_chunks_mut(layer_len).enumerate().for_each(|(dk, layer)| {
-                for (dj, row) in layer.chunks_exact_mut(stride).enumerate() {
-                    let (row_stamps, row_swept) = row_inputs(dj, dk);
-                    let mut sum = 0u32;
-                    row[0] = 0;
-                    for ((out, &stamp), &v) in row[1..].iter_mut().zip(row_stamps).zip(row_swept) {
-                        // The row's total fits (checked above).
-                        sum += whole.reward(age(stamp), v);
-                        *out = sum;
-                    }
-                }
+            prefix_sums(&mut self.prefix_whole, len, layer_len, stride, row_inputs, |stamp, v| {
+                whole.reward(age(stamp), v)
             });
         } else {
-            self.prefix.resize(len, 0.0);
-            self.prefix.par_chunks_mut(layer_len).enumerate().for_each(|(dk, layer)| {
-                for (dj, row) in layer.chunks_exact_mut(stride).enumerate() {
-                    let (row_stamps, row_swept) = row_inputs(dj, dk);
-                    let mut sum = 0.0;
-                    row[0] = 0.0;
-                    for ((out, &stamp), &v) in row[1..].iter_mut().zip(row_stamps).zip(row_swept) {
-                        sum += params.reward(age(stamp), v);
-                        *out = sum;
-                    }
-                }
+            prefix_sums(&mut self.prefix, len, layer_len, stride, row_inputs, |stamp, v| {
+                params.reward(age(stamp), v)
             });
         }
     }
@@ -352,6 +327,34 @@ impl RewardMap {
             ((span.k - r.min[2]) as usize * self.rows_per_layer + (span.j - r.min[1]) as usize) * self.stride;
         [row + (span.first - r.min[0]) as usize, row + (span.end - r.min[0]) as usize]
     }
+}
+
+/// Fills `prefix` (`len` values, layers of `layer_len`, rows of `stride`) with
+/// each row's running sums of `reward(stamp, swept time index)` from 0, the
+/// row's stamps and sweep times from `row_inputs(row, layer)`; parallel over
+/// layers, each row summed in order.
+fn prefix_sums<'a, T>(
+    prefix: &mut Vec<T>,
+    len: usize,
+    layer_len: usize,
+    stride: usize,
+    row_inputs: impl Fn(usize, usize) -> (&'a [u32], &'a [u16]) + Sync,
+    reward: impl Fn(u32, u16) -> T + Sync,
+) where
+    T: Copy + Default + std::ops::AddAssign + Send,
+{
+    prefix.resize(len, T::default());
+    prefix.par_chunks_mut(layer_len).enumerate().for_each(|(dk, layer)| {
+        for (dj, row) in layer.chunks_exact_mut(stride).enumerate() {
+            let (row_stamps, row_swept) = row_inputs(dj, dk);
+            let mut sum = T::default();
+            row[0] = sum;
+            for ((out, &stamp), &v) in row[1..].iter_mut().zip(row_stamps).zip(row_swept) {
+                sum += reward(stamp, v);
+                *out = sum;
+            }
+        }
+    });
 }
 
 /// The total reward of the voxels whose centres are inside `frustum`: the sum,
