@@ -3,7 +3,9 @@
 //! walled room (walls, floor and three boxes rendered analytically), and one
 //! sensor update of the episode's loop in steady state along a drive with
 //! the head sweeping, at 160 × 120 and 640 × 480; the 3D distance field
-//! rebuilt over the whole room and updated at each 10 Hz check of that drive.
+//! rebuilt over the whole room and updated at each 10 Hz check of that drive;
+//! and `bench 2d`'s reachable cells in a [`RowBits`] beside the cell-by-cell
+//! reference.
 
 use std::time::Duration;
 
@@ -14,7 +16,8 @@ use proptest::test_runner::{RngAlgorithm, TestRng};
 use sightline_core::world::Workspace;
 use sightline_core::{BasePose, DepthFrame, DepthImage, JointState, PinholeCamera, RobotModel};
 use sightline_mapping::{
-    DistanceField, DistanceField3d, Frustum, HeightBand, SweptVolume, VoxelBox, VoxelMap,
+    DistanceField, DistanceField3d, Frustum, GridGeometry, HeightBand, RowBits, SweptVolume, VoxelBox,
+    VoxelMap,
 };
 
 /// Axis-aligned boxes: (min, max).
@@ -258,6 +261,57 @@ fn benches(c: &mut Criterion) {
     c.bench_function("swept volume 40 states (default map)", |b| {
         let mut swept = SweptVolume::new(&ws);
         b.iter(|| swept.compute(&model, &states, 3, Some(&states[0])).unwrap())
+    });
+    reachable_discs(c);
+}
+
+/// `bench 2d`'s reachable cells: a disc of 10 m (its camera range; its planar
+/// camera sits on the base centre) added at each of 60 frames along a 3 m drive on its
+/// 1000 × 1000 map at 5 cm, counting the cells new to the set; by runs of a
+/// [`RowBits`], and by the cell-by-cell reference.
+fn reachable_discs(c: &mut Criterion) {
+    let grid = GridGeometry::new(&Workspace { nx: 1000, ny: 1000, nz: 1, voxel_size: 0.05, origin: None });
+    let radius = 10.0;
+    let centres: Vec<(f64, f64)> =
+        (0..60).map(|n| (-1.5 + 0.05 * n as f64, 0.3 * (n as f64 * 0.1).sin())).collect();
+    // Each disc row's cells, as `bench 2d` computes them.
+    let runs = |(x, y): (f64, f64)| {
+        grid.centre_range(1, y - radius, y + radius).map(move |j| {
+            let dy = grid.centre_y(j) - y;
+            let half = (radius * radius - dy * dy).max(0.0).sqrt();
+            (j as usize, grid.centre_range(0, x - half, x + half))
+        })
+    };
+    let mut bits = RowBits::for_grid(&grid);
+    let by_runs = |bits: &mut RowBits| {
+        bits.clear();
+        centres
+            .iter()
+            .map(|&c| runs(c).map(|(row, cells)| bits.set_run(row, cells)).sum::<u64>())
+            .sum::<u64>()
+    };
+    let mut cells = vec![false; grid.len()];
+    let nx = grid.nx as usize;
+    let by_cells = |cells: &mut Vec<bool>| {
+        cells.fill(false);
+        let mut new = 0u64;
+        for &c in &centres {
+            for (row, run) in runs(c) {
+                for i in run {
+                    let cell = &mut cells[row * nx + i as usize];
+                    new += u64::from(!*cell);
+                    *cell = true;
+                }
+            }
+        }
+        new
+    };
+    assert_eq!(by_runs(&mut bits), by_cells(&mut cells), "the bitset counts as the reference");
+    c.bench_function("reachable cells: 60 discs of 10 m by RowBits runs (1000 x 1000)", |b| {
+        b.iter(|| by_runs(&mut bits))
+    });
+    c.bench_function("reachable cells: 60 discs of 10 m cell by cell (reference)", |b| {
+        b.iter(|| by_cells(&mut cells))
     });
 }
 
