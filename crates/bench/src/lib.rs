@@ -6,11 +6,13 @@
 //! episode runs on a one-layer map), the 3D and any-folder scene runs
 //! ([`run_scenes`]), the task lists and their parallel, resumable, shardable
 //! execution ([`tasks`]), the results files and merging ([`results`]), and
-//! the paper's tables and plots ([`report`]), the 2D sensitivity grid of
+//! the paper's tables and plots ([`report`]), one benchmark's runs at
+//! different settings side by side ([`compare`]), the 2D sensitivity grid of
 //! Panning's rate × the camera range ([`sensitivity`]), and the randomized
 //! dynamic benchmark ([`dynamic`]: generated scenes, run as scene files are). It does
 //! not record (no rerun).
 
+pub mod compare;
 pub mod dynamic;
 pub mod report;
 pub mod results;

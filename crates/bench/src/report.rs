@@ -178,7 +178,8 @@ pub fn mcnemar_exact(b: usize, c: usize) -> f64 {
     (2.0 * tail).min(1.0)
 }
 
-fn median(values: &mut [f64]) -> Option<f64> {
+/// The upper median (the middle value, or the larger of the two middle ones).
+pub(crate) fn median(values: &mut [f64]) -> Option<f64> {
     if values.is_empty() {
         return None;
     }
@@ -420,7 +421,7 @@ pub type Figure = fn(&MethodStats) -> Option<f64>;
 /// Sets of identical rows listed by name in the report (the count is always given).
 const MAX_LISTED: usize = 20;
 
-fn p_value(p: f64) -> String {
+pub(crate) fn p_value(p: f64) -> String {
     if p < 0.001 { "< 0.001".into() } else { format!("{p:.3}") }
 }
 
@@ -835,30 +836,7 @@ mod tests {
     use super::*;
     use sightline_runner::Outcome;
 
-    fn row(task: &str, method: GazeMethod, success: bool, coverage: f64) -> Row {
-        let mut ages = vec![0; AGE_CLIP + 1];
-        ages[if success { 1 } else { 50 }] = 2;
-        Row {
-            task: task.into(),
-            scene: "s".into(),
-            method,
-            seed: 0,
-            outcome: if success { Outcome::Goal } else { Outcome::Collision },
-            success,
-            coverage_percent: coverage,
-            room_coverage_percent: Some(2.0 * coverage),
-            seen_coverage_percent: Some(coverage / 2.0),
-            collision: None,
-            coverage_bound_percent: None,
-            steps: 10,
-            sim_time_s: 5.0,
-            time_to_goal_s: success.then_some(5.0),
-            path_length_m: 1.0,
-            age_at_occupancy: ages,
-            wall_time_s: 0.1,
-            timings_ms: BTreeMap::new(),
-        }
-    }
+    use crate::results::test_row as row;
 
     #[test]
     fn ranking_filtering_and_coverage_follow_the_paper() {

@@ -182,7 +182,8 @@ impl std::fmt::Display for Shard {
 }
 
 /// What a run directory holds: the benchmark and everything that decides its
-/// rows, and the shard. Two directories can be merged when all but the shard agree.
+/// rows, and the shard. Two directories can be merged when their benchmark
+/// and parameters agree ([`merge`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunConfig {
     /// `2d`, `3d`, `scenes` or `dynamic`.
@@ -194,10 +195,6 @@ pub struct RunConfig {
 }
 
 impl RunConfig {
-    fn same_run(&self, other: &RunConfig) -> bool {
-        self.benchmark == other.benchmark && self.methods == other.methods && self.params == other.params
-    }
-
     /// The same run (shard included) with every method of `existing` and more:
     /// a new method compared against a finished run's rows, not rerunning them.
     fn extends(&self, existing: &RunConfig) -> bool {
@@ -330,9 +327,12 @@ impl ResultStore {
 }
 
 /// Combines the run directories `inputs` into `out` (which must not hold
-/// results yet). Rejects inputs of different runs, the same shard twice, and
-/// any episode present in two inputs (saying whether their results differ).
-/// The merged rows are written sorted by key; returns how many.
+/// results yet): shards of one run, or runs of the same benchmark and
+/// parameters with other methods (a method added later, in a run of its own).
+/// Rejects inputs of different benchmarks or parameters, two inputs of a
+/// method that are not distinct shards of one split, and any episode present
+/// in two inputs (saying whether their results differ). The merged run has
+/// every input's methods; its rows are written sorted by key; returns how many.
 pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<usize, BenchError> {
     if inputs.is_empty() {
         return Err(BenchError::Invalid("merge needs at least one run directory".into()));
@@ -345,33 +345,42 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<usize, BenchError> {
         configs.push(config);
     }
     let first = &configs[0];
-    let mut shards = BTreeMap::new();
     for (dir, config) in inputs.iter().zip(&configs) {
-        if !config.same_run(first) {
+        if config.benchmark != first.benchmark || config.params != first.params {
             return Err(BenchError::Invalid(format!(
-                "{} and {} hold different runs (benchmark, methods or parameters differ)",
+                "{} and {} hold different runs (benchmark or parameters differ)",
                 inputs[0].display(),
                 dir.display()
             )));
         }
-        if config.shard.count != first.shard.count {
-            return Err(BenchError::Invalid(format!(
-                "{} is shard {} but {} is shard {}: shards of different splits overlap",
-                inputs[0].display(),
-                first.shard,
-                dir.display(),
-                config.shard
-            )));
-        }
-        if let Some(other) = shards.insert(config.shard.index, dir) {
-            return Err(BenchError::Invalid(format!(
-                "{} and {} are both shard {}",
-                other.display(),
-                dir.display(),
-                config.shard
-            )));
+    }
+    // Two inputs that share a method must be distinct slices of one split.
+    for (a, (dir_a, config_a)) in inputs.iter().zip(&configs).enumerate() {
+        for (dir_b, config_b) in inputs.iter().zip(&configs).skip(a + 1) {
+            if !config_a.methods.iter().any(|m| config_b.methods.contains(m)) {
+                continue;
+            }
+            if config_a.shard.count != config_b.shard.count {
+                return Err(BenchError::Invalid(format!(
+                    "{} is shard {} but {} is shard {}: shards of different splits overlap",
+                    dir_a.display(),
+                    config_a.shard,
+                    dir_b.display(),
+                    config_b.shard
+                )));
+            }
+            if config_a.shard.index == config_b.shard.index {
+                return Err(BenchError::Invalid(format!(
+                    "{} and {} are both shard {} of a method",
+                    dir_a.display(),
+                    dir_b.display(),
+                    config_a.shard
+                )));
+            }
         }
     }
+    let methods: Vec<GazeMethod> =
+        GazeMethod::ALL.into_iter().filter(|m| configs.iter().any(|c| c.methods.contains(m))).collect();
     let mut merged: BTreeMap<Key, (Row, &PathBuf)> = BTreeMap::new();
     for dir in inputs {
         for row in read_rows(dir)? {
@@ -396,7 +405,7 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<usize, BenchError> {
     }
     std::fs::create_dir_all(out).map_err(|err| BenchError::io(out, err))?;
     // The merged directory is the whole run: rerunning it fills in missing shards.
-    let config = RunConfig { shard: Shard::WHOLE, ..first.clone() };
+    let config = RunConfig { methods, shard: Shard::WHOLE, ..first.clone() };
     write_config(out, &config)?;
     let path = out.join(RESULTS_FILE);
     let mut text = String::new();
@@ -406,6 +415,34 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<usize, BenchError> {
     }
     std::fs::write(&path, text).map_err(|err| BenchError::io(&path, err))?;
     Ok(merged.len())
+}
+
+/// A row for tests: a success reaches the goal, a failure is a collision
+/// without its record; room and seen coverage are twice and half `coverage`.
+#[cfg(test)]
+pub(crate) fn test_row(task: &str, method: GazeMethod, success: bool, coverage: f64) -> Row {
+    let mut ages = vec![0; sightline_runner::AGE_CLIP as usize + 1];
+    ages[if success { 1 } else { 50 }] = 2;
+    Row {
+        task: task.into(),
+        scene: "s".into(),
+        method,
+        seed: 0,
+        outcome: if success { Outcome::Goal } else { Outcome::Collision },
+        success,
+        coverage_percent: coverage,
+        room_coverage_percent: Some(2.0 * coverage),
+        seen_coverage_percent: Some(coverage / 2.0),
+        collision: None,
+        coverage_bound_percent: None,
+        steps: 10,
+        sim_time_s: 5.0,
+        time_to_goal_s: success.then_some(5.0),
+        path_length_m: 1.0,
+        age_at_occupancy: ages,
+        wall_time_s: 0.1,
+        timings_ms: BTreeMap::new(),
+    }
 }
 
 #[cfg(test)]
@@ -436,5 +473,44 @@ mod tests {
         assert!(matches!(ResultStore::open(dir.path(), &other), Err(BenchError::Invalid(_))));
         let shard = RunConfig { shard: Shard { index: 1, count: 2 }, ..more };
         assert!(matches!(ResultStore::open(dir.path(), &shard), Err(BenchError::Invalid(_))));
+    }
+
+    fn write_run(dir: &Path, config: &RunConfig, rows: &[Row]) {
+        std::fs::create_dir_all(dir).unwrap();
+        write_config(dir, config).unwrap();
+        let text: String = rows.iter().map(|r| serde_json::to_string(r).unwrap() + "\n").collect();
+        std::fs::write(dir.join(RESULTS_FILE), text).unwrap();
+    }
+
+    #[test]
+    fn runs_of_other_methods_merge_into_one_run_of_every_method() {
+        use GazeMethod::*;
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = |name: &str| tmp.path().join(name);
+        let halves = |method| {
+            let rows = [test_row("t1", method, true, 1.0), test_row("t2", method, false, 2.0)];
+            [1, 2].map(|index| {
+                let config = RunConfig { shard: Shard { index, count: 2 }, ..config(&[method], 2) };
+                (config, rows[index - 1].clone())
+            })
+        };
+        // Optimised in two shards, Constant whole.
+        for (n, (config, row)) in halves(Optimised).into_iter().enumerate() {
+            write_run(&dir(&format!("optimised{n}")), &config, &[row]);
+        }
+        let constant = [test_row("t1", Constant, true, 1.0), test_row("t2", Constant, true, 1.0)];
+        write_run(&dir("constant"), &config(&[Constant], 2), &constant);
+        let inputs = [dir("optimised1"), dir("constant"), dir("optimised0")];
+        assert_eq!(merge(&inputs, &dir("all")).unwrap(), 4);
+        let merged = read_config(&dir("all")).unwrap().unwrap();
+        assert_eq!(merged, config(&[Constant, Optimised], 2), "every method, paper order, whole");
+        assert_eq!(read_rows(&dir("all")).unwrap().len(), 4);
+
+        // The same method twice in one shard, and other parameters, are refused.
+        let twice = merge(&[dir("constant"), dir("constant")], &dir("twice")).unwrap_err().to_string();
+        assert!(twice.contains("both shard 1/1 of a method"), "{twice}");
+        write_run(&dir("other"), &config(&[Panning], 3), &[]);
+        let other = merge(&[dir("constant"), dir("other")], &dir("bad")).unwrap_err().to_string();
+        assert!(other.contains("hold different runs"), "{other}");
     }
 }

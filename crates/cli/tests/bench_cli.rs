@@ -1,9 +1,10 @@
 //! End-to-end tests of the `bench` binary: a tiny 2D benchmark runs, resumes
 //! after a crash without rerunning finished episodes, its shards merge to the
 //! unsharded result, merge rejects overlaps; a tiny 3D scene runs and resumes;
-//! a tiny dynamic benchmark runs, resumes, shards, merges and replays an
-//! exported task, and refuses bad flags with exit 2; the 2D head flags go to
-//! config.json and the sensitivity grid reports beside its 2D run.
+//! a tiny dynamic benchmark runs, resumes, shards, merges, compares with a
+//! run at another gaze period and replays an exported task, and refuses bad
+//! flags with exit 2; the 2D head flags go to config.json and the
+//! sensitivity grid reports beside its 2D run.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -303,6 +304,18 @@ fn tiny_dynamic_benchmark_resumes_shards_merges_and_replays_an_export() {
     let out = bench(&["merge", &path("shard1"), &path("shard2"), "--out", &path("merged")]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(deterministic_rows(&dir("merged")), rows);
+
+    // The same tasks at another gaze period, compared with the first run.
+    let out = run(&["--out", &path("period"), "--gaze-period", "0.2"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let out = bench(&["compare", &whole, &path("period")]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("### look-ahead: 2 instances"), "{table}");
+    assert!(table.contains("| | gaze_period_s=0.5 | gaze_period_s=0.2 |"), "{table}");
+    let out = bench(&["compare", &whole]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("nothing to compare"), "{}", stderr(&out));
 
     // Task 1 exported is a scene file whose run is the benchmark's row.
     let out = run(&["--export", "1", &path("export")]);

@@ -101,7 +101,7 @@ enum Command {
         #[command(flatten)]
         run: RunArgs,
     },
-    /// Combines shard directories into one; rejects overlapping or inconsistent shards.
+    /// Combines shard directories, or runs of the same parameters with other methods, into one; rejects overlaps.
     Merge {
         #[arg(required = true)]
         dirs: Vec<PathBuf>,
@@ -110,6 +110,11 @@ enum Command {
     },
     /// The paper's tables (Markdown, also written as DIR/report.md) and plots (PNG, SVG).
     Report { dir: PathBuf },
+    /// One benchmark's runs at different settings (e.g. `--gaze-period`), per method, paired by task against the first directory's setting (Markdown on stdout); directories of one setting are pooled.
+    Compare {
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+    },
 }
 
 /// The 2D head and camera, written to config.json (defaults: the HSR and the paper).
@@ -365,6 +370,12 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Merge { dirs, out } => {
             let n = sightline_bench::merge(&dirs, &out)?;
             eprintln!("merged {n} rows from {} directories into {}", dirs.len(), out.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Compare { dirs } => {
+            let settings = sightline_bench::compare::load(&dirs)?;
+            let comparisons = sightline_bench::compare::compare(&settings);
+            println!("{}", sightline_bench::compare::markdown(&settings, &comparisons));
             Ok(ExitCode::SUCCESS)
         }
         Command::Report { dir } => {
