@@ -332,17 +332,26 @@ impl ResultStore {
 /// Rejects inputs of different benchmarks or parameters, two inputs of a
 /// method that are not distinct shards of one split, and any episode present
 /// in two inputs (saying whether their results differ). The merged run has
-/// every input's methods; its rows are written sorted by key; returns how many.
-pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<usize, BenchError> {
+/// every input's methods, or only the methods `only` names (each must be in
+/// an input); its rows are written sorted by key; returns how many.
+pub fn merge(inputs: &[PathBuf], out: &Path, only: Option<&[GazeMethod]>) -> Result<usize, BenchError> {
     if inputs.is_empty() {
         return Err(BenchError::Invalid("merge needs at least one run directory".into()));
     }
     let mut configs = Vec::new();
     for dir in inputs {
-        let config = read_config(dir)?.ok_or_else(|| {
+        let mut config = read_config(dir)?.ok_or_else(|| {
             BenchError::Invalid(format!("{}: no {CONFIG_FILE}; not a run directory", dir.display()))
         })?;
+        if let Some(only) = only {
+            config.methods.retain(|m| only.contains(m));
+        }
         configs.push(config);
+    }
+    for method in only.unwrap_or_default() {
+        if !configs.iter().any(|c| c.methods.contains(method)) {
+            return Err(BenchError::Invalid(format!("no input directory ran {}", method.as_str())));
+        }
     }
     let first = &configs[0];
     for (dir, config) in inputs.iter().zip(&configs) {
@@ -382,8 +391,8 @@ pub fn merge(inputs: &[PathBuf], out: &Path) -> Result<usize, BenchError> {
     let methods: Vec<GazeMethod> =
         GazeMethod::ALL.into_iter().filter(|m| configs.iter().any(|c| c.methods.contains(m))).collect();
     let mut merged: BTreeMap<Key, (Row, &PathBuf)> = BTreeMap::new();
-    for dir in inputs {
-        for row in read_rows(dir)? {
+    for (dir, config) in inputs.iter().zip(&configs) {
+        for row in read_rows(dir)?.into_iter().filter(|r| config.methods.contains(&r.method)) {
             let key = row.key();
             if let Some((kept, from)) = merged.get(&key) {
                 let how = if kept.deterministic() == row.deterministic() {
@@ -501,16 +510,24 @@ mod tests {
         let constant = [test_row("t1", Constant, true, 1.0), test_row("t2", Constant, true, 1.0)];
         write_run(&dir("constant"), &config(&[Constant], 2), &constant);
         let inputs = [dir("optimised1"), dir("constant"), dir("optimised0")];
-        assert_eq!(merge(&inputs, &dir("all")).unwrap(), 4);
+        assert_eq!(merge(&inputs, &dir("all"), None).unwrap(), 4);
         let merged = read_config(&dir("all")).unwrap().unwrap();
         assert_eq!(merged, config(&[Constant, Optimised], 2), "every method, paper order, whole");
         assert_eq!(read_rows(&dir("all")).unwrap().len(), 4);
 
         // The same method twice in one shard, and other parameters, are refused.
-        let twice = merge(&[dir("constant"), dir("constant")], &dir("twice")).unwrap_err().to_string();
+        // Only some methods: the others' rows and overlaps are left out.
+        let only =
+            merge(&[dir("constant"), dir("optimised0"), dir("constant")], &dir("only"), Some(&[Optimised]));
+        assert_eq!(only.unwrap(), 1);
+        assert_eq!(read_config(&dir("only")).unwrap().unwrap(), config(&[Optimised], 2));
+        let missing = merge(&[dir("constant")], &dir("missing"), Some(&[Panning])).unwrap_err().to_string();
+        assert!(missing.contains("no input directory ran panning"), "{missing}");
+
+        let twice = merge(&[dir("constant"), dir("constant")], &dir("twice"), None).unwrap_err().to_string();
         assert!(twice.contains("both shard 1/1 of a method"), "{twice}");
         write_run(&dir("other"), &config(&[Panning], 3), &[]);
-        let other = merge(&[dir("constant"), dir("other")], &dir("bad")).unwrap_err().to_string();
+        let other = merge(&[dir("constant"), dir("other")], &dir("bad"), None).unwrap_err().to_string();
         assert!(other.contains("hold different runs"), "{other}");
     }
 }

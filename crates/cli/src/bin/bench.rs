@@ -107,6 +107,9 @@ enum Command {
         dirs: Vec<PathBuf>,
         #[arg(long)]
         out: PathBuf,
+        /// Comma-separated gaze methods to keep (default: every input's).
+        #[arg(long, value_delimiter = ',')]
+        methods: Option<Vec<String>>,
     },
     /// The paper's tables (Markdown, also written as DIR/report.md) and plots (PNG, SVG).
     Report { dir: PathBuf },
@@ -367,8 +370,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             run_scenes("scenes", paths, &reps, &run, "bench-results/scenes")
         }
-        Command::Merge { dirs, out } => {
-            let n = sightline_bench::merge(&dirs, &out)?;
+        Command::Merge { dirs, out, methods: only } => {
+            let only = only.as_deref().map(methods).transpose()?;
+            let n = sightline_bench::merge(&dirs, &out, only.as_deref())?;
             eprintln!("merged {n} rows from {} directories into {}", dirs.len(), out.display());
             Ok(ExitCode::SUCCESS)
         }
