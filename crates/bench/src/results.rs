@@ -21,6 +21,9 @@ use crate::tasks::TaskSpec;
 
 /// The results file of a run directory.
 pub const RESULTS_FILE: &str = "results.jsonl";
+/// A finished run's rows as published (`gzip -9n results.jsonl`), read when
+/// there is no `results.jsonl`.
+pub const RESULTS_FILE_GZ: &str = "results.jsonl.gz";
 /// The configuration file of a run directory.
 pub const CONFIG_FILE: &str = "config.json";
 #[derive(Debug, thiserror::Error)]
@@ -223,16 +226,19 @@ fn write_config(dir: &Path, config: &RunConfig) -> Result<(), BenchError> {
     std::fs::write(&path, text + "\n").map_err(|err| BenchError::io(&path, err))
 }
 
-/// Reads every row of `DIR/results.jsonl` (none if it does not exist). A last
-/// line without its newline that does not parse (a crash mid-write) is left
-/// out; `truncate_to` then says where the good part ends.
+/// Reads every row of the results file `path` (none if it does not exist). A
+/// last line without its newline that does not parse (a crash mid-write) is
+/// left out; `truncate_to` then says where the good part ends.
 fn read_rows_at(path: &Path) -> Result<(Vec<Row>, Option<u64>), BenchError> {
-    let file = match File::open(path) {
-        Ok(file) => file,
-        Err(err) if err.kind() == std::io::ErrorKind::NotFound => return Ok((Vec::new(), None)),
-        Err(err) => return Err(BenchError::io(path, err)),
-    };
-    let mut reader = BufReader::new(file);
+    match File::open(path) {
+        Ok(file) => read_rows_from(path, BufReader::new(file)),
+        Err(err) if err.kind() == std::io::ErrorKind::NotFound => Ok((Vec::new(), None)),
+        Err(err) => Err(BenchError::io(path, err)),
+    }
+}
+
+/// [`read_rows_at`] of the lines of `reader`, which reads `path`.
+fn read_rows_from(path: &Path, mut reader: impl BufRead) -> Result<(Vec<Row>, Option<u64>), BenchError> {
     let mut rows = Vec::new();
     let mut good_end = 0u64;
     let mut line = String::new();
@@ -263,9 +269,19 @@ fn read_rows_at(path: &Path) -> Result<(Vec<Row>, Option<u64>), BenchError> {
     }
 }
 
-/// Every row of a run directory, in file order.
+/// Every row of a run directory, in file order: of `results.jsonl`, or of
+/// the published `results.jsonl.gz` when there is no `results.jsonl`.
 pub fn read_rows(dir: &Path) -> Result<Vec<Row>, BenchError> {
-    Ok(read_rows_at(&dir.join(RESULTS_FILE))?.0)
+    let (plain, packed) = (dir.join(RESULTS_FILE), dir.join(RESULTS_FILE_GZ));
+    if !plain.exists() && packed.exists() {
+        let file = File::open(&packed).map_err(|err| BenchError::io(&packed, err))?;
+        let (rows, cut) = read_rows_from(&packed, BufReader::new(flate2::read::GzDecoder::new(file)))?;
+        if cut.is_some() {
+            return Err(BenchError::Invalid(format!("{}: its last row is cut short", packed.display())));
+        }
+        return Ok(rows);
+    }
+    Ok(read_rows_at(&plain)?.0)
 }
 
 /// An open run directory: the rows so far, and the file new rows go to.
@@ -489,6 +505,31 @@ mod tests {
         write_config(dir, config).unwrap();
         let text: String = rows.iter().map(|r| serde_json::to_string(r).unwrap() + "\n").collect();
         std::fs::write(dir.join(RESULTS_FILE), text).unwrap();
+    }
+
+    #[test]
+    fn published_rows_are_read_from_the_gzipped_file_when_there_is_no_plain_one() {
+        use std::io::Write as _;
+        let dir = tempfile::tempdir().unwrap();
+        let rows = [
+            test_row("t1", GazeMethod::Constant, true, 1.0),
+            test_row("t2", GazeMethod::Optimised, false, 2.0),
+        ];
+        let text: String = rows.iter().map(|r| serde_json::to_string(r).unwrap() + "\n").collect();
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+        gz.write_all(text.as_bytes()).unwrap();
+        std::fs::write(dir.path().join(RESULTS_FILE_GZ), gz.finish().unwrap()).unwrap();
+        assert_eq!(read_rows(dir.path()).unwrap(), rows);
+        // A plain file, when there is one, is the run's.
+        std::fs::write(dir.path().join(RESULTS_FILE), &text[..text.find('\n').unwrap() + 1]).unwrap();
+        assert_eq!(read_rows(dir.path()).unwrap(), rows[..1]);
+        // A cut-short published file is an error, not a silently shorter run.
+        std::fs::remove_file(dir.path().join(RESULTS_FILE)).unwrap();
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+        gz.write_all(&text.as_bytes()[..text.len() - 5]).unwrap();
+        std::fs::write(dir.path().join(RESULTS_FILE_GZ), gz.finish().unwrap()).unwrap();
+        let err = read_rows(dir.path()).unwrap_err().to_string();
+        assert!(err.contains("cut short"), "{err}");
     }
 
     #[test]
