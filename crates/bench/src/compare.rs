@@ -13,7 +13,8 @@
 //! - mean coverage (the paper's figure) and seen coverage, over the instances
 //!   it succeeds in at every setting;
 //! - the gaze stage's time per decision (median of the episodes' medians:
-//!   wall clock, so it depends on the machine and its load);
+//!   wall clock, so it depends on the machine and its load), and its
+//!   decisions per simulated second;
 //! - rows identical to the reference's (everything but the wall clock).
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -62,6 +63,8 @@ pub struct SettingResult {
     pub mean_seen_coverage: Option<f64>,
     /// Median over instances of the episode's median gaze time per decision (ms).
     pub gaze_median_ms: Option<f64>,
+    /// Median over instances of the episode's gaze decisions per simulated second.
+    pub decisions_per_s: Option<f64>,
     /// Rows equal to the reference's apart from the wall clock.
     pub identical_to_reference: usize,
 }
@@ -198,6 +201,11 @@ fn compare_method(settings: &[Setting], method: GazeMethod) -> Option<MethodComp
             };
             let mut gaze: Vec<f64> =
                 all.iter().filter_map(|r| r.timings_ms.get("gaze")).map(|t| t.median).collect();
+            let mut rate: Vec<f64> = all
+                .iter()
+                .filter(|r| r.sim_time_s > 0.0)
+                .filter_map(|r| Some(r.timings_ms.get("gaze")?.calls as f64 / r.sim_time_s))
+                .collect();
             SettingResult {
                 label: (*label).to_owned(),
                 successes: all.iter().filter(|r| r.success).count(),
@@ -213,6 +221,7 @@ fn compare_method(settings: &[Setting], method: GazeMethod) -> Option<MethodComp
                 mean_coverage: mean(&|r| Some(r.coverage_percent)),
                 mean_seen_coverage: mean(&|r| r.seen_coverage_percent),
                 gaze_median_ms: median(&mut gaze),
+                decisions_per_s: median(&mut rate),
                 identical_to_reference: instances
                     .iter()
                     .filter(|i| rows[*i].deterministic() == reference[*i].deterministic())
@@ -276,6 +285,9 @@ pub fn markdown(settings: &[Setting], comparisons: &[MethodComparison]) -> Strin
             s.gaze_median_ms
                 .map_or("–".into(), |t| if t < 1.0 { format!("{t:.3} ms") } else { format!("{t:.1} ms") })
         });
+        row(&mut md, "gaze decisions per simulated second, median", &|_, s| {
+            s.decisions_per_s.map_or("–".into(), |r| format!("{r:.2}"))
+        });
         row(&mut md, "rows identical to the reference's", &|n, s| {
             reference_dash(n, s.identical_to_reference.to_string())
         });
@@ -299,7 +311,7 @@ mod tests {
     use super::*;
     use crate::results::{RunConfig, Shard, test_row};
     use GazeMethod::*;
-    use sightline_runner::CollisionRecord;
+    use sightline_runner::{CollisionRecord, StageTiming};
 
     fn setting(label: &str, rows: Vec<Row>) -> Setting {
         Setting { label: label.into(), rows }
@@ -316,10 +328,15 @@ mod tests {
             }),
             ..r
         };
+        // One decision every 0.5 s or 0.1 s of the rows' 5 s, at 4 or 6 ms.
+        let timed = |calls: usize, median: f64, r: Row| Row {
+            timings_ms: [("gaze".to_owned(), StageTiming { median, p95: median, calls, total: 0.0 })].into(),
+            ..r
+        };
         let slow = setting(
             "period=0.5",
             vec![
-                test_row("t1", Optimised, true, 10.0),
+                timed(10, 4.0, test_row("t1", Optimised, true, 10.0)),
                 test_row("t2", Optimised, true, 20.0),
                 test_row("t3", Optimised, false, 1.0),
                 test_row("t4", Optimised, true, 30.0),
@@ -330,7 +347,7 @@ mod tests {
             "period=0.1",
             vec![
                 // t1 identical; t2 seen less; t3 gained; t4 lost to a mover; t5 only here.
-                test_row("t1", Optimised, true, 10.0),
+                timed(50, 6.0, test_row("t1", Optimised, true, 10.0)),
                 test_row("t2", Optimised, true, 16.0),
                 test_row("t3", Optimised, true, 2.0),
                 moving(test_row("t4", Optimised, false, 3.0)),
@@ -353,6 +370,9 @@ mod tests {
         assert_eq!(reference.mean_coverage, Some(15.0));
         assert_eq!(other.mean_coverage, Some(13.0));
         assert_eq!(other.mean_seen_coverage, Some(6.5));
+        // Only t1 has timings; they are not part of a row's identity.
+        assert_eq!((reference.gaze_median_ms, reference.decisions_per_s), (Some(4.0), Some(2.0)));
+        assert_eq!((other.gaze_median_ms, other.decisions_per_s), (Some(6.0), Some(10.0)));
 
         let md = markdown(&settings, &c);
         assert!(md.contains("| | period=0.5 | period=0.1 |"), "{md}");
