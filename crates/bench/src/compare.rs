@@ -22,9 +22,8 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use sightline_gaze::GazeMethod;
-use sightline_runner::Outcome;
 
-use crate::report::{mcnemar_exact, median, p_value, wilson_interval};
+use crate::report::{mcnemar_exact, mean_if_all, median, p_value, wilson_interval};
 use crate::results::{BenchError, CONFIG_FILE, Key, Row, read_config, read_rows};
 
 /// One setting's rows, pooled from the directories that ran it.
@@ -195,10 +194,8 @@ fn compare_method(settings: &[Setting], method: GazeMethod) -> Option<MethodComp
             let (all, succeeded) = (on(&instances), on(&all_succeeded));
             let gained = instances.iter().filter(|i| rows[*i].success && !reference[*i].success).count();
             let lost = instances.iter().filter(|i| !rows[*i].success && reference[*i].success).count();
-            let mean = |figure: &dyn Fn(&Row) -> Option<f64>| -> Option<f64> {
-                let values: Option<Vec<f64>> = succeeded.iter().map(|r| figure(r)).collect();
-                values.filter(|v| !v.is_empty()).map(|v| v.iter().sum::<f64>() / v.len() as f64)
-            };
+            let mean =
+                |figure: &dyn Fn(&Row) -> Option<f64>| mean_if_all(succeeded.iter().map(|r| figure(r)));
             let mut gaze: Vec<f64> =
                 all.iter().filter_map(|r| r.timings_ms.get("gaze")).map(|t| t.median).collect();
             let mut rate: Vec<f64> = all
@@ -212,12 +209,7 @@ fn compare_method(settings: &[Setting], method: GazeMethod) -> Option<MethodComp
                 gained,
                 lost,
                 p_value: mcnemar_exact(gained, lost),
-                moving_collisions: all
-                    .iter()
-                    .filter(|r| {
-                        r.outcome == Outcome::Collision && r.collision.as_ref().is_some_and(|c| c.moving)
-                    })
-                    .count(),
+                moving_collisions: all.iter().filter(|r| r.hit_a_mover()).count(),
                 mean_coverage: mean(&|r| Some(r.coverage_percent)),
                 mean_seen_coverage: mean(&|r| r.seen_coverage_percent),
                 gaze_median_ms: median(&mut gaze),

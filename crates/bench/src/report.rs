@@ -178,6 +178,12 @@ pub fn mcnemar_exact(b: usize, c: usize) -> f64 {
     (2.0 * tail).min(1.0)
 }
 
+/// The mean of `values` when there is at least one and every one is known.
+pub(crate) fn mean_if_all(values: impl IntoIterator<Item = Option<f64>>) -> Option<f64> {
+    let values: Option<Vec<f64>> = values.into_iter().collect();
+    values.filter(|v| !v.is_empty()).map(|v| v.iter().sum::<f64>() / v.len() as f64)
+}
+
 /// The upper median (the middle value, or the larger of the two middle ones).
 pub(crate) fn median(values: &mut [f64]) -> Option<f64> {
     if values.is_empty() {
@@ -235,11 +241,11 @@ fn group(scene: &str, rows: &[&Row]) -> GroupStats {
             let s = &mut stats[m];
             s.episodes += 1;
             s.successes += row.success as usize;
-            match (row.outcome, &row.collision) {
-                (Outcome::Collision, Some(c)) if c.moving => s.failures.collision_moving += 1,
-                (Outcome::Collision, _) => s.failures.collision_static += 1,
-                (Outcome::Timeout, _) => s.failures.timeout += 1,
-                (Outcome::Unreachable, _) => s.failures.unreachable += 1,
+            match row.outcome {
+                Outcome::Collision if row.hit_a_mover() => s.failures.collision_moving += 1,
+                Outcome::Collision => s.failures.collision_static += 1,
+                Outcome::Timeout => s.failures.timeout += 1,
+                Outcome::Unreachable => s.failures.unreachable += 1,
                 _ => {}
             }
             for (stage, t) in &row.timings_ms {
@@ -256,19 +262,13 @@ fn group(scene: &str, rows: &[&Row]) -> GroupStats {
     }
     for (m, s) in stats.iter_mut().enumerate() {
         // A mean over the all-succeeded instances, when every one of them has the figure.
-        let mean = |figure: &dyn Fn(&Row) -> Option<f64>| -> Option<f64> {
-            let values: Option<Vec<f64>> = all_succeeded.iter().map(|i| figure(i[&m])).collect();
-            values.filter(|v| !v.is_empty()).map(|v| v.iter().sum::<f64>() / v.len() as f64)
-        };
+        let mean =
+            |figure: &dyn Fn(&Row) -> Option<f64>| mean_if_all(all_succeeded.iter().map(|i| figure(i[&m])));
         s.mean_coverage_all_succeeded = mean(&|r| Some(r.coverage_percent));
         s.mean_room_coverage_all_succeeded = mean(&|r| r.room_coverage_percent);
         s.mean_seen_coverage_all_succeeded = mean(&|r| r.seen_coverage_percent);
-        let shares: Option<Vec<f64>> = all_succeeded
-            .iter()
-            .map(|i| i[&m].coverage_bound_percent.filter(|&b| b > 0.0).map(|b| i[&m].coverage_percent / b))
-            .collect();
         s.mean_share_of_bound =
-            shares.filter(|v| !v.is_empty()).map(|v| v.iter().sum::<f64>() / v.len() as f64);
+            mean(&|r| r.coverage_bound_percent.filter(|&b| b > 0.0).map(|b| r.coverage_percent / b));
         s.stage_median_ms = stage_samples[m]
             .iter_mut()
             .filter_map(|(stage, v)| median(v).map(|x| (stage.clone(), x)))

@@ -142,6 +142,11 @@ impl Row {
         })
     }
 
+    /// Whether the episode ended in a collision with a moving obstacle.
+    pub fn hit_a_mover(&self) -> bool {
+        self.outcome == Outcome::Collision && self.collision.as_ref().is_some_and(|c| c.moving)
+    }
+
     /// The row without its wall-clock fields: what a deterministic rerun reproduces.
     pub fn deterministic(&self) -> Row {
         Row { wall_time_s: 0.0, timings_ms: BTreeMap::new(), ..self.clone() }
