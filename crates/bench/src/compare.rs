@@ -75,8 +75,9 @@ type Pooled<'a> = BTreeMap<Key, (Row, &'a PathBuf)>;
 type ByInstance<'a> = BTreeMap<(&'a str, u64), &'a Row>;
 
 /// Reads the run directories `dirs` as settings: one per distinct parameter
-/// set, in order of first appearance. Rejects directories of different
-/// benchmarks, an episode present twice in one setting, and a single setting
+/// set, in order of first appearance; an episode in two directories of one
+/// setting counts once. Rejects directories of different benchmarks, an
+/// episode with two different results at one setting, and a single setting
 /// (nothing to compare).
 pub fn load(dirs: &[PathBuf]) -> Result<Vec<Setting>, BenchError> {
     let mut benchmark: Option<(String, &PathBuf)> = None;
@@ -107,14 +108,20 @@ pub fn load(dirs: &[PathBuf]) -> Result<Vec<Setting>, BenchError> {
         let rows = &mut settings[n].1;
         for row in read_rows(dir)? {
             let key = row.key();
-            if let Some((_, from)) = rows.get(&key) {
-                return Err(BenchError::Invalid(format!(
-                    "{key} is in both {} and {}, which hold the same setting",
-                    from.display(),
-                    dir.display()
-                )));
+            match rows.get(&key) {
+                // The same episode in two runs of the setting (a method kept in both).
+                Some((kept, _)) if kept.deterministic() == row.deterministic() => {}
+                Some((_, from)) => {
+                    return Err(BenchError::Invalid(format!(
+                        "{key} is in both {} and {} with different results, at the same setting",
+                        from.display(),
+                        dir.display()
+                    )));
+                }
+                None => {
+                    rows.insert(key, (row, dir));
+                }
             }
-            rows.insert(key, (row, dir));
         }
     }
     if settings.len() < 2 {
@@ -399,8 +406,15 @@ mod tests {
         // One setting only; a row twice in one setting; another benchmark.
         let one = load(&[a.clone(), b.clone()]).unwrap_err().to_string();
         assert!(one.contains("nothing to compare"), "{one}");
-        let twice = load(&[a.clone(), a.clone(), c.clone()]).unwrap_err().to_string();
-        assert!(twice.contains("t1 / optimised / seed 0 is in both"), "{twice}");
+        let twice = load(&[a.clone(), a.clone(), c.clone()]).unwrap();
+        assert_eq!(twice[0].rows.len(), 1, "the same episode twice counts once");
+        let a2 = tmp.path().join("a2");
+        write_run(&a2, &[Optimised], params(0.5), &[test_row("t1", Optimised, false, 1.0)]);
+        let differ = load(&[a.clone(), a2, c.clone()]).unwrap_err().to_string();
+        assert!(
+            differ.contains("t1 / optimised / seed 0 is in both") && differ.contains("different results"),
+            "{differ}"
+        );
         let d = tmp.path().join("d");
         write_run(&d, &[Optimised], params(0.1), &[]);
         let config = std::fs::read_to_string(d.join(CONFIG_FILE)).unwrap().replace("\"dynamic\"", "\"2d\"");
