@@ -269,7 +269,7 @@ pub fn markdown(settings: &[Setting], comparisons: &[MethodComparison]) -> Strin
             None => "–".into(),
         });
         row(&mut md, "gained / lost against the reference, exact McNemar p", &|n, s| {
-            reference_dash(n, format!("{} / {}, p = {}", s.gained, s.lost, p_value(s.p_value)))
+            reference_dash(n, format!("{} / {}, {}", s.gained, s.lost, p_value(s.p_value)))
         });
         row(&mut md, "collisions with a moving obstacle", &|_, s| s.moving_collisions.to_string());
         let coverage =

@@ -421,8 +421,9 @@ pub type Figure = fn(&MethodStats) -> Option<f64>;
 /// Sets of identical rows listed by name in the report (the count is always given).
 const MAX_LISTED: usize = 20;
 
+/// "p = 0.034", or "p < 0.001".
 pub(crate) fn p_value(p: f64) -> String {
-    if p < 0.001 { "< 0.001".into() } else { format!("{p:.3}") }
+    if p < 0.001 { "p < 0.001".into() } else { format!("p = {p:.3}") }
 }
 
 fn pct(x: Option<f64>) -> String {
@@ -489,7 +490,7 @@ pub fn markdown(groups: &[GroupStats]) -> String {
             let _ = write!(md, "| {} ({}) |", g.scene, g.instances);
             cells(&mut md, g, &|s| {
                 g.paired.iter().find(|p| p.baseline == s.method).map_or("–".into(), |p| {
-                    format!("{} / {}, p = {}", p.optimised_only, p.baseline_only, p_value(p.p_value))
+                    format!("{} / {}, {}", p.optimised_only, p.baseline_only, p_value(p.p_value))
                 })
             });
         }
@@ -946,6 +947,7 @@ mod tests {
         let md = markdown(&groups);
         assert!(md.contains("| s (6) | 33.3 % (2/6) [9.7–70.0] | 83.3 % (5/6) [43.6–97.0] |"), "{md}");
         assert!(md.contains("| s (6) | 4 / 1, p = 0.375 | – |"), "{md}");
+        assert_eq!(p_value(2e-4), "p < 0.001");
         assert!(md.contains("| s | 1 / 2 / 1 / 0 | 1 / 0 / 0 / 0 |"), "{md}");
         assert!(md.contains("- t / panning: seeds [0, 1]"), "{md}");
         assert_eq!(md.matches("| s | 3.00× | 1.00× |").count(), 3, "three coverage ratios: {md}");
