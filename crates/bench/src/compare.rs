@@ -79,7 +79,9 @@ type ByInstance<'a> = BTreeMap<(&'a str, u64), &'a Row>;
 /// setting counts once. Rejects directories of different benchmarks, an
 /// episode with two different results at one setting, and a single setting
 /// (nothing to compare).
-pub fn load(dirs: &[PathBuf]) -> Result<Vec<Setting>, BenchError> {
+/// With `only`, the other methods' rows are left out (each named method must
+/// be in a directory's rows).
+pub fn load(dirs: &[PathBuf], only: Option<&[GazeMethod]>) -> Result<Vec<Setting>, BenchError> {
     let mut benchmark: Option<(String, &PathBuf)> = None;
     let mut settings: Vec<(serde_json::Value, Pooled)> = Vec::new();
     for dir in dirs {
@@ -106,7 +108,7 @@ pub fn load(dirs: &[PathBuf]) -> Result<Vec<Setting>, BenchError> {
             }
         };
         let rows = &mut settings[n].1;
-        for row in read_rows(dir)? {
+        for row in read_rows(dir)?.into_iter().filter(|r| only.is_none_or(|only| only.contains(&r.method))) {
             let key = row.key();
             match rows.get(&key) {
                 // The same episode in two runs of the setting (a method kept in both).
@@ -122,6 +124,11 @@ pub fn load(dirs: &[PathBuf]) -> Result<Vec<Setting>, BenchError> {
                     rows.insert(key, (row, dir));
                 }
             }
+        }
+    }
+    for method in only.unwrap_or_default() {
+        if !settings.iter().any(|(_, rows)| rows.values().any(|(r, _)| r.method == *method)) {
+            return Err(BenchError::Invalid(format!("no directory has rows of {}", method.as_str())));
         }
     }
     if settings.len() < 2 {
@@ -398,19 +405,23 @@ mod tests {
         write_run(&a, &[Optimised], params(0.5), &[test_row("t1", Optimised, true, 1.0)]);
         write_run(&b, &[Panning], params(0.5), &[test_row("t1", Panning, true, 1.0)]);
         write_run(&c, &[Optimised, Panning], params(0.2), &[test_row("t1", Optimised, false, 1.0)]);
-        let settings = load(&[a.clone(), b.clone(), c.clone()]).unwrap();
+        let settings = load(&[a.clone(), b.clone(), c.clone()], None).unwrap();
         let labels: Vec<&str> = settings.iter().map(|s| s.label.as_str()).collect();
         assert_eq!(labels, ["gaze.period_s=0.5", "gaze.period_s=0.2"]);
         assert_eq!(settings[0].rows.len(), 2, "a and b pooled");
+        let only = load(&[a.clone(), b.clone(), c.clone()], Some(&[Panning])).unwrap();
+        assert!(only.iter().all(|s| s.rows.iter().all(|r| r.method == Panning)));
+        let none = load(&[a.clone(), c.clone()], Some(&[LookAhead])).unwrap_err().to_string();
+        assert!(none.contains("no directory has rows of look-ahead"), "{none}");
 
         // One setting only; a row twice in one setting; another benchmark.
-        let one = load(&[a.clone(), b.clone()]).unwrap_err().to_string();
+        let one = load(&[a.clone(), b.clone()], None).unwrap_err().to_string();
         assert!(one.contains("nothing to compare"), "{one}");
-        let twice = load(&[a.clone(), a.clone(), c.clone()]).unwrap();
+        let twice = load(&[a.clone(), a.clone(), c.clone()], None).unwrap();
         assert_eq!(twice[0].rows.len(), 1, "the same episode twice counts once");
         let a2 = tmp.path().join("a2");
         write_run(&a2, &[Optimised], params(0.5), &[test_row("t1", Optimised, false, 1.0)]);
-        let differ = load(&[a.clone(), a2, c.clone()]).unwrap_err().to_string();
+        let differ = load(&[a.clone(), a2, c.clone()], None).unwrap_err().to_string();
         assert!(
             differ.contains("t1 / optimised / seed 0 is in both") && differ.contains("different results"),
             "{differ}"
@@ -419,7 +430,7 @@ mod tests {
         write_run(&d, &[Optimised], params(0.1), &[]);
         let config = std::fs::read_to_string(d.join(CONFIG_FILE)).unwrap().replace("\"dynamic\"", "\"2d\"");
         std::fs::write(d.join(CONFIG_FILE), config).unwrap();
-        let other = load(&[a, d]).unwrap_err().to_string();
+        let other = load(&[a, d], None).unwrap_err().to_string();
         assert!(other.contains("is a `dynamic` run but") && other.contains("`2d` run"), "{other}");
     }
 }

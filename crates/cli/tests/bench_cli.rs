@@ -313,6 +313,9 @@ fn tiny_dynamic_benchmark_resumes_shards_merges_and_replays_an_export() {
     let table = String::from_utf8_lossy(&out.stdout);
     assert!(table.contains("### look-ahead: 2 instances"), "{table}");
     assert!(table.contains("| | gaze_period_s=0.5 | gaze_period_s=0.2 |"), "{table}");
+    let out = bench(&["compare", "--methods", "constant", &whole, &path("period")]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("no directory has rows of constant"), "{}", stderr(&out));
     let out = bench(&["compare", &whole]);
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("nothing to compare"), "{}", stderr(&out));

@@ -117,6 +117,9 @@ enum Command {
     Compare {
         #[arg(required = true)]
         dirs: Vec<PathBuf>,
+        /// Comma-separated gaze methods to compare (default: every method in the directories).
+        #[arg(long, value_delimiter = ',')]
+        methods: Option<Vec<String>>,
     },
 }
 
@@ -376,8 +379,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             eprintln!("merged {n} rows from {} directories into {}", dirs.len(), out.display());
             Ok(ExitCode::SUCCESS)
         }
-        Command::Compare { dirs } => {
-            let settings = sightline_bench::compare::load(&dirs)?;
+        Command::Compare { dirs, methods: only } => {
+            let only = only.as_deref().map(methods).transpose()?;
+            let settings = sightline_bench::compare::load(&dirs, only.as_deref())?;
             let comparisons = sightline_bench::compare::compare(&settings);
             println!("{}", sightline_bench::compare::markdown(&settings, &comparisons));
             Ok(ExitCode::SUCCESS)
