@@ -8,7 +8,7 @@
 // Usage:
 //   node tests/browser/screenshot.mjs --check     (are the tools there? exit 0 or 3)
 //   node tests/browser/screenshot.mjs --url URL --out shot.png
-//        [--app sightline] [--timeout-s 90] [--chromium /usr/bin/chromium]
+//        [--app sightline] [--timeout-s 180] [--chromium /usr/bin/chromium]
 //        [--width 1600] [--height 900] [--crop 0.22,0.10,0.62,0.42]
 //
 // The last line on stdout is a JSON verdict. Exit status: 0 all checks passed,
@@ -39,7 +39,7 @@ function parseArgs(argv) {
     url: null,
     out: null,
     app: "sightline",
-    timeoutS: 90,
+    timeoutS: 180,
     chromium: "/usr/bin/chromium",
     width: 1600,
     height: 900,
@@ -79,6 +79,10 @@ function usage(message) {
 }
 
 const started = Date.now();
+// One screenshot may take longer than Playwright's default 30 s: the viewer is drawn by
+// software WebGL, and on a loaded 2-core CI machine a frame took more than that.
+const SCREENSHOT_TIMEOUT_MS = 120_000;
+const capture = (page) => page.screenshot({ type: "png", timeout: SCREENSHOT_TIMEOUT_MS });
 const elapsedS = () => Math.round((Date.now() - started) / 100) / 10;
 
 /// Prints the verdict and exits.
@@ -258,13 +262,13 @@ async function main() {
     if (verdict.failures.length === 0) {
       do {
         await page.waitForTimeout(1000);
-        shot = await page.screenshot({ type: "png" });
+        shot = await capture(page);
         png = PNG.sync.read(shot);
         stats = regionStats(png, args.crop);
       } while (!drawn(stats) && Date.now() < deadline);
       // A last frame once drawing has settled, for the record.
       await page.waitForTimeout(1500);
-      shot = await page.screenshot({ type: "png" });
+      shot = await capture(page);
       png = PNG.sync.read(shot);
       stats = regionStats(png, args.crop);
       verdict.view_3d = { crop: args.crop, ...stats };
@@ -274,7 +278,7 @@ async function main() {
         );
       }
     } else {
-      shot = await page.screenshot({ type: "png" });
+      shot = await capture(page);
       png = PNG.sync.read(shot);
     }
     writeFileSync(args.out, shot);

@@ -149,12 +149,12 @@ fn free_every_method_always_succeeds_and_optimised_covers_twice_the_best_baselin
 }
 
 /// The first 12 generated tasks of `bench dynamic` (default ranges, seed 0),
-/// every method: the dynamic claims are checked on these rather than on the
-/// one tuned `dynamic.ron`.
-fn first_dynamic_tasks() -> Tally {
+/// by the given methods: the dynamic claims are checked on these rather than
+/// on the one tuned `dynamic.ron`.
+fn first_dynamic_tasks(methods: &[GazeMethod]) -> Tally {
     let params = ParamsDynamic::DEFAULT;
     let tasks: Vec<(usize, GazeMethod)> =
-        (0..12).flat_map(|k| GazeMethod::PAPER.map(move |m| (k, m))).collect();
+        (0..12).flat_map(|k| methods.iter().map(move |&m| (k, m))).collect();
     let runs: Vec<Summary> = tasks
         .into_par_iter()
         .map(|(k, method)| {
@@ -172,20 +172,20 @@ fn first_dynamic_tasks() -> Tally {
 /// Ahead the direction holds on generated tasks.
 #[test]
 fn on_the_first_dynamic_benchmark_tasks_optimised_succeeds_more_often_than_look_ahead() {
-    let t = first_dynamic_tasks();
+    let t = first_dynamic_tasks(&[GazeMethod::Optimised, GazeMethod::LookAhead]);
     let (opt, look_ahead) = (t.successes(GazeMethod::Optimised), t.successes(GazeMethod::LookAhead));
     assert!(opt > look_ahead, "optimised {opt} vs look-ahead {look_ahead} of 12");
 }
 
 /// The paper's Dynamic against Constant and Panning (0/10 each there). This
 /// does NOT hold on these 12 tasks: optimised 8, constant 11, panning 6
-/// (over all 200 tasks optimised leads, 113 to 96 and 103, but not by the
+/// (over all 200 tasks optimised leads, 112 to 96 and 103, but not by the
 /// paper's margin; see the README's results). Kept, ignored, so that
 /// `cargo test -- --ignored` shows where the claim stands.
 #[test]
 #[ignore = "the paper's claim fails on these 12 tasks: optimised 8 vs constant 11 (README, Results)"]
 fn on_the_first_dynamic_benchmark_tasks_optimised_succeeds_at_least_as_often_as_each_baseline() {
-    let t = first_dynamic_tasks();
+    let t = first_dynamic_tasks(&GazeMethod::PAPER);
     let opt = t.successes(GazeMethod::Optimised);
     for m in GazeMethod::PAPER.into_iter().filter(|&m| m != GazeMethod::Optimised) {
         assert!(opt >= t.successes(m), "optimised {opt} < {m} {} of 12", t.successes(m));

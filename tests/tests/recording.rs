@@ -11,7 +11,7 @@ use sightline_viz::{EpisodeRecorder, Recorder, Sinks};
 
 /// Runs a scene into an .rrd file and returns the summary and the base link's
 /// logged translation per tick.
-pub fn record(scene: &str, dir: &std::path::Path) -> (Summary, BTreeMap<i64, [f32; 3]>) {
+fn record(scene: &str, dir: &std::path::Path) -> (Summary, BTreeMap<i64, [f32; 3]>) {
     let loaded = Scene::load(&scene_path(scene)).unwrap();
     let path = dir.join(format!("{scene}.rrd"));
     let mut recorder =

@@ -1,8 +1,8 @@
 //! The pick scene (the paper's hardware experiment in simulation, its
 //! geometry and rationale in `scenes/pick.ron`) over eight seeds: the
-//! optimised head reaches the whole-body goal without contact in every one;
-//! what each baseline did is reported, not asserted (the scene is there to
-//! measure them).
+//! optimised head reaches the whole-body goal without contact in every one.
+//! The baselines are measured by `bench 3d` (the README's pick rows), not
+//! here: a test runs what it asserts.
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
@@ -17,36 +17,20 @@ fn the_optimised_head_picks_without_contact_over_eight_seeds() {
     let scene = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../scenes/pick.ron");
     let settings = RunSettings {
         out: out.path(),
-        methods: &GazeMethod::PAPER,
+        methods: &[GazeMethod::Optimised],
         shard: Shard::WHOLE,
         jobs: 2,
         progress: false,
     };
     run_scenes("scenes", &[scene], 8, 1, &settings, &AtomicBool::new(false)).expect("the pick runs");
     let rows = read_rows(out.path()).unwrap();
-    assert_eq!(rows.len(), 8 * GazeMethod::PAPER.len());
-    let report: Vec<String> = GazeMethod::PAPER
+    assert_eq!(rows.len(), 8);
+    let failures: Vec<String> = rows
         .iter()
-        .map(|&method| {
-            let mine: Vec<_> = rows.iter().filter(|r| r.method == method).collect();
-            let goals = mine.iter().filter(|r| r.outcome == Outcome::Goal).count();
-            let others: Vec<String> = mine
-                .iter()
-                .filter(|r| r.outcome != Outcome::Goal)
-                .map(|r| format!("seed {}: {:?}", r.seed, r.outcome))
-                .collect();
-            format!("{}: {goals}/8 at the goal {others:?}", method.as_str())
-        })
+        .filter(|r| r.outcome != Outcome::Goal)
+        .map(|r| format!("seed {}: {:?} {:?}", r.seed, r.outcome, r.collision))
         .collect();
-    eprintln!("pick, seeds 1-8: {}", report.join("; "));
-    for row in rows.iter().filter(|r| r.method == GazeMethod::Optimised) {
-        assert_eq!(
-            row.outcome,
-            Outcome::Goal,
-            "optimised, seed {}: {:?} ({})",
-            row.seed,
-            row.collision,
-            report.join("; ")
-        );
-    }
+    eprintln!("pick, seeds 1-8, optimised: {}/8 at the goal", 8 - failures.len());
+    assert!(failures.is_empty(), "optimised: {failures:?}");
+    assert!(rows.iter().all(|r| r.method == GazeMethod::Optimised));
 }

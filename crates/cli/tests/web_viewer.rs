@@ -22,10 +22,12 @@ use std::time::{Duration, Instant};
 use common::{Served, record, repo};
 
 const REQUIRE: &str = "SIGHTLINE_BROWSER_TESTS";
-/// The script's own deadline for the viewer to open the recording and draw it.
-const BROWSER_TIMEOUT_S: u64 = 90;
-/// Ours, on top of it (Chromium start-up and shutdown, OCR).
-const WATCHDOG: Duration = Duration::from_secs(BROWSER_TIMEOUT_S + 60);
+/// The script's own deadline for the viewer to open the recording and draw it. On a
+/// loaded 2-core CI machine the recording took 77 s to open.
+const BROWSER_TIMEOUT_S: u64 = 180;
+/// Ours, on top of it: Chromium start-up and shutdown, OCR, and the last two
+/// screenshots, which may each take up to the script's 120 s past its deadline.
+const WATCHDOG: Duration = Duration::from_secs(BROWSER_TIMEOUT_S + 2 * 120 + 60);
 
 /// One browser at a time: software rendering of two viewers at once on a small machine
 /// would only make both slow.
