@@ -20,10 +20,12 @@
 //!   model, the voxels of a path that meets the plan soon worth observing);
 //!   `horizon-predictive` is the horizon search with the same term.
 //!
-//! Scoring is exact and fast: the reward map is built once per decision as
-//! per-row prefix sums ([`RewardMap`]), and each candidate's frustum (the
-//! mapping crate's [`Frustum`], the same one that stamps the map) adds up two
-//! lookups per grid row it touches ([`score_frustum`]). A brute-force scorer
+//! Scoring is exact and fast: the reward map is built as per-row prefix sums
+//! ([`RewardMap`]), and each candidate's frustum (the mapping crate's
+//! [`Frustum`], the same one that stamps the map) adds up two lookups per grid
+//! row it touches ([`score_frustum`]). A decision builds the map one layer at a
+//! time and scores every candidate's rows of that layer before the next
+//! ([`score_frusta`]), so the lookups hit a layer still in cache. A brute-force scorer
 //! ([`score_frustum_reference`], [`Optimised::decide_reference`]) tests every
 //! voxel of the map and is tested to give identical scores and the identical winner.
 //!
@@ -50,7 +52,7 @@ pub use config::{
 pub use horizon::{Horizon, HorizonConfig, MAX_HORIZON_DECISIONS, PlannedView};
 pub use optimised::{Candidates, Optimised, OptimisedConfig, bonus_inside_reference};
 pub use predictive::{PredictionParams, Predictive, Predictor};
-pub use reward::{MAX_REWARD, RewardMap, RewardParams, score_frustum, score_frustum_reference};
+pub use reward::{MAX_REWARD, RewardMap, RewardParams, score_frusta, score_frustum, score_frustum_reference};
 pub use sightline_mapping::Frustum;
 pub use sightline_mapping::{Track, TrackerParams};
 pub use view::{CameraPlacement, aim_at, tilt_for_elevation};

@@ -1,13 +1,12 @@
 //! The paper's optimised gaze (Sec. III): greedy search over head poses for the
 //! largest total reward inside the field of view.
 
-use rayon::prelude::*;
 use sightline_core::field::{self, FieldError};
 use sightline_core::world::Workspace;
 use sightline_core::{JointState, PinholeCamera};
-use sightline_mapping::{Frustum, GridGeometry, SweptVolume, VoxelBox};
+use sightline_mapping::{Frustum, GridGeometry, SweptVolume};
 
-use crate::reward::{RewardMap, RewardParams, score_frustum, score_frustum_reference};
+use crate::reward::{RewardParams, score_frusta, score_frustum_reference};
 use crate::view::CameraPlacement;
 use crate::{
     GazeConfig, GazeContext, GazeController, GazeDecision, GazeError, GazeMethod, HeadTarget, Primitives,
@@ -146,7 +145,8 @@ impl OptimisedConfig {
 ///    its time index `v = n − s + 1` for the earliest plan index `n` sweeping a
 ///    voxel, so `v` counts plan steps from the sweep's start (1 = `plan[s]`);
 /// 2. the reward of every voxel by Eq. (2) ([`RewardParams`]), as per-row prefix
-///    sums ([`RewardMap`]) over the box holding every candidate's frustum;
+///    sums ([`RewardMap`](crate::RewardMap)) over the box holding every
+///    candidate's frustum, one layer at a time ([`score_frusta`]);
 /// 3. every candidate head pose ([`Candidates`]) in range gets the camera pose
 ///    at `plan[s]` with its pan and tilt and the measured torso lift, and scores
 ///    the total reward of the voxels whose centres are inside its [`Frustum`];
@@ -155,19 +155,18 @@ impl OptimisedConfig {
 ///    `|Δpan| + |Δtilt|` from the measured head, then to the earlier candidate.
 ///    With no candidate in range the head holds.
 ///
-/// Scores are computed in parallel over candidates; each is a sequential sum,
-/// so the decision does not depend on the number of threads.
+/// Scores are computed in parallel over layers, and each layer's share added
+/// in layer order, so the decision does not depend on the number of threads.
 #[derive(Debug)]
 pub struct Optimised {
     config: OptimisedConfig,
     swept: Option<SweptVolume>,
-    rewards: RewardMap,
 }
 
 impl Optimised {
     pub fn new(config: OptimisedConfig) -> Result<Self, GazeError> {
         config.validate()?;
-        Ok(Self { config, swept: None, rewards: RewardMap::new() })
+        Ok(Self { config, swept: None })
     }
 
     pub fn config(&self) -> &OptimisedConfig {
@@ -257,16 +256,12 @@ impl Optimised {
                 })
                 .collect()
         } else {
-            let region = frusta
-                .iter()
-                .flatten()
-                .fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, f| b.union(&f.bounding_box(&grid)));
-            self.rewards.build(&ctx.observations, swept.times(), &params, region);
-            self.rewards.add_bonus(bonus);
-            let rewards = &self.rewards;
+            let scored: Vec<Frustum> = frusta.iter().flatten().copied().collect();
+            let mut totals =
+                score_frusta(&ctx.observations, swept.times(), &params, bonus, &scored).into_iter();
             frusta
-                .par_iter()
-                .map(|f| f.as_ref().map_or(f64::NEG_INFINITY, |f| score_frustum(rewards, f)))
+                .iter()
+                .map(|f| f.map_or(f64::NEG_INFINITY, |_| totals.next().expect("one per frustum")))
                 .collect()
         };
 

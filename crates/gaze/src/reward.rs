@@ -5,7 +5,7 @@ use rayon::prelude::*;
 use sightline_core::field::{self, FieldError};
 
 use crate::GazeConfig;
-use sightline_mapping::{Frustum, GridGeometry, RowSpan, VoxelBox};
+use sightline_mapping::{Frustum, GridGeometry, LayerRows, RowSpan, VoxelBox};
 
 use crate::Observations;
 
@@ -75,7 +75,12 @@ impl RewardParams {
     fn reward_as<T>(&self, t: u32, v: u16, near_far: [T; 2], explore: impl Fn(u32) -> T) -> T {
         let v = u32::from(v);
         let [near, far] = near_far;
-        if v > 0 && t >= self.tau_c { if v <= self.near_steps { near } else { far } } else { explore(t) }
+        // Every case computed and one selected, with `&` rather than `&&`: no
+        // branch, so a row of rewards runs on vector lanes (`prefix_sums`).
+        let swept_unseen = (v > 0) & (t >= self.tau_c);
+        let swept = if v <= self.near_steps { near } else { far };
+        let explore = explore(t);
+        if swept_unseen { swept } else { explore }
     }
 
     /// Whether every reward is a whole number and a row of `width` voxels sums
@@ -192,7 +197,7 @@ impl RewardMap {
         region: VoxelBox,
     ) {
         let (update_count, p) = (observations.update_count, *params);
-        self.build_with(observations, swept, region, params, |stamp| p.age(stamp, update_count));
+        self.build_with(observations, swept, region, params, move |stamp| p.age(stamp, update_count));
     }
 
     /// As [`Self::build`], with every voxel just observed (age 0): what a
@@ -214,7 +219,7 @@ impl RewardMap {
         swept: &[u16],
         region: VoxelBox,
         params: &RewardParams,
-        age: impl Fn(u32) -> u32 + Sync,
+        age: impl Fn(u32) -> u32 + Sync + Copy,
     ) {
         let (grid, stamps) = (observations.grid, observations.stamps);
         assert_eq!(swept.len(), grid.len(), "one swept time index per voxel");
@@ -242,12 +247,13 @@ impl RewardMap {
         if self.whole {
             // The rows' totals fit (checked above).
             let whole = WholeRewards::new(params);
-            prefix_sums(&mut self.prefix_whole, len, layer_len, stride, row_inputs, |stamp, v| {
+            prefix_sums(&mut self.prefix_whole, len, layer_len, stride, row_inputs, move |stamp, v| {
                 whole.reward(age(stamp), v)
             });
         } else {
-            prefix_sums(&mut self.prefix, len, layer_len, stride, row_inputs, |stamp, v| {
-                params.reward(age(stamp), v)
+            let p = *params;
+            prefix_sums(&mut self.prefix, len, layer_len, stride, row_inputs, move |stamp, v| {
+                p.reward(age(stamp), v)
             });
         }
     }
@@ -316,6 +322,25 @@ impl RewardMap {
         }
     }
 
+    /// The total reward of row spans inside the region. The sums are exact
+    /// whole numbers (below 2⁵³) in a whole-number map, so adding them as u64
+    /// gives the f64 sum's value.
+    fn total(&self, spans: impl Iterator<Item = RowSpan>) -> f64 {
+        let spans = spans.map(|span| self.span_offsets(&span));
+        if self.whole {
+            let prefix = &self.prefix_whole;
+            match spans.map(|[first, end]| u64::from(prefix[end] - prefix[first])).sum::<u64>() {
+                // Every voxel's reward is at least 1, so only spans without a
+                // voxel sum to 0: the f64 sum of nothing, −0.
+                0 => -0.0,
+                total => total as f64,
+            }
+        } else {
+            let prefix = &self.prefix;
+            spans.map(|[first, end]| prefix[end] - prefix[first]).sum()
+        }
+    }
+
     /// Where a span inside the region starts and ends in the prefix buffer.
     #[inline]
     fn span_offsets(&self, span: &RowSpan) -> [usize; 2] {
@@ -333,13 +358,18 @@ impl RewardMap {
 /// each row's running sums of `reward(stamp, swept time index)` from 0, the
 /// row's stamps and sweep times from `row_inputs(row, layer)`; parallel over
 /// layers, each row summed in order.
+///
+/// Each row is two passes: every voxel's reward, then the running sum. The
+/// first has no dependence between voxels, so (with `reward` free of
+/// branches, as Eq. (2)'s selects are) it runs on vector lanes; one pass doing
+/// both is a chain of dependent, branching steps.
 fn prefix_sums<'a, T>(
     prefix: &mut Vec<T>,
     len: usize,
     layer_len: usize,
     stride: usize,
     row_inputs: impl Fn(usize, usize) -> (&'a [u32], &'a [u16]) + Sync,
-    reward: impl Fn(u32, u16) -> T + Sync,
+    reward: impl Fn(u32, u16) -> T + Sync + Copy,
 ) where
     T: Copy + Default + std::ops::AddAssign + Send,
 {
@@ -347,14 +377,26 @@ fn prefix_sums<'a, T>(
     prefix.par_chunks_mut(layer_len).enumerate().for_each(|(dk, layer)| {
         for (dj, row) in layer.chunks_exact_mut(stride).enumerate() {
             let (row_stamps, row_swept) = row_inputs(dj, dk);
+            let (start, sums) = row.split_first_mut().expect("a row holds its leading 0");
+            *start = T::default();
+            row_rewards(sums, row_stamps, row_swept, reward);
             let mut sum = T::default();
-            row[0] = sum;
-            for ((out, &stamp), &v) in row[1..].iter_mut().zip(row_stamps).zip(row_swept) {
-                sum += reward(stamp, v);
+            for out in sums {
+                sum += *out;
                 *out = sum;
             }
         }
     });
+}
+
+/// `out[i] = reward(stamps[i], swept[i])`, on equal-length slices.
+#[inline]
+fn row_rewards<T>(out: &mut [T], stamps: &[u32], swept: &[u16], reward: impl Fn(u32, u16) -> T) {
+    let n = out.len();
+    let (stamps, swept) = (&stamps[..n], &swept[..n]);
+    for i in 0..n {
+        out[i] = reward(stamps[i], swept[i]);
+    }
 }
 
 /// The total reward of the voxels whose centres are inside `frustum`: the sum,
@@ -371,22 +413,45 @@ pub fn score_frustum(rewards: &RewardMap, frustum: &Frustum) -> f64 {
         "frustum box {bounds:?} outside the reward map's region {:?}",
         rewards.region
     );
-    // Every span lies in the frustum's box, checked inside the region above,
-    // so the spans need no check of their own. The sums are exact whole numbers
-    // (below 2⁵³), so adding them as u64 gives the f64 sum's value.
-    let spans = frustum.rows(grid).map(|span| rewards.span_offsets(&span));
-    if rewards.whole {
-        let prefix = &rewards.prefix_whole;
-        match spans.map(|[first, end]| u64::from(prefix[end] - prefix[first])).sum::<u64>() {
-            // Every voxel's reward is at least 1, so only a frustum without a
-            // voxel sums to 0: the f64 sum of nothing, −0.
-            0 => -0.0,
-            total => total as f64,
-        }
-    } else {
-        let prefix = &rewards.prefix;
-        spans.map(|[first, end]| prefix[end] - prefix[first]).sum()
-    }
+    rewards.total(frustum.rows(grid))
+}
+
+/// [`score_frustum`] of every frustum, with each voxel's reward raised by
+/// `bonus` ([`RewardMap::add_bonus`]), on a reward map built layer by layer:
+/// each layer of the box holding every frustum is built and every frustum's
+/// spans in it summed before the next, so the layer's sums are still in cache
+/// when they are read (one layer of the paper's box is 83 kB; the whole box,
+/// 3.4 MB, is not). Parallel over layers, the layers' totals added in layer
+/// order, so the scores do not depend on the number of threads; with
+/// whole-number rewards they equal [`score_frustum`]'s exactly.
+///
+/// # Panics
+/// If `swept` does not hold one value per voxel.
+pub fn score_frusta(
+    observations: &Observations,
+    swept: &[u16],
+    params: &RewardParams,
+    bonus: &[(usize, f64)],
+    frusta: &[Frustum],
+) -> Vec<f64> {
+    let grid = observations.grid;
+    let walks: Vec<LayerRows> = frusta.iter().map(|f| LayerRows::new(*f, &grid)).collect();
+    let region = walks.iter().fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, w| b.union(&w.bounds()));
+    let layers = region.min[2]..region.end[2].min(grid.nz);
+    let per_layer: Vec<Vec<f64>> = layers
+        .into_par_iter()
+        .map_init(RewardMap::new, |rewards, k| {
+            let layer = VoxelBox {
+                min: [region.min[0], region.min[1], k],
+                end: [region.end[0], region.end[1], k + 1],
+            };
+            rewards.build(observations, swept, params, layer);
+            rewards.add_bonus(bonus);
+            walks.iter().map(|w| rewards.total(w.layer(k))).collect()
+        })
+        .collect();
+    // An f64 sum of nothing is −0: the score of a frustum without a voxel.
+    (0..frusta.len()).map(|n| per_layer.iter().map(|layer| layer[n]).sum()).collect()
 }
 
 /// Reference for [`score_frustum`]: every voxel centre of the map tested

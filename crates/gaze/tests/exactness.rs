@@ -11,7 +11,7 @@ use sightline_core::{ArmJoints, BasePose, JointState, PinholeCamera, RobotModel}
 use sightline_gaze::GazeConfig;
 use sightline_gaze::{
     CameraPlacement, GazeController, HeadTarget, Observations, Optimised, OptimisedConfig, RewardMap,
-    RewardParams, score_frustum, score_frustum_reference,
+    RewardParams, score_frusta, score_frustum, score_frustum_reference,
 };
 use sightline_mapping::{Frustum, GridGeometry};
 
@@ -95,10 +95,13 @@ proptest! {
         };
         let mut rewards = RewardMap::new();
         rewards.build(&observations, &swept, &params, region);
-        for frustum in &frusta {
+        // The decision's scorer, layer by layer.
+        let by_layer = score_frusta(&observations, &swept, &params, &[], &frusta);
+        for (frustum, layered) in frusta.iter().zip(by_layer) {
             let fast = score_frustum(&rewards, frustum);
             let reference = score_frustum_reference(&observations, &swept, &params, frustum);
             prop_assert_eq!(fast.to_bits(), reference.to_bits(), "{} vs {}", fast, reference);
+            prop_assert_eq!(layered.to_bits(), reference.to_bits(), "{} vs {}", layered, reference);
         }
     }
 
@@ -113,10 +116,12 @@ proptest! {
         let observations = Observations::new(grid, &stamps, update_count);
         let mut rewards = RewardMap::new();
         rewards.build(&observations, &swept, &params, grid.full_box());
-        for frustum in &frusta {
+        let by_layer = score_frusta(&observations, &swept, &params, &[], &frusta);
+        for (frustum, layered) in frusta.iter().zip(by_layer) {
             let fast = score_frustum(&rewards, frustum);
             let reference = score_frustum_reference(&observations, &swept, &params, frustum);
             prop_assert!((fast - reference).abs() <= 1e-9 * reference.abs(), "{} vs {}", fast, reference);
+            prop_assert!((layered - reference).abs() <= 1e-9 * reference.abs(), "{} vs {}", layered, reference);
         }
     }
 }

@@ -64,6 +64,42 @@ pub struct RowSpan {
     pub end: u32,
 }
 
+/// A frustum with what walking its row spans one layer at a time needs,
+/// computed once: for loops that go over the layers of the grid and visit
+/// several frusta in each (one layer's data then stays in cache).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LayerRows {
+    frustum: Frustum,
+    grid: GridGeometry,
+    bounds: VoxelBox,
+    corners: [Point3<f64>; 4],
+}
+
+impl LayerRows {
+    pub fn new(frustum: Frustum, grid: &GridGeometry) -> Self {
+        Self { frustum, grid: *grid, bounds: frustum.bounding_box(grid), corners: frustum.far_corners() }
+    }
+
+    pub fn frustum(&self) -> &Frustum {
+        &self.frustum
+    }
+
+    /// [`Frustum::bounding_box`].
+    pub fn bounds(&self) -> VoxelBox {
+        self.bounds
+    }
+
+    /// The non-empty row spans of layer `k`, `j` ascending: exactly the spans
+    /// of [`Frustum::rows`] with this `k`.
+    pub fn layer(&self, k: u32) -> impl Iterator<Item = RowSpan> + '_ {
+        let inside = (self.bounds.min[2]..self.bounds.end[2]).contains(&k);
+        inside
+            .then(|| self.frustum.layer_spans(&self.grid, &self.bounds, &self.corners, k))
+            .into_iter()
+            .flatten()
+    }
+}
+
 /// Normals with an x component smaller than this are treated as parallel to
 /// grid rows (their plane then bounds a row entirely or not at all).
 const PARALLEL: f64 = 1e-6;

@@ -35,7 +35,7 @@ mod tracking;
 pub use bits::RowBits;
 pub use distance::{DistanceField, HeightBand};
 pub use distance3d::DistanceField3d;
-pub use frustum::{Frustum, RowSpan};
+pub use frustum::{Frustum, LayerRows, RowSpan};
 pub use grid::{GridGeometry, VoxelBox};
 pub use map::{IntegrationReport, Occupancy, OccupancyParams, RegionCoverage, VoxelMap};
 pub use swept::SweptVolume;

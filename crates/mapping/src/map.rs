@@ -10,7 +10,7 @@ use sightline_core::{DepthFrame, DepthImage};
 
 use crate::MappingError;
 use crate::bits::RowBits;
-use crate::frustum::{Frustum, RowSpan};
+use crate::frustum::{Frustum, LayerRows, RowSpan};
 use crate::grid::{GridGeometry, VoxelBox};
 
 /// What [`VoxelMap::coverage_in`] counts in a region.
@@ -507,9 +507,8 @@ impl VoxelMap {
             .map(|(k, (layer, clamped))| {
                 let k = k as u32;
                 let mut freed = 0;
-                for tile in tiles.iter().filter(|t| (t.bounds.min[2]..t.bounds.end[2]).contains(&k)) {
-                    let spans = tile.frustum.layer_spans(&grid, &tile.bounds, &tile.corners, k);
-                    for RowSpan { j, first, end, .. } in spans {
+                for tile in tiles.iter() {
+                    for RowSpan { j, first, end, .. } in tile.rows.layer(k) {
                         let row = j as usize * nx;
                         let row_words = j as usize * marks.words_per_row();
                         let hits = marks.row(grid_row(&grid, j, k));
@@ -808,9 +807,7 @@ impl TileEdges {
 struct Tile {
     u: std::ops::Range<u32>,
     v: std::ops::Range<u32>,
-    frustum: Frustum,
-    bounds: VoxelBox,
-    corners: [Point3<f64>; 4],
+    rows: LayerRows,
 }
 
 impl Tile {
@@ -837,9 +834,8 @@ impl Tile {
         let covering = projector.frustum.range();
         let range = (f64::from(reach) * spread * (1.0 + 1e-6)).min(covering);
         let frustum = Frustum::window(projector.frame.world_from_camera, x, y, range);
-        let bounds = frustum.bounding_box(grid);
         let to_u32 = |r: std::ops::Range<usize>| r.start as u32..r.end as u32;
-        Some(Self { u: to_u32(u), v: to_u32(v), frustum, bounds, corners: frustum.far_corners() })
+        Some(Self { u: to_u32(u), v: to_u32(v), rows: LayerRows::new(frustum, grid) })
     }
 
     /// Whether the tile holds `pixel`.
