@@ -197,7 +197,7 @@ impl RewardMap {
         region: VoxelBox,
     ) {
         let (update_count, p) = (observations.update_count, *params);
-        self.build_with(observations, swept, region, params, move |stamp| p.age(stamp, update_count));
+        self.build_with(observations, swept, region, None, params, move |stamp| p.age(stamp, update_count));
     }
 
     /// As [`Self::build`], with every voxel just observed (age 0): what a
@@ -209,15 +209,39 @@ impl RewardMap {
         params: &RewardParams,
         region: VoxelBox,
     ) {
-        self.build_with(observations, swept, region, params, |_| 0);
+        self.build_with(observations, swept, region, None, params, |_| 0);
     }
 
-    /// The prefix sums of `params.reward(age(stamp), swept time index)` over `region`.
+    /// As [`Self::build`], but of each row of the region only the voxels
+    /// `region.min[0] + hull.start ≤ i < region.min[0] + hull.end` of its
+    /// entry in `hulls` (one per row, `j` fastest): only spans inside a row's
+    /// hull may be summed afterwards. The decision's frusta cover about 60 %
+    /// of the box that holds them.
+    ///
+    /// # Panics
+    /// If `hulls` does not hold one range inside the region's width per row.
+    fn build_hulls(
+        &mut self,
+        observations: &Observations,
+        swept: &[u16],
+        params: &RewardParams,
+        region: VoxelBox,
+        hulls: &[std::ops::Range<u32>],
+    ) {
+        let (update_count, p) = (observations.update_count, *params);
+        self.build_with(observations, swept, region, Some(hulls), params, move |stamp| {
+            p.age(stamp, update_count)
+        });
+    }
+
+    /// The prefix sums of `params.reward(age(stamp), swept time index)` over
+    /// `region`, or over the `hulls` of its rows.
     fn build_with(
         &mut self,
         observations: &Observations,
         swept: &[u16],
         region: VoxelBox,
+        hulls: Option<&[std::ops::Range<u32>]>,
         params: &RewardParams,
         age: impl Fn(u32) -> u32 + Sync + Copy,
     ) {
@@ -239,9 +263,22 @@ impl RewardMap {
         let layer_len = self.stride * self.rows_per_layer;
         let len = layer_len * (z1 - z0);
         let stride = self.stride;
+        if let Some(hulls) = hulls {
+            assert_eq!(hulls.len(), self.rows_per_layer * (z1 - z0), "one hull per row");
+            assert!(
+                hulls.iter().all(|h| h.start <= h.end && h.end as usize <= width),
+                "hulls inside the region"
+            );
+        }
+        let rows_per_layer = self.rows_per_layer;
         let row_inputs = |dj: usize, dk: usize| {
+            let hull = hulls.map_or(0..width, |h| {
+                let h = &h[dk * rows_per_layer + dj];
+                h.start as usize..h.end as usize
+            });
             let start = grid.row_start((y0 + dj) as u32, (z0 + dk) as u32) + x0;
-            (&stamps[start..start + width], &swept[start..start + width])
+            let inputs = start + hull.start..start + hull.end;
+            (hull, &stamps[inputs.clone()], &swept[inputs])
         };
         self.whole = params.whole_rows_fit_u32(width);
         if self.whole {
@@ -355,9 +392,11 @@ impl RewardMap {
 }
 
 /// Fills `prefix` (`len` values, layers of `layer_len`, rows of `stride`) with
-/// each row's running sums of `reward(stamp, swept time index)` from 0, the
-/// row's stamps and sweep times from `row_inputs(row, layer)`; parallel over
-/// layers, each row summed in order.
+/// each row's running sums of `reward(stamp, swept time index)`: from
+/// `row_inputs(row, layer)`, the voxels `hull` of the row (from the region's
+/// first x) and their stamps and sweep times, the row's entries `hull.start`
+/// (0) to `hull.end` (the hull's total); the others are left as they were.
+/// Parallel over layers, each row summed in order.
 ///
 /// Each row is two passes: every voxel's reward, then the running sum. The
 /// first has no dependence between voxels, so (with `reward` free of
@@ -368,7 +407,7 @@ fn prefix_sums<'a, T>(
     len: usize,
     layer_len: usize,
     stride: usize,
-    row_inputs: impl Fn(usize, usize) -> (&'a [u32], &'a [u16]) + Sync,
+    row_inputs: impl Fn(usize, usize) -> (std::ops::Range<usize>, &'a [u32], &'a [u16]) + Sync,
     reward: impl Fn(u32, u16) -> T + Sync + Copy,
 ) where
     T: Copy + Default + std::ops::AddAssign + Send,
@@ -376,8 +415,9 @@ fn prefix_sums<'a, T>(
     prefix.resize(len, T::default());
     prefix.par_chunks_mut(layer_len).enumerate().for_each(|(dk, layer)| {
         for (dj, row) in layer.chunks_exact_mut(stride).enumerate() {
-            let (row_stamps, row_swept) = row_inputs(dj, dk);
-            let (start, sums) = row.split_first_mut().expect("a row holds its leading 0");
+            let (hull, row_stamps, row_swept) = row_inputs(dj, dk);
+            let (start, sums) =
+                row[hull.start..=hull.end].split_first_mut().expect("a hull holds its leading 0");
             *start = T::default();
             row_rewards(sums, row_stamps, row_swept, reward);
             let mut sum = T::default();
@@ -397,6 +437,17 @@ fn row_rewards<T>(out: &mut [T], stamps: &[u32], swept: &[u16], reward: impl Fn(
     for i in 0..n {
         out[i] = reward(stamps[i], swept[i]);
     }
+}
+
+/// The buffers [`score_frusta`] works one layer in, reused across its layers.
+#[derive(Debug, Default)]
+struct LayerScratch {
+    rewards: RewardMap,
+    /// Every frustum's spans in the layer, frustum after frustum; frustum `n`'s end at `ends[n]`.
+    spans: Vec<RowSpan>,
+    ends: Vec<usize>,
+    /// Per row of the layer, the voxels some span holds (from the region's first x).
+    hulls: Vec<std::ops::Range<u32>>,
 }
 
 /// The total reward of the voxels whose centres are inside `frustum`: the sum,
@@ -438,16 +489,40 @@ pub fn score_frusta(
     let walks: Vec<LayerRows> = frusta.iter().map(|f| LayerRows::new(*f, &grid)).collect();
     let region = walks.iter().fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, w| b.union(&w.bounds()));
     let layers = region.min[2]..region.end[2].min(grid.nz);
+    let width = region.end[0] - region.min[0];
+    let rows = region.end[1] - region.min[1];
     let per_layer: Vec<Vec<f64>> = layers
         .into_par_iter()
-        .map_init(RewardMap::new, |rewards, k| {
+        .map_init(LayerScratch::default, |scratch, k| {
+            let LayerScratch { rewards, spans, ends, hulls } = scratch;
+            spans.clear();
+            ends.clear();
+            for walk in &walks {
+                walk.layer(k).for_each(|span| spans.push(span));
+                ends.push(spans.len());
+            }
+            // Each row's hull of the spans, from the region's first x.
+            hulls.clear();
+            hulls.resize(rows as usize, width..0);
+            for span in spans.iter() {
+                let hull = &mut hulls[(span.j - region.min[1]) as usize];
+                hull.start = hull.start.min(span.first - region.min[0]);
+                hull.end = hull.end.max(span.end - region.min[0]);
+            }
+            for hull in hulls.iter_mut().filter(|h| h.start > h.end) {
+                *hull = 0..0;
+            }
             let layer = VoxelBox {
                 min: [region.min[0], region.min[1], k],
                 end: [region.end[0], region.end[1], k + 1],
             };
-            rewards.build(observations, swept, params, layer);
+            rewards.build_hulls(observations, swept, params, layer, hulls);
             rewards.add_bonus(bonus);
-            walks.iter().map(|w| rewards.total(w.layer(k))).collect()
+            let starts = std::iter::once(0).chain(ends.iter().copied());
+            starts
+                .zip(ends.iter())
+                .map(|(start, &end)| rewards.total(spans[start..end].iter().copied()))
+                .collect()
         })
         .collect();
     // An f64 sum of nothing is −0: the score of a frustum without a voxel.
