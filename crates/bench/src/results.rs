@@ -538,6 +538,28 @@ mod tests {
     }
 
     #[test]
+    fn rows_read_back_hold_the_very_floats_written() {
+        // Coverages of 4 194 304-voxel maps from a published run, each of
+        // which serde_json's default float parser read back one ulp off
+        // (the rows of merged and resumed runs are parsed and written again).
+        let coverages = [19.580626487731934, 13.310718536376953, 19.542551040649414, 9.336376190185547];
+        let dir = tempfile::tempdir().unwrap();
+        let rows: Vec<Row> = coverages
+            .iter()
+            .enumerate()
+            .map(|(n, &c)| Row {
+                coverage_percent: c,
+                ..test_row(&format!("t{n}"), GazeMethod::Optimised, true, 1.0)
+            })
+            .collect();
+        let text: String = rows.iter().map(|r| serde_json::to_string(r).unwrap() + "\n").collect();
+        std::fs::write(dir.path().join(RESULTS_FILE), text).unwrap();
+        let read: Vec<u64> =
+            read_rows(dir.path()).unwrap().iter().map(|r| r.coverage_percent.to_bits()).collect();
+        assert_eq!(read, coverages.map(f64::to_bits));
+    }
+
+    #[test]
     fn runs_of_other_methods_merge_into_one_run_of_every_method() {
         use GazeMethod::*;
         let tmp = tempfile::tempdir().unwrap();
