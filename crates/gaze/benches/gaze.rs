@@ -20,7 +20,7 @@ use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::GazeConfig;
 use sightline_gaze::{
     CameraPlacement, GazeContext, GazeController, Horizon, HorizonConfig, Observations, Optimised,
-    OptimisedConfig, PredictionParams, Predictive, RewardMap, score_frustum,
+    OptimisedConfig, PredictionParams, Predictive, RewardMap, score_frusta, score_frustum,
 };
 use sightline_mapping::{Frustum, SweptVolume, VoxelBox, VoxelMap};
 
@@ -156,6 +156,17 @@ fn bench_case(c: &mut Criterion, case: &Case) {
     c.bench_function(&format!("{}: all in-range candidates' scores (1 thread)", case.name), |b| {
         b.iter(|| frusta.iter().map(|f| score_frustum(&rewards, f)).fold(f64::NEG_INFINITY, f64::max))
     });
+    c.bench_function(
+        &format!("{}: reward map and all in-range candidates' scores, layer by layer (1 thread)", case.name),
+        |b| {
+            let pool = pool(1);
+            b.iter(|| {
+                pool.install(|| {
+                    score_frusta(&ctx.observations, swept.times(), &case.config.reward, &[], &frusta)
+                })
+            })
+        },
+    );
     c.bench_function(&format!("{}: swept volume (1 thread)", case.name), |b| {
         let states: Vec<_> = ctx.plan[2..].iter().map(|&p| (p, ctx.joints)).collect();
         let mut swept = SweptVolume::new(&Workspace {

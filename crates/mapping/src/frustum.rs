@@ -80,10 +80,6 @@ impl LayerRows {
         Self { frustum, grid: *grid, bounds: frustum.bounding_box(grid), corners: frustum.far_corners() }
     }
 
-    pub fn frustum(&self) -> &Frustum {
-        &self.frustum
-    }
-
     /// [`Frustum::bounding_box`].
     pub fn bounds(&self) -> VoxelBox {
         self.bounds
@@ -544,7 +540,11 @@ pub(crate) mod tests {
                     (!brute.is_empty()).then(|| RowSpan { j, k, first: brute[0], end: brute[brute.len() - 1] + 1 })
                 })
                 .collect();
-            prop_assert_eq!(from_rows, expected);
+            prop_assert_eq!(&from_rows, &expected);
+            // Layer by layer, over and beyond the grid's layers: the same spans.
+            let walk = LayerRows::new(f, &grid);
+            let by_layer: Vec<RowSpan> = (0..grid.nz + 2).flat_map(|k| walk.layer(k).collect::<Vec<_>>()).collect();
+            prop_assert_eq!(by_layer, expected);
         }
     }
 }
