@@ -22,7 +22,7 @@ use sightline_gaze::{
     CameraPlacement, GazeContext, GazeController, Horizon, HorizonConfig, Observations, Optimised,
     OptimisedConfig, PredictionParams, Predictive, RewardMap, score_frusta, score_frustum,
 };
-use sightline_mapping::{Frustum, SweptVolume, VoxelBox, VoxelMap};
+use sightline_mapping::{Frustum, LayerRows, SweptVolume, VoxelBox, VoxelMap};
 
 fn plan(start: BasePose, states: usize) -> Vec<BasePose> {
     // 0.15 m/s at 0.5 s per step, gently curving.
@@ -167,6 +167,14 @@ fn bench_case(c: &mut Criterion, case: &Case) {
             })
         },
     );
+    // The row spans alone, walked as `score_frusta` walks them.
+    let walks: Vec<LayerRows> = frusta.iter().map(|f| LayerRows::new(*f, &grid)).collect();
+    c.bench_function(&format!("{}: all in-range candidates' row spans, layer by layer", case.name), |b| {
+        b.iter(|| {
+            let voxels = |k| walks.iter().flat_map(move |w| w.layer(k)).map(|s| (s.end - s.first) as usize);
+            (region.min[2]..region.end[2]).flat_map(voxels).sum::<usize>()
+        })
+    });
     c.bench_function(&format!("{}: swept volume (1 thread)", case.name), |b| {
         let states: Vec<_> = ctx.plan[2..].iter().map(|&p| (p, ctx.joints)).collect();
         let mut swept = SweptVolume::new(&Workspace {

@@ -185,8 +185,12 @@ const NO_VOXEL: u32 = u32::MAX;
 /// The free-space pass cuts the image into up to this many tiles a side and
 /// visits each tile's voxels only out to the farthest point its pixels see
 /// free space to, not to the camera's whole range: most rays end on the floor
-/// or a wall well within it.
-const TILES_PER_SIDE: u32 = 8;
+/// or a wall well within it. Finer tiles visit fewer voxels, but each
+/// tile's frustum costs a setup per layer and per row, while a voxel at the
+/// free clamp costs a bit of a word: since the clamp is skipped by words, 4
+/// tiles a side integrate a steady-state frame in 0.79× the time of 8 (2 to 5
+/// are within a few percent of each other; 12 take 1.2×).
+const TILES_PER_SIDE: u32 = 4;
 
 impl VoxelMap {
     /// An empty map (all unknown, never observed) with the default occupancy model.
