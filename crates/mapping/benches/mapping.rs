@@ -134,22 +134,39 @@ fn benches(c: &mut Criterion) {
     let sequence = |width: u32, height: u32| drive(width, height, -0.5);
     for (width, height) in [(160, 120), (640, 480)] {
         let frames = sequence(width, height);
+        let update = |map: &mut VoxelMap, frame: &DepthFrame| {
+            map.integrate(frame).unwrap();
+            map.stamp_frustum(&Frustum::new(
+                frame.world_from_camera,
+                58f64.to_radians(),
+                45f64.to_radians(),
+                3.5,
+            ));
+        };
         c.bench_function(&format!("sensor update {width}x{height}, head sweeping (steady state)"), |b| {
             let mut map = VoxelMap::new(&ws);
-            let update = |map: &mut VoxelMap, frame: &DepthFrame| {
-                map.integrate(frame).unwrap();
-                map.stamp_frustum(&Frustum::new(
-                    frame.world_from_camera,
-                    58f64.to_radians(),
-                    45f64.to_radians(),
-                    3.5,
-                ));
-            };
             for frame in frames.iter().chain(&frames) {
                 update(&mut map, frame);
             }
             let mut next = frames.iter().cycle();
             b.iter(|| update(&mut map, next.next().unwrap()))
+        });
+        // The first second of the same drive on a map new to the room, as an
+        // episode starts: few voxels at the free clamp, so most of what the
+        // frusta hold is projected (the time is for 30 updates; the map is a
+        // clone so that its pages are in memory, as in a running episode).
+        c.bench_function(&format!("sensor update {width}x{height}, 30 frames over a new map"), |b| {
+            let new_map = VoxelMap::new(&ws);
+            b.iter_batched(
+                || new_map.clone(),
+                |mut map| {
+                    for frame in &frames[..30] {
+                        update(&mut map, frame);
+                    }
+                    map
+                },
+                criterion::BatchSize::LargeInput,
+            )
         });
     }
 
