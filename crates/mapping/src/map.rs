@@ -188,8 +188,9 @@ const NO_VOXEL: u32 = u32::MAX;
 /// or a wall well within it. Finer tiles visit fewer voxels, but each
 /// tile's frustum costs a setup per layer and per row, while a voxel at the
 /// free clamp costs a bit of a word: since the clamp is skipped by words, 4
-/// tiles a side integrate a steady-state frame in 0.79× the time of 8 (2 to 5
-/// are within a few percent of each other; 12 take 1.2×).
+/// tiles a side integrate a steady-state frame in 0.79× the time of 8 (2, 3
+/// and 5 are within about 12 % of 4; 12 take 1.2× of 8). In an episode, whose
+/// map is new to much of what it sees, the gain is smaller (0.96×).
 const TILES_PER_SIDE: u32 = 4;
 
 impl VoxelMap {
