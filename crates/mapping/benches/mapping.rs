@@ -4,8 +4,8 @@
 //! sensor update of the episode's loop in steady state along a drive with
 //! the head sweeping, at 160 × 120 and 640 × 480; the 3D distance field
 //! rebuilt over the whole room and updated at each 10 Hz check of that drive;
-//! and `bench 2d`'s reachable cells in a [`RowBits`] beside the cell-by-cell
-//! reference.
+//! and `bench 2d`'s sensor update over its one-row camera and its reachable
+//! cells in a [`RowBits`] beside the cell-by-cell reference.
 
 use std::time::Duration;
 
@@ -280,6 +280,63 @@ fn benches(c: &mut Criterion) {
         b.iter(|| swept.compute(&model, &states, 3, Some(&states[0])).unwrap())
     });
     reachable_discs(c);
+    flat_drive(c);
+}
+
+/// `bench 2d`'s sensor update (integrate, then stamp the camera's frustum):
+/// its 512-pixel one-row camera, π/2 wide with a 10 m range, at the layer's
+/// height on its 1000 × 1000 map at 5 cm, over the first 20 steps of an
+/// episode (0.5 m a step, the head panning) on a map new to the scene, with
+/// five rectangles about (denser than `bench 2d`'s: about half the first
+/// frame's rays meet one). A ray that meets nothing in range clears its
+/// whole length, so most of each wedge is seen free.
+fn flat_drive(c: &mut Criterion) {
+    let ws = Workspace { nx: 1000, ny: 1000, nz: 1, voxel_size: 0.05, origin: Some([0.0, 0.0, 0.0]) };
+    let grid = GridGeometry::new(&ws);
+    let fov = std::f64::consts::FRAC_PI_2;
+    let camera = PinholeCamera::from_fov(512, 1, fov, fov, 0.0, 10.0);
+    let rectangle = |x: f64, y: f64, side: f64| -> Aabb { ([x, y, -1.0], [x + side, y + side, 1.0]) };
+    let rectangles = [
+        rectangle(18.0, 22.0, 1.5),
+        rectangle(24.0, 27.0, 1.0),
+        rectangle(29.0, 21.0, 0.5),
+        rectangle(33.0, 26.0, 1.2),
+        rectangle(21.0, 30.0, 0.8),
+    ];
+    let frames: Vec<DepthFrame> = (0..20)
+        .map(|n| {
+            let (x, y) = (15.0 + 0.5 * n as f64, 25.0 + 0.5 * (n as f64 * 0.3).sin());
+            let pan = 0.6 * (n as f64 * 0.7).sin();
+            // Optical z along the heading rotated by the pan, x right, y down (world −z).
+            let forward = Vector3::new(pan.cos(), pan.sin(), 0.0);
+            let rotation = nalgebra::Rotation3::from_basis_unchecked(&[
+                forward.cross(&Vector3::z()),
+                -Vector3::z(),
+                forward,
+            ]);
+            let pose = Isometry3::from_parts(
+                Point3::new(x, y, grid.centre_z(0)).into(),
+                nalgebra::UnitQuaternion::from_rotation_matrix(&rotation),
+            );
+            render_with(pose, camera, &rectangles, Empty::AsTheSensor)
+        })
+        .collect();
+    let free = frames[0].image.depth.iter().filter(|d| **d == DepthImage::NOTHING_IN_RANGE).count();
+    assert!(free > 0 && free < 512, "the first frame sees rectangles and beyond: {free} rays meet nothing");
+    c.bench_function("sensor update 512x1 (bench 2d), 20 steps over a new 1000 x 1000 map", |b| {
+        let new_map = VoxelMap::new(&ws);
+        b.iter_batched(
+            || new_map.clone(),
+            |mut map| {
+                for frame in &frames {
+                    map.integrate(frame).unwrap();
+                    map.stamp_frustum(&Frustum::new(frame.world_from_camera, fov, fov, 10.0));
+                }
+                map
+            },
+            criterion::BatchSize::LargeInput,
+        )
+    });
 }
 
 /// `bench 2d`'s reachable cells: a disc of 10 m (its camera range; its planar

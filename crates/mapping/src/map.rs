@@ -529,10 +529,16 @@ impl VoxelMap {
                                 todo &= todo - 1;
                                 let q = view.in_camera(grid.centre_x(i as u32));
                                 let Some(pixel) = projector.pixel_of(q) else { continue };
-                                if tile.owns(pixel)
-                                    && projector.passes_in_front(pixel, q[2])
-                                    && frustum.contains(&grid.centre(i as u32, j, k))
-                                {
+                                // The reference's third test, `frustum.contains`,
+                                // holds here without being made: the centre is in
+                                // the tile's ball (the span), which is no larger
+                                // than the covering frustum's, and it projects
+                                // into the image, whose window the covering
+                                // frustum's side planes clear by 5·10⁻¹⁰ rad, far
+                                // beyond any rounding. (It was a fifth of `bench
+                                // 2d`'s sensor update.)
+                                if tile.owns(pixel) && projector.passes_in_front(pixel, q[2]) {
+                                    debug_assert!(frustum.contains(&grid.centre(i as u32, j, k)));
                                     let value = log.apply(layer[row + i], log.miss);
                                     layer[row + i] = value;
                                     if value == log.min {
