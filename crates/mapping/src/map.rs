@@ -535,8 +535,8 @@ impl VoxelMap {
                                 // than the covering frustum's, and it projects
                                 // into the image, whose window the covering
                                 // frustum's side planes clear by 5·10⁻¹⁰ rad, far
-                                // beyond any rounding. (It was a fifth of `bench
-                                // 2d`'s sensor update.)
+                                // beyond any rounding. (It was about a quarter of
+                                // `bench 2d`'s sensor update.)
                                 if tile.owns(pixel) && projector.passes_in_front(pixel, q[2]) {
                                     debug_assert!(frustum.contains(&grid.centre(i as u32, j, k)));
                                     let value = log.apply(layer[row + i], log.miss);
