@@ -200,7 +200,10 @@ fn view_serves_a_recording_until_ctrl_c() {
     record(&dir.path().join("short.ron"), "run.rrd", dir.path());
     let mut served = Served::start(&["view", "run.rrd", "--serve-web"], dir.path(), Duration::from_secs(60));
     assert_serving(&served.url);
-    assert!(served.stderr().contains("application `sightline`"), "{}", served.stderr());
+    // The line naming the application comes after the URL that `start` waits
+    // for: wait for it too, or the check races sim's next write.
+    let named = served.wait_for_line("application `", Duration::from_secs(20));
+    assert!(named.is_some_and(|line| line.contains("application `sightline`")), "{}", served.stderr());
     assert!(served.is_running());
     let status = served.interrupt(Duration::from_secs(20));
     assert_eq!(status.code(), Some(0), "{}", served.stderr());
