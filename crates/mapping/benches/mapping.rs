@@ -303,21 +303,16 @@ fn flat_drive(c: &mut Criterion) {
         rectangle(33.0, 26.0, 1.2),
         rectangle(21.0, 30.0, 0.8),
     ];
+    // The HSR's camera at head tilt 0 (level), moved down to the layer's
+    // height as `bench 2d`'s planar camera is.
+    let model = RobotModel::builtin_hsr();
     let frames: Vec<DepthFrame> = (0..20)
         .map(|n| {
-            let (x, y) = (15.0 + 0.5 * n as f64, 25.0 + 0.5 * (n as f64 * 0.3).sin());
-            let pan = 0.6 * (n as f64 * 0.7).sin();
-            // Optical z along the heading rotated by the pan, x right, y down (world −z).
-            let forward = Vector3::new(pan.cos(), pan.sin(), 0.0);
-            let rotation = nalgebra::Rotation3::from_basis_unchecked(&[
-                forward.cross(&Vector3::z()),
-                -Vector3::z(),
-                forward,
-            ]);
-            let pose = Isometry3::from_parts(
-                Point3::new(x, y, grid.centre_z(0)).into(),
-                nalgebra::UnitQuaternion::from_rotation_matrix(&rotation),
-            );
+            let base = BasePose::new(15.0 + 0.5 * n as f64, 25.0 + 0.5 * (n as f64 * 0.3).sin(), 0.0);
+            let joints = JointState::head(0.6 * (n as f64 * 0.7).sin(), 0.0);
+            let mut pose = model.world_from_camera(&base, &joints);
+            assert!((pose.rotation * Vector3::z()).z.abs() < 1e-9, "a level optical axis");
+            pose.translation.vector.z = grid.centre_z(0);
             render_with(pose, camera, &rectangles, Empty::AsTheSensor)
         })
         .collect();
