@@ -440,6 +440,35 @@ pub fn find_guide(
 /// Joins each kept vertex to the farthest later vertex reachable in a straight
 /// line that stays passable and no deeper in the ε band than the path it replaces.
 fn pull_taut(field: &(impl DistanceQuery + ?Sized), limits: &Limits, points: &[[f64; 2]]) -> Vec<[f64; 2]> {
+    let penalty = |p: &[f64; 2]| limits.penalty(field_at(field, p));
+    let mut kept = vec![points[0]];
+    let mut i = 0;
+    while i + 1 < points.len() {
+        let mut j = i + 1;
+        // The deepest penalty of the path's points `i..=j + 1`, kept as `j`
+        // grows rather than taken again over the whole run each time.
+        let mut worst = penalty(&points[i]).max(0.0).max(penalty(&points[j]));
+        while j + 1 < points.len() {
+            worst = worst.max(penalty(&points[j + 1]));
+            if !limits.segment_clear(field, &points[i], &points[j + 1], Some(worst)) {
+                break;
+            }
+            j += 1;
+        }
+        kept.push(points[j]);
+        i = j;
+    }
+    kept
+}
+
+/// Reference for [`pull_taut`]: each candidate segment's penalty bound taken
+/// again over the whole run of points it replaces.
+#[cfg(test)]
+fn pull_taut_reference(
+    field: &(impl DistanceQuery + ?Sized),
+    limits: &Limits,
+    points: &[[f64; 2]],
+) -> Vec<[f64; 2]> {
     let worst = |a: usize, b: usize| {
         points[a..=b].iter().map(|p| limits.penalty(field_at(field, p))).fold(0.0, f64::max)
     };
@@ -588,6 +617,26 @@ mod tests {
             if let (Some((path, a)), Some((_, b))) = (fast, reference) {
                 prop_assert!((a - b).abs() <= 1e-9 * b.max(1.0), "A* {} against Dijkstra {}", a, b);
                 prop_assert!(path.iter().skip(1).all(|&c| grid.passable(c)));
+            }
+        }
+
+        /// The taut path is the reference's, point for point, on A*'s paths
+        /// and on paths of random points.
+        #[test]
+        fn pull_taut_equals_its_reference(boxes in boxes(), sx in -2.8..2.8f64, sy in -2.8..2.8f64,
+                                          gx in -2.8..2.8f64, gy in -2.8..2.8f64,
+                                          wander in prop::collection::vec((-2.8..2.8f64, -2.8..2.8f64), 1..40)) {
+            let field = BoxField::new(boxes);
+            let s = search(0.25, 0.4);
+            let limits = Limits::new(&field, &s, [sx, sy], [gx, gy]);
+            let mut grid = Grid::new(&field, &s, &limits).unwrap();
+            let (from, to) = (grid.cell_of(&[sx, sy]).unwrap(), grid.cell_of(&[gx, gy]).unwrap());
+            let mut paths: Vec<Vec<[f64; 2]>> = vec![wander.iter().map(|&(x, y)| [x, y]).collect()];
+            if let Some((cells, _)) = cheapest(&mut grid, from, to, true) {
+                paths.push(cells.iter().map(|&c| grid.centre(c)).collect());
+            }
+            for points in &paths {
+                prop_assert_eq!(pull_taut(&field, &limits, points), pull_taut_reference(&field, &limits, points));
             }
         }
 
