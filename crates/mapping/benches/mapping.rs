@@ -193,11 +193,11 @@ fn benches(c: &mut Criterion) {
         [("(changed cells)", None), ("(changed cells, truncated at 0.87 m)", Some(0.87))]
     {
         c.bench_function(&format!("distance field update after a frame {name}"), |b| {
-            let field = DistanceField::new(with_box.grid(), HeightBand::HSR);
-            let mut field = match max_distance {
-                Some(d) => field.with_max_distance(d),
-                None => field,
-            };
+            let mut field = DistanceField::truncated(
+                with_box.grid(),
+                HeightBand::HSR,
+                max_distance.unwrap_or(f64::INFINITY),
+            );
             field.rebuild(&with_box);
             let mut flip = false;
             b.iter(|| {
@@ -223,11 +223,11 @@ fn benches(c: &mut Criterion) {
     }
     for (name, max_distance) in [("", None), (", truncated at 0.87 m", Some(0.87))] {
         c.bench_function(&format!("distance field 3D rebuild (room seen all round{name})"), |b| {
-            let field = DistanceField3d::new(room_map.grid(), HeightBand::ABOVE_FLOOR);
-            let mut field = match max_distance {
-                Some(d) => field.with_max_distance(d),
-                None => field,
-            };
+            let mut field = DistanceField3d::truncated(
+                room_map.grid(),
+                HeightBand::ABOVE_FLOOR,
+                max_distance.unwrap_or(f64::INFINITY),
+            );
             b.iter(|| field.rebuild(&room_map))
         });
     }
@@ -235,8 +235,7 @@ fn benches(c: &mut Criterion) {
     // planner's bench voxelises its room): thick obstacles, the free-space
     // distances' worst case (they visit every obstacle voxel).
     c.bench_function("distance field 3D rebuild (room's boxes solid, truncated at 0.87 m)", |b| {
-        let mut field =
-            DistanceField3d::new(room_map.grid(), HeightBand::ABOVE_FLOOR).with_max_distance(0.87);
+        let mut field = DistanceField3d::truncated(room_map.grid(), HeightBand::ABOVE_FLOOR, 0.87);
         let boxes = room();
         let solid =
             |p: &Point3<f64>| boxes.iter().any(|(lo, hi)| (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]));
@@ -391,7 +390,7 @@ fn update_per_check(c: &mut Criterion, ws: &Workspace, name: &str, frames: &[Dep
         &format!("distance field 3D update per 10 Hz check, {name} (truncated at 0.87 m)"),
         |b| {
             let mut map = VoxelMap::new(ws);
-            let mut field = DistanceField3d::new(map.grid(), HeightBand::ABOVE_FLOOR).with_max_distance(0.87);
+            let mut field = DistanceField3d::truncated(map.grid(), HeightBand::ABOVE_FLOOR, 0.87);
             // The map's part of a check: integrating its three frames.
             let integrate = |map: &mut VoxelMap, frames: &[DepthFrame]| {
                 frames.iter().fold(VoxelBox { min: [0; 3], end: [0; 3] }, |r, f| {

@@ -238,10 +238,25 @@ pub struct DistanceField {
 }
 
 impl DistanceField {
-    /// A field over the grid's xy cells with no obstacle yet.
+    /// A field over the grid's xy cells with no obstacle yet, its values
+    /// capped at the map's xy diagonal (no cap inside the map).
     pub fn new(grid: &GridGeometry, band: HeightBand) -> Self {
+        Self::truncated(grid, band, f64::INFINITY)
+    }
+
+    /// A field over the grid's xy cells with no obstacle yet, its values
+    /// capped at ±`max_distance` (metres; at most the map's xy diagonal).
+    /// Queries are exact wherever the interpolated distance is within
+    /// `max_distance − √2·voxel_size`, so a planner that reads distances up to
+    /// `r` wants `r + 2·voxel_size`.
+    ///
+    /// # Panics
+    /// If `max_distance` is not positive (NaN included).
+    pub fn truncated(grid: &GridGeometry, band: HeightBand, max_distance: f64) -> Self {
+        assert!(max_distance > 0.0, "a distance field's max_distance must be positive, got {max_distance}");
         let cells = grid.layer_len();
-        let max_distance = (grid.nx as f64).hypot(grid.ny as f64) * grid.voxel_size;
+        let diagonal = (grid.nx as f64).hypot(grid.ny as f64) * grid.voxel_size;
+        let max_distance = max_distance.min(diagonal);
         // No obstacle anywhere: every cell is max_distance from one.
         Self {
             grid: *grid,
@@ -253,24 +268,6 @@ impl DistanceField {
             column: vec![0; cells],
             squared: vec![0; cells],
         }
-    }
-
-    /// The same field with values capped at ±`max_distance` (metres; at most
-    /// the map's xy diagonal). Queries are exact wherever the interpolated
-    /// distance is within `max_distance − √2·voxel_size`, so a planner that
-    /// reads distances up to `r` wants `r + 2·voxel_size`.
-    ///
-    /// # Panics
-    /// If `max_distance` is not positive (NaN included).
-    pub fn with_max_distance(mut self, max_distance: f64) -> Self {
-        assert!(max_distance > 0.0, "a distance field's max_distance must be positive, got {max_distance}");
-        self.max_distance = max_distance.min(self.max_distance);
-        if self.obstacle.contains(&true) {
-            self.transform_all();
-        } else {
-            self.values.fill(self.max_distance);
-        }
-        self
     }
 
     pub fn band(&self) -> HeightBand {
@@ -640,12 +637,8 @@ pub(crate) mod tests {
         ) {
             let grid = GridGeometry::new(&ws);
             let mut map = map_with(&ws, &occupied, &free);
-            let truncate = |field: DistanceField| match max_distance {
-                Some(d) => field.with_max_distance(d),
-                None => field,
-            };
-            let mut fast = truncate(DistanceField::new(&grid, band));
-            let mut reference = truncate(DistanceField::new(&grid, band));
+            let field = || DistanceField::truncated(&grid, band, max_distance.unwrap_or(f64::INFINITY));
+            let (mut fast, mut reference) = (field(), field());
             fast.rebuild(&map);
             reference.rebuild_reference(&map);
             prop_assert_eq!(fast.obstacles(), reference.obstacles());

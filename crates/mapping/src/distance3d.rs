@@ -78,11 +78,25 @@ struct Scratch {
 }
 
 impl DistanceField3d {
-    /// A field over the grid's voxels with no obstacle yet.
+    /// A field over the grid's voxels with no obstacle yet, its values capped
+    /// at the grid's diagonal (or 46 000 cells, if fewer).
     pub fn new(grid: &GridGeometry, band: HeightBand) -> Self {
+        Self::truncated(grid, band, f64::INFINITY)
+    }
+
+    /// A field over the grid's voxels with no obstacle yet, its values capped
+    /// at ±`max_distance` (metres; at most the grid's diagonal). Queries are
+    /// exact wherever the interpolated distance is within
+    /// `max_distance − √3·voxel_size`, so a planner that reads distances up to
+    /// `r` wants `r + 2·voxel_size`.
+    ///
+    /// # Panics
+    /// If `max_distance` is not positive (NaN included).
+    pub fn truncated(grid: &GridGeometry, band: HeightBand, max_distance: f64) -> Self {
+        assert!(max_distance > 0.0, "a distance field's max_distance must be positive, got {max_distance}");
         let [nx, ny, nz] = grid.dims().map(|n| n as f64);
         let diagonal = (nx * nx + ny * ny + nz * nz).sqrt() * grid.voxel_size;
-        let max_distance = diagonal.min(MAX_REACH_CELLS as f64 * grid.voxel_size);
+        let max_distance = max_distance.min(diagonal).min(MAX_REACH_CELLS as f64 * grid.voxel_size);
         let mut field = Self {
             grid: *grid,
             band,
@@ -96,23 +110,6 @@ impl DistanceField3d {
         };
         field.set_max_distance(max_distance);
         field
-    }
-
-    /// The same field with values capped at ±`max_distance` (metres; at most
-    /// the grid's diagonal). Queries are exact wherever the interpolated
-    /// distance is within `max_distance − √3·voxel_size`, so a planner that
-    /// reads distances up to `r` wants `r + 2·voxel_size`.
-    ///
-    /// # Panics
-    /// If `max_distance` is not positive (NaN included).
-    pub fn with_max_distance(mut self, max_distance: f64) -> Self {
-        assert!(max_distance > 0.0, "a distance field's max_distance must be positive, got {max_distance}");
-        self.set_max_distance(max_distance.min(self.max_distance));
-        if self.obstacle.contains(&true) {
-            let all = self.grid.full_box();
-            self.transform(all, all);
-        }
-        self
     }
 
     fn set_max_distance(&mut self, max_distance: f64) {
@@ -734,7 +731,7 @@ mod tests {
     fn an_empty_map_and_a_full_one_read_the_cap() {
         let ws = Workspace { nx: 5, ny: 4, nz: 3, voxel_size: 0.1, origin: Some([0.0, 0.0, 0.0]) };
         let grid = GridGeometry::new(&ws);
-        let mut field = DistanceField3d::new(&grid, HeightBand::ALL).with_max_distance(0.25);
+        let mut field = DistanceField3d::truncated(&grid, HeightBand::ALL, 0.25);
         field.rebuild(&VoxelMap::new(&ws));
         assert!(field.values().iter().all(|&v| v == 0.25f32));
         let everything: Vec<[u32; 3]> = (0..grid.len()).map(|n| grid.coords(n)).collect();
@@ -764,12 +761,8 @@ mod tests {
                 }))
                 .collect();
             let map = map_with(&ws, &occupied, &[]);
-            let truncate = |field: DistanceField3d| match max_distance {
-                Some(d) => field.with_max_distance(d),
-                None => field,
-            };
-            let mut fast = truncate(DistanceField3d::new(&grid, HeightBand::ALL));
-            let mut reference = truncate(DistanceField3d::new(&grid, HeightBand::ALL));
+            let field = || DistanceField3d::truncated(&grid, HeightBand::ALL, max_distance.unwrap_or(f64::INFINITY));
+            let (mut fast, mut reference) = (field(), field());
             fast.rebuild(&map);
             reference.rebuild_reference(&map);
             prop_assert_eq!(fast.values(), reference.values());
@@ -783,7 +776,7 @@ mod tests {
                     (*x..x + w).contains(&c[0]) && (*y..y + d).contains(&c[1]) && (*z..z + h).contains(&c[2])
                 }))
                 .collect();
-            let mut updated = truncate(DistanceField3d::new(&grid, HeightBand::ALL));
+            let mut updated = field();
             updated.rebuild(&map_with(&ws, &without, &[]));
             updated.update(&map, &last);
             prop_assert_eq!(updated.values(), reference.values());
@@ -866,12 +859,8 @@ mod tests {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             let grid = GridGeometry::new(&ws);
             let mut map = map_with(&ws, &occupied, &free);
-            let truncate = |field: DistanceField3d| match max_distance {
-                Some(d) => field.with_max_distance(d),
-                None => field,
-            };
-            let mut fast = truncate(DistanceField3d::new(&grid, band));
-            let mut reference = truncate(DistanceField3d::new(&grid, band));
+            let field = || DistanceField3d::truncated(&grid, band, max_distance.unwrap_or(f64::INFINITY));
+            let (mut fast, mut reference) = (field(), field());
             pool.install(|| fast.rebuild(&map));
             reference.rebuild_reference(&map);
             prop_assert_eq!(fast.obstacles(), reference.obstacles());
@@ -894,12 +883,12 @@ mod tests {
             }
 
             // A field never rebuilt (as the episode keeps one): updates alone.
-            let mut updated = truncate(DistanceField3d::new(&grid, band));
+            let mut updated = field();
             pool.install(|| updated.update(&map, &grid.full_box()));
             prop_assert_eq!(updated.values(), reference.values());
 
             // The same obstacles given directly, not through a map.
-            let mut direct = truncate(DistanceField3d::new(&grid, band));
+            let mut direct = field();
             direct.rebuild_from_obstacles(|p| map.occupancy_at(p) == Some(crate::Occupancy::Occupied));
             prop_assert_eq!(direct.obstacles(), reference.obstacles());
             prop_assert_eq!(direct.values(), reference.values());

@@ -73,7 +73,7 @@ impl DistanceQuery for Volume {
 fn voxelised(cuboids: &CuboidField, planner: &Planner) -> Volume {
     let grid = GridGeometry::new(&Workspace::default());
     let reach = planner.distance_range() + 2.0 * grid.voxel_size;
-    let mut field = DistanceField3d::new(&grid, HeightBand::ABOVE_FLOOR).with_max_distance(reach);
+    let mut field = DistanceField3d::truncated(&grid, HeightBand::ABOVE_FLOOR, reach);
     field.rebuild_from_obstacles(|p| cuboids.distance(p) <= 0.0);
     Volume(field)
 }

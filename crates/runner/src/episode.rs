@@ -110,9 +110,9 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
         };
         // Truncated where the planner stops telling distances apart: updates stay local.
         let reach = planner.distance_range() + 2.0 * map.grid().voxel_size;
-        let field = DistanceField::new(map.grid(), band).with_max_distance(reach);
-        let volume = volume_spheres
-            .then(|| DistanceField3d::new(map.grid(), HeightBand::ABOVE_FLOOR).with_max_distance(reach));
+        let field = DistanceField::truncated(map.grid(), band, reach);
+        let volume =
+            volume_spheres.then(|| DistanceField3d::truncated(map.grid(), HeightBand::ABOVE_FLOOR, reach));
         let goal = scene.robot.goal;
         let horizon = match scene.robot.goal_arm {
             Some(goal_arm) => RecedingHorizon::new(planner, goal).with_arm_goal(goal_arm.joints()),
