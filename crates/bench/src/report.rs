@@ -18,6 +18,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 use sightline_gaze::GazeMethod;
 
 use sightline_runner::Outcome;
@@ -685,19 +686,40 @@ fn colour(method: GazeMethod) -> RGBColor {
 fn plots(dir: &Path, groups: &[GroupStats]) -> Result<Vec<PathBuf>, String> {
     register_font()?;
     let mut files = Vec::new();
-    let bars: [(&str, &str, f64, &Metric); 3] = [
-        ("success", "success rate (%)", 100.0, &|s| s.success_rate().map(|x| 100.0 * x)),
-        ("coverage", "mean coverage where all succeed (%)", 0.0, &|s| s.mean_coverage_all_succeeded),
-        ("rank_first", "ranks first (%)", 100.0, &|s| s.rank_first.map(|x| 100.0 * x)),
+    let bars: [Bars; 3] = [
+        Bars {
+            name: "success",
+            label: "success rate (%), with its 95 % interval",
+            fixed_max: 100.0,
+            empty: "no episode",
+            value: &|s| s.success_rate().map(|x| 100.0 * x),
+            interval: Some(&|s| s.success_interval().map(|(lo, hi)| (100.0 * lo, 100.0 * hi))),
+        },
+        Bars {
+            name: "coverage",
+            label: "mean coverage where all succeed (%)",
+            fixed_max: 0.0,
+            empty: "no task where all succeed",
+            value: &|s| s.mean_coverage_all_succeeded,
+            interval: None,
+        },
+        Bars {
+            name: "rank_first",
+            label: "ranks first (%)",
+            fixed_max: 100.0,
+            empty: "no solvable task",
+            value: &|s| s.rank_first.map(|x| 100.0 * x),
+            interval: None,
+        },
     ];
-    for (name, label, fixed_max, value) in bars {
+    for bars in &bars {
         for ext in ["png", "svg"] {
-            let path = dir.join(format!("{name}.{ext}"));
+            let path = dir.join(format!("{}.{ext}", bars.name));
             let size = (240 + 160 * groups.len() as u32, 420);
             let result = if ext == "png" {
-                png(&path, size, |area| bar_chart(area, groups, label, fixed_max, value))
+                png(&path, size, |area| bar_chart(area, groups, bars))
             } else {
-                bar_chart(SVGBackend::new(&path, size).into_drawing_area(), groups, label, fixed_max, value)
+                bar_chart(SVGBackend::new(&path, size).into_drawing_area(), groups, bars)
             };
             result.map_err(|err| format!("{}: {err}", path.display()))?;
             files.push(path);
@@ -734,59 +756,113 @@ fn png(
 /// One number per method, plotted as a bar.
 type Metric = dyn Fn(&MethodStats) -> Option<f64>;
 
-/// Grouped bars: one group per scene, one bar per method.
+/// A 95 % interval of a method's number, plotted as an error bar.
+type Interval = dyn Fn(&MethodStats) -> Option<(f64, f64)>;
+
+/// One bar chart: its file name, axis label, y range (`fixed_max`, or the
+/// data's when 0), numbers, and what a group without a number lacks.
+struct Bars<'a> {
+    name: &'a str,
+    label: &'a str,
+    fixed_max: f64,
+    empty: &'a str,
+    value: &'a Metric,
+    interval: Option<&'a Interval>,
+}
+
+/// Grouped bars: one group per scene (named below it), one bar per method
+/// (named in the legend above the plot), with each bar's interval where
+/// there is one. Nothing is drawn in the plot's own space but the data, so
+/// the y axis ends where the data can (100 % for a rate).
 fn bar_chart<DB: DrawingBackend>(
     area: DrawingArea<DB, plotters::coord::Shift>,
     groups: &[GroupStats],
-    label: &str,
-    fixed_max: f64,
-    value: &dyn Fn(&MethodStats) -> Option<f64>,
+    bars: &Bars,
 ) -> DrawResult
 where
     DB::ErrorType: 'static,
 {
+    const Y_LABEL_WIDTH: u32 = 56;
+    const MARGIN: u32 = 12;
     area.fill(&WHITE)?;
-    let top = groups.iter().flat_map(|g| g.methods.iter().filter_map(value)).fold(0.0f64, f64::max);
-    let y_max = if fixed_max > 0.0 { fixed_max } else { (top * 1.15).max(1.0) };
+
+    // The legend: the methods present, left to right, in as many rows as the width needs.
+    let font = ("sans-serif", 14).into_font().into_text_style(&area);
+    let left = (MARGIN + Y_LABEL_WIDTH) as i32;
+    let right = area.dim_in_pixel().0 as i32 - MARGIN as i32;
+    let mut entries = Vec::new();
+    let (mut x, mut row) = (left, 0);
+    for method in GazeMethod::ALL {
+        if groups.iter().any(|g| g.methods.iter().any(|s| s.method == method)) {
+            let width = 18 + area.estimate_text_size(method.as_str(), &font)?.0 as i32;
+            if x > left && x + width > right {
+                (x, row) = (left, row + 1);
+            }
+            entries.push((method, x, row));
+            x += width + 22;
+        }
+    }
+    let (legend, plot) = area.split_vertically(12 + 20 * (row as u32 + 1));
+    for (method, x, row) in entries {
+        let y = 12 + 20 * row;
+        legend.draw(&Rectangle::new([(x, y), (x + 12, y + 12)], colour(method).filled()))?;
+        legend.draw(&Text::new(method.as_str(), (x + 18, y - 1), font.clone()))?;
+    }
+
+    let intervals = |s: &MethodStats| bars.interval.and_then(|interval| interval(s));
+    let top = groups
+        .iter()
+        .flat_map(|g| g.methods.iter())
+        .flat_map(|s| (bars.value)(s).into_iter().chain(intervals(s).map(|(_, hi)| hi)))
+        .fold(0.0f64, f64::max);
+    let y_max = if bars.fixed_max > 0.0 { bars.fixed_max } else { (top * 1.15).max(1.0) };
     let n = groups.len();
-    let mut chart = ChartBuilder::on(&area)
-        .margin(12)
-        .x_label_area_size(10)
-        .y_label_area_size(56)
-        .build_cartesian_2d(0.0..n as f64, 0.0..y_max * 1.4)?;
-    chart.configure_mesh().disable_x_mesh().x_labels(0).y_desc(label).draw()?;
-    // Scene names above their bar groups (a numeric x axis has no category
-    // labels); the legend goes in the headroom above both.
-    chart.draw_series(groups.iter().enumerate().map(|(gi, g)| {
-        Text::new(g.scene.clone(), (gi as f64 + 0.1, y_max * 1.06), ("sans-serif", 15).into_font())
-    }))?;
+    let mut chart = ChartBuilder::on(&plot)
+        .margin(MARGIN)
+        .margin_top(4)
+        .x_label_area_size(28)
+        .y_label_area_size(Y_LABEL_WIDTH)
+        // A little above the top so that a cap at 100 % is not cut.
+        .build_cartesian_2d(0.0..n as f64, 0.0..y_max * 1.02)?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(0)
+        .y_desc(bars.label)
+        // `100`, not `100.0`; a tick between whole numbers keeps its fraction.
+        .y_label_formatter(&|v| format!("{v}"))
+        .draw()?;
     for (gi, g) in groups.iter().enumerate() {
         let width = 0.8 / g.methods.len().max(1) as f64;
         for (mi, s) in g.methods.iter().enumerate() {
-            if let Some(v) = value(s) {
-                let x0 = gi as f64 + 0.1 + mi as f64 * width;
+            let x0 = gi as f64 + 0.1 + mi as f64 * width;
+            if let Some(v) = (bars.value)(s) {
                 chart.draw_series(std::iter::once(Rectangle::new(
                     [(x0, 0.0), (x0 + width * 0.9, v)],
                     colour(s.method).filled(),
                 )))?;
             }
+            if let Some((lo, hi)) = intervals(s) {
+                let (mid, cap) = (x0 + width * 0.45, width * 0.15);
+                let ink = BLACK.stroke_width(1);
+                chart.draw_series([
+                    PathElement::new(vec![(mid, lo), (mid, hi)], ink),
+                    PathElement::new(vec![(mid - cap, lo), (mid + cap, lo)], ink),
+                    PathElement::new(vec![(mid - cap, hi), (mid + cap, hi)], ink),
+                ])?;
+            }
+        }
+        // The scene's name under its group (a numeric x axis has no category
+        // labels), and why a group has no bar.
+        let (centre, axis) = chart.backend_coord(&(gi as f64 + 0.5, 0.0));
+        let centred = |size| {
+            ("sans-serif", size).into_font().into_text_style(&area).pos(Pos::new(HPos::Center, VPos::Top))
+        };
+        area.draw(&Text::new(g.scene.clone(), (centre, axis + 8), centred(15)))?;
+        if g.methods.iter().all(|s| (bars.value)(s).is_none()) {
+            area.draw(&Text::new(bars.empty, (centre, axis - 24), centred(12)))?;
         }
     }
-    for method in GazeMethod::ALL {
-        if groups.iter().any(|g| g.methods.iter().any(|s| s.method == method)) {
-            let c = colour(method);
-            chart
-                .draw_series(std::iter::empty::<Rectangle<(f64, f64)>>())?
-                .label(method.as_str())
-                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 10, y + 5)], c.filled()));
-        }
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()?;
     area.present()?;
     Ok(())
 }
@@ -993,5 +1069,43 @@ mod tests {
         assert_eq!(checks.len(), 7, "no coverage target on dynamic: {checks:?}");
         let md = markdown(&groups);
         assert!(md.contains("| 2d: optimised coverage ≥ 1.5× the best baseline's | 1.20× panning (36.00 % vs 30.00 %) | **no** |"), "{md}");
+    }
+
+    #[test]
+    fn success_bars_carry_their_intervals_and_an_empty_group_says_why() {
+        use GazeMethod::*;
+        let rows = vec![
+            row("t1", Constant, true, 10.0),
+            row("t1", Optimised, false, 40.0),
+            row("t2", Constant, true, 5.0),
+            row("t2", Optimised, true, 30.0),
+        ];
+        let groups = compute(&rows);
+        register_font().unwrap();
+        let svg = |interval: Option<&Interval>, value: &Metric| {
+            let bars = Bars {
+                name: "success",
+                label: "rate",
+                fixed_max: 100.0,
+                empty: "nothing here",
+                value,
+                interval,
+            };
+            let mut out = String::new();
+            bar_chart(SVGBackend::with_string(&mut out, (400, 300)).into_drawing_area(), &groups, &bars)
+                .unwrap();
+            out
+        };
+        let rate: &Metric = &|s| s.success_rate().map(|x| 100.0 * x);
+        let paths = |svg: &str| svg.matches("<polyline").count();
+        let with = svg(Some(&|s| s.success_interval().map(|(lo, hi)| (100.0 * lo, 100.0 * hi))), rate);
+        // One stroke and two caps per bar, nothing else added.
+        assert_eq!(paths(&with), paths(&svg(None, rate)) + 3 * 2);
+        let text = |t: &str| format!("\n{t}\n</text>");
+        for label in ["constant", "optimised", groups[0].scene.as_str()] {
+            assert!(with.contains(&text(label)), "{label} missing: {with}");
+        }
+        assert!(!with.contains("nothing here"));
+        assert!(svg(None, &|_| None).contains("nothing here"));
     }
 }
