@@ -48,6 +48,8 @@ struct Layer {
     inv_voxel: f64,
     /// The apex's x in index units (centres at whole numbers).
     apex_t: f64,
+    /// How far the row's bounds are widened (index units) against their rounding.
+    widen: f64,
     /// Per plane of `plane_order`, the row's bound as `dy · slope + offset`:
     /// in index units of x for the bounding planes (`x = −(n.y·dy + n.z·dz)/n.x`),
     /// and `n.y·dy + n.z·dz` itself for the parallel ones.
@@ -215,7 +217,15 @@ impl Frustum {
                 (slope[m], offset[m]) = (normal.y, normal.z * dz);
             }
         }
-        Layer { k, dz_sq: dz * dz, inv_voxel, apex_t, slope, offset }
+        // One margin for every bound of the layer, where each bound had its
+        // own (a thousandth of a voxel plus a billionth of the bound): a
+        // thousandth plus a billionth of the largest a bound that decides
+        // anything can be, the apex's x, the range and the grid's width in
+        // index units. It is no smaller wherever a bound matters; a bound
+        // beyond it leaves its row empty, or whole, whatever the margin. What
+        // it covers is a few ulps of rounding.
+        let widen = WIDEN + 1e-9 * (apex_t.abs() + self.range * inv_voxel + grid.nx as f64 + 1.0);
+        Layer { k, dz_sq: dz * dz, inv_voxel, apex_t, widen, slope, offset }
     }
 
     /// [`Self::row_interval`] of row `j` in `layer`.
@@ -262,11 +272,11 @@ impl Frustum {
             // Nearly parallel: whether it cuts the row depends on rounding.
             sure_hi = f64::NEG_INFINITY;
         }
-        let widen = |t: f64| WIDEN + 1e-9 * t.abs();
-        let candidate = index_range(lo - widen(lo), hi + widen(hi), grid.nx);
+        let widen = layer.widen;
+        let candidate = index_range(lo - widen, hi + widen, grid.nx);
         let sure_lo = if lo > sure_lo { lo } else { sure_lo };
         let sure_hi = if hi < sure_hi { hi } else { sure_hi };
-        let (sure_lo, sure_hi) = (sure_lo + widen(sure_lo), sure_hi - widen(sure_hi));
+        let (sure_lo, sure_hi) = (sure_lo + widen, sure_hi - widen);
         let (mut first, mut end) = (candidate.start, candidate.end);
         let sure = |i: u32| {
             let t = i as f64;
