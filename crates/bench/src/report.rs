@@ -829,8 +829,7 @@ where
         .disable_x_mesh()
         .x_labels(0)
         .y_desc(bars.label)
-        // `100`, not `100.0`; a tick between whole numbers keeps its fraction.
-        .y_label_formatter(&|v| format!("{v}"))
+        .y_label_formatter(&|v| tick_label(*v))
         .draw()?;
     for (gi, g) in groups.iter().enumerate() {
         let width = 0.8 / g.methods.len().max(1) as f64;
@@ -867,6 +866,14 @@ where
     Ok(())
 }
 
+/// An axis tick as a reader writes it: `100`, not `100.0`, and `0.1`, not
+/// `0.10000000000000002` (a log axis's ticks are products of rounded steps).
+fn tick_label(v: f64) -> String {
+    let text = format!("{v:.3}");
+    let text = text.trim_end_matches('0').trim_end_matches('.');
+    if text == "-0" { "0".to_string() } else { text.to_string() }
+}
+
 /// The age-at-occupancy distribution of one group, one line per method (Fig. 7).
 fn age_chart<DB: DrawingBackend>(area: DrawingArea<DB, plotters::coord::Shift>, g: &GroupStats) -> DrawResult
 where
@@ -892,6 +899,8 @@ where
         .configure_mesh()
         .x_desc("sensor updates since last observed (clipped at 100)")
         .y_desc("entered cells (%)")
+        .x_label_formatter(&|v| tick_label(*v))
+        .y_label_formatter(&|v| tick_label(*v))
         .draw()?;
     for (method, v) in shares {
         let c = colour(method);
@@ -1107,5 +1116,16 @@ mod tests {
         }
         assert!(!with.contains("nothing here"));
         assert!(svg(None, &|_| None).contains("nothing here"));
+    }
+
+    #[test]
+    fn ticks_read_as_written_by_hand() {
+        for (v, text) in [(100.0, "100"), (10.0, "10"), (0.0, "0"), (-0.0, "0"), (12.5, "12.5")] {
+            assert_eq!(tick_label(v), text);
+        }
+        // A log axis's ticks: 0.1 and 0.3 are not exact in binary.
+        assert_eq!(tick_label(0.1 * 3.0), "0.3");
+        assert_eq!(tick_label(0.01f64.powf(0.5)), "0.1");
+        assert_eq!(tick_label(-2.0), "-2");
     }
 }
