@@ -334,7 +334,8 @@ fn overlap(view: &View, earlier: &[&View], rewards: &RewardMap, just_observed: &
         shared.sort_unstable();
         let mut sum_of = |(first, end): (u32, u32)| {
             let part = RowSpan { j: span.j, k: span.k, first, end };
-            total += rewards.span_sum(&part) - just_observed.span_sum(&part);
+            // Inside both maps' region: a part of a span of `view`.
+            total += rewards.span_sum_inside(&part) - just_observed.span_sum_inside(&part);
         };
         let mut run: Option<(u32, u32)> = None;
         for &(first, end) in &shared {
@@ -458,9 +459,7 @@ impl GazeController for Horizon {
             self.rewards.add_bonus(&self.bonus);
             self.just_observed.build_just_observed(&ctx.observations, times, &params, region);
             let rewards = &self.rewards;
-            scored
-                .par_iter_mut()
-                .for_each(|v| v.score = v.spans.iter().map(|span| rewards.span_sum(span)).sum());
+            scored.par_iter_mut().for_each(|v| v.score = rewards.total(v.spans.iter().copied()));
 
             let just_observed = &self.just_observed;
             let earlier_views = &views;

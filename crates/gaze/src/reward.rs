@@ -152,6 +152,9 @@ pub struct RewardMap {
     whole: bool,
     prefix_whole: Vec<u32>,
     prefix: Vec<f64>,
+    /// Every reward of the region is 1, so a span sums to its length and
+    /// neither buffer is built ([`Self::build_just_observed`]).
+    ones: bool,
 }
 
 impl Default for RewardMap {
@@ -170,6 +173,7 @@ impl RewardMap {
             whole: false,
             prefix_whole: Vec::new(),
             prefix: Vec::new(),
+            ones: false,
         }
     }
 
@@ -209,6 +213,15 @@ impl RewardMap {
         params: &RewardParams,
         region: VoxelBox,
     ) {
+        // Just observed, no voxel is "not recently observed" unless τc = 0:
+        // every reward is then max(c3·0, 1) = 1, and a span sums to its
+        // length, with no sums to build.
+        if params.tau_c > 0 {
+            assert_eq!(swept.len(), observations.grid.len(), "one swept time index per voxel");
+            self.place(observations.grid, region);
+            self.ones = true;
+            return;
+        }
         self.build_with(observations, swept, region, None, params, |_| 0);
     }
 
@@ -234,6 +247,23 @@ impl RewardMap {
         });
     }
 
+    /// Takes `grid` and `region` (clamped to the grid) for a build, and lays
+    /// out its sums; false if the region is empty (nothing to build).
+    fn place(&mut self, grid: GridGeometry, region: VoxelBox) -> bool {
+        let region = VoxelBox { min: region.min, end: [0, 1, 2].map(|a| region.end[a].min(grid.dims()[a])) };
+        self.grid = Some(grid);
+        self.region = region;
+        self.ones = false;
+        if region.is_empty() {
+            self.whole = false;
+            self.prefix.clear();
+            return false;
+        }
+        self.stride = (region.end[0] - region.min[0]) as usize + 1;
+        self.rows_per_layer = (region.end[1] - region.min[1]) as usize;
+        true
+    }
+
     /// The prefix sums of `params.reward(age(stamp), swept time index)` over
     /// `region`, or over the `hulls` of its rows.
     fn build_with(
@@ -247,19 +277,13 @@ impl RewardMap {
     ) {
         let (grid, stamps) = (observations.grid, observations.stamps);
         assert_eq!(swept.len(), grid.len(), "one swept time index per voxel");
-        let region = VoxelBox { min: region.min, end: [0, 1, 2].map(|a| region.end[a].min(grid.dims()[a])) };
-        self.grid = Some(grid);
-        self.region = region;
-        if region.is_empty() {
-            self.whole = false;
-            self.prefix.clear();
+        if !self.place(grid, region) {
             return;
         }
+        let region = self.region;
         let [x0, y0, z0] = region.min.map(|m| m as usize);
-        let [x1, y1, z1] = region.end.map(|e| e as usize);
+        let [x1, _, z1] = region.end.map(|e| e as usize);
         let width = x1 - x0;
-        self.stride = width + 1;
-        self.rows_per_layer = y1 - y0;
         let layer_len = self.stride * self.rows_per_layer;
         let len = layer_len * (z1 - z0);
         let stride = self.stride;
@@ -303,6 +327,13 @@ impl RewardMap {
         let r = self.region;
         if r.is_empty() || bonus.is_empty() {
             return;
+        }
+        if self.ones {
+            // The sums a map of ones would hold, in f64 for the bonus.
+            self.prefix.clear();
+            let len = self.stride * self.rows_per_layer * (r.end[2] - r.min[2]) as usize;
+            self.prefix.extend((0..len).map(|n| (n % self.stride) as f64));
+            (self.ones, self.whole) = (false, false);
         }
         if self.whole {
             // A bonus may be any size: the sums go on in f64.
@@ -351,6 +382,17 @@ impl RewardMap {
             span.first >= r.min[0] && span.end <= r.end[0] && r.contains([span.first, span.j, span.k]),
             "row span {span:?} outside the reward map's region {r:?}"
         );
+        self.span_sum_inside(span)
+    }
+
+    /// [`Self::span_sum`] of a span its caller knows to be inside the region
+    /// (checked in debug builds only): the lookups of a search that sums
+    /// parts of spans it has already placed.
+    #[inline]
+    pub(crate) fn span_sum_inside(&self, span: &RowSpan) -> f64 {
+        if self.ones {
+            return f64::from(span.end - span.first);
+        }
         let [first, end] = self.span_offsets(span);
         if self.whole {
             f64::from(self.prefix_whole[end] - self.prefix_whole[first])
@@ -362,7 +404,13 @@ impl RewardMap {
     /// The total reward of row spans inside the region. The sums are exact
     /// whole numbers (below 2⁵³) in a whole-number map, so adding them as u64
     /// gives the f64 sum's value.
-    fn total(&self, spans: impl Iterator<Item = RowSpan>) -> f64 {
+    pub(crate) fn total(&self, spans: impl Iterator<Item = RowSpan>) -> f64 {
+        if self.ones {
+            return match spans.map(|span| u64::from(span.end - span.first)).sum::<u64>() {
+                0 => -0.0,
+                total => total as f64,
+            };
+        }
         let spans = spans.map(|span| self.span_offsets(&span));
         if self.whole {
             let prefix = &self.prefix_whole;
@@ -547,6 +595,7 @@ pub fn score_frustum_reference(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
 
     fn params() -> RewardParams {
         RewardParams { c1: 1e6, c2: 1e3, c3: 2.0, near_steps: 15, tau_c: 150, max_age: 1000 }
@@ -594,5 +643,51 @@ mod tests {
         assert!(RewardParams { c3: 0.0, ..params() }.validate().is_err());
         assert!(RewardParams { c1: f64::NAN, ..params() }.validate().is_err());
         assert!(RewardParams { tau_c: 1001, ..params() }.validate().is_err());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+
+        /// The just-observed map kept as ones (τc > 0) sums every span, and
+        /// takes a bonus, exactly as the map built voxel by voxel does.
+        #[test]
+        fn a_just_observed_map_of_ones_sums_as_the_built_one(
+            (tau_c, c3, seed) in (1u32..300, prop_oneof![Just(2.0), Just(0.5)], any::<u64>()),
+        ) {
+            let grid = GridGeometry::new(&sightline_core::world::Workspace {
+                nx: 9,
+                ny: 7,
+                nz: 4,
+                voxel_size: 0.1,
+                origin: Some([0.0, 0.0, 0.0]),
+            });
+            let mix = |n: u64| (n ^ seed).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
+            let stamps: Vec<u32> = (0..grid.len() as u64).map(|n| (mix(n) % 400) as u32).collect();
+            let swept: Vec<u16> = (0..grid.len() as u64).map(|n| (mix(n + 7) % 40) as u16).collect();
+            let observations = Observations { grid, stamps: &stamps, update_count: 420, occupancy: None };
+            let params = RewardParams { tau_c, c3, ..params() };
+            let region = VoxelBox { min: [1, 2, 0], end: [8, 7, 3] };
+            let mut ones = RewardMap::new();
+            ones.build_just_observed(&observations, &swept, &params, region);
+            prop_assert!(ones.ones);
+            let mut built = RewardMap::new();
+            built.build_with(&observations, &swept, region, None, &params, |_| 0);
+            prop_assert!(!built.ones);
+            let spans: Vec<RowSpan> = (0..3)
+                .flat_map(|k| (2..7).flat_map(move |j| (1..8).flat_map(move |first| (first..=8).map(move |end| RowSpan { j, k, first, end }))))
+                .collect();
+            for span in &spans {
+                prop_assert_eq!(ones.span_sum(span).to_bits(), built.span_sum(span).to_bits());
+            }
+            let rows = spans.iter().copied().filter(|s| s.end > s.first);
+            prop_assert_eq!(ones.total(rows.clone()).to_bits(), built.total(rows).to_bits());
+            prop_assert_eq!(ones.total(std::iter::empty()).to_bits(), built.total(std::iter::empty()).to_bits());
+            let bonus = [(grid.index(3, 4, 1), 5.0), (grid.index(6, 4, 1), 2.0), (grid.index(2, 6, 2), 1.0)];
+            ones.add_bonus(&bonus);
+            built.add_bonus(&bonus);
+            for span in &spans {
+                prop_assert_eq!(ones.span_sum(span).to_bits(), built.span_sum(span).to_bits());
+            }
+        }
     }
 }
