@@ -211,6 +211,49 @@ impl RunConfig {
             && self.shard == existing.shard
             && existing.methods.iter().all(|m| self.methods.contains(m))
     }
+
+    /// What makes `other` another run than this one, each as "what, this
+    /// run's value, not other's" (a parameter that is not a plain value, such
+    /// as the scenes' texts, is only named), for a refusal to say.
+    fn differences(&self, other: &RunConfig) -> Vec<String> {
+        let mut found = Vec::new();
+        if self.benchmark != other.benchmark {
+            found.push(format!("the benchmark {}, not {}", self.benchmark, other.benchmark));
+        }
+        if self.shard != other.shard {
+            found.push(format!("shard {}, not {}", self.shard, other.shard));
+        }
+        let left_out: Vec<&str> =
+            self.methods.iter().filter(|m| !other.methods.contains(m)).map(|m| m.as_str()).collect();
+        if !left_out.is_empty() {
+            found.push(format!("the methods {} as well", left_out.join(", ")));
+        }
+        let plain = |v: Option<&serde_json::Value>| match v {
+            None => Some("none".to_string()),
+            Some(
+                v @ (serde_json::Value::Null | serde_json::Value::Bool(_) | serde_json::Value::Number(_)),
+            ) => Some(v.to_string()),
+            Some(serde_json::Value::String(text)) if text.len() <= 40 => Some(text.clone()),
+            Some(_) => None,
+        };
+        match (self.params.as_object(), other.params.as_object()) {
+            (Some(mine), Some(theirs)) => {
+                let keys: BTreeSet<&String> = mine.keys().chain(theirs.keys()).collect();
+                for key in keys.into_iter().filter(|k| mine.get(*k) != theirs.get(*k)) {
+                    found.push(match (plain(mine.get(key)), plain(theirs.get(key))) {
+                        (Some(a), Some(b)) => format!("{key} {a}, not {b}"),
+                        _ => format!("other {key}"),
+                    });
+                }
+            }
+            _ if self.params != other.params => found.push("other parameters".to_string()),
+            _ => {}
+        }
+        if found.is_empty() {
+            found.push("another configuration".to_string());
+        }
+        found
+    }
 }
 
 /// Reads `DIR/config.json`; `None` when there is none.
@@ -309,11 +352,9 @@ impl ResultStore {
             Some(existing) if config.extends(&existing) => write_config(dir, config)?,
             Some(existing) => {
                 return Err(BenchError::Invalid(format!(
-                    "{} holds another run ({} {}, shard {}); use a new --out directory",
+                    "{} holds another run ({}); use a new --out directory",
                     dir.display(),
-                    existing.benchmark,
-                    serde_json::to_string(&existing.params).unwrap_or_default(),
-                    existing.shard
+                    existing.differences(config).join("; ")
                 )));
             }
             None => write_config(dir, config)?,
@@ -501,8 +542,23 @@ mod tests {
         assert!(matches!(ResultStore::open(dir.path(), &fewer), Err(BenchError::Invalid(_))));
         let other = config(&GazeMethod::ALL, 40);
         assert!(matches!(ResultStore::open(dir.path(), &other), Err(BenchError::Invalid(_))));
-        let shard = RunConfig { shard: Shard { index: 1, count: 2 }, ..more };
+        let shard = RunConfig { shard: Shard { index: 1, count: 2 }, ..more.clone() };
         assert!(matches!(ResultStore::open(dir.path(), &shard), Err(BenchError::Invalid(_))));
+        // The refusal says what differs, not the whole configuration.
+        let refusal = |config: &RunConfig| match ResultStore::open(dir.path(), config) {
+            Err(BenchError::Invalid(message)) => message,
+            other => panic!("not refused: {other:?}"),
+        };
+        assert!(refusal(&shard).contains("holds another run (shard 1/1, not 1/2)"), "{}", refusal(&shard));
+        assert!(refusal(&other).contains("(tasks 200, not 40)"), "{}", refusal(&other));
+        assert!(refusal(&fewer).contains("(the methods horizon, "), "{}", refusal(&fewer));
+        let scenes = RunConfig {
+            benchmark: "3d".into(),
+            params: serde_json::json!({ "tasks": 200, "scenes": [{ "name": "free", "ron": "(seed: 1)" }] }),
+            ..more
+        };
+        let message = refusal(&scenes);
+        assert!(message.contains("(the benchmark dynamic, not 3d; other scenes)"), "{message}");
     }
 
     fn write_run(dir: &Path, config: &RunConfig, rows: &[Row]) {
