@@ -390,10 +390,10 @@ impl RewardMap {
     /// parts of spans it has already placed.
     #[inline]
     pub(crate) fn span_sum_inside(&self, span: &RowSpan) -> f64 {
-        if self.ones {
-            return f64::from(span.end - span.first);
-        }
         let [first, end] = self.span_offsets(span);
+        if self.ones {
+            return (end - first) as f64;
+        }
         if self.whole {
             f64::from(self.prefix_whole[end] - self.prefix_whole[first])
         } else {
@@ -405,21 +405,15 @@ impl RewardMap {
     /// whole numbers (below 2⁵³) in a whole-number map, so adding them as u64
     /// gives the f64 sum's value.
     pub(crate) fn total(&self, spans: impl Iterator<Item = RowSpan>) -> f64 {
-        if self.ones {
-            return match spans.map(|span| u64::from(span.end - span.first)).sum::<u64>() {
-                0 => -0.0,
-                total => total as f64,
-            };
-        }
+        // Every voxel's reward is at least 1, so only spans without a voxel
+        // sum to 0: the f64 sum of nothing, −0.
+        let exact = |total: u64| if total == 0 { -0.0 } else { total as f64 };
         let spans = spans.map(|span| self.span_offsets(&span));
-        if self.whole {
+        if self.ones {
+            exact(spans.map(|[first, end]| (end - first) as u64).sum())
+        } else if self.whole {
             let prefix = &self.prefix_whole;
-            match spans.map(|[first, end]| u64::from(prefix[end] - prefix[first])).sum::<u64>() {
-                // Every voxel's reward is at least 1, so only spans without a
-                // voxel sum to 0: the f64 sum of nothing, −0.
-                0 => -0.0,
-                total => total as f64,
-            }
+            exact(spans.map(|[first, end]| u64::from(prefix[end] - prefix[first])).sum())
         } else {
             let prefix = &self.prefix;
             spans.map(|[first, end]| prefix[end] - prefix[first]).sum()
