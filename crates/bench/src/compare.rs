@@ -17,14 +17,16 @@
 //!   decisions per simulated second;
 //! - rows identical to the reference's (everything but the wall clock).
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use sightline_gaze::GazeMethod;
 
 use crate::report::{mcnemar_exact, mean_if_all, median, p_value, wilson_interval};
-use crate::results::{BenchError, CONFIG_FILE, Key, Row, read_config, read_rows};
+use crate::results::{
+    ABSENT, BenchError, CONFIG_FILE, Key, Row, differing_params, flat_params, read_config, read_rows,
+};
 
 /// One setting's rows, pooled from the directories that ran it.
 #[derive(Debug, Clone, PartialEq)]
@@ -147,33 +149,11 @@ pub fn load(dirs: &[PathBuf], only: Option<&[GazeMethod]>) -> Result<Vec<Setting
 /// Each parameter set's values of the parameters (dotted paths into nested
 /// objects) that are not the same in all of them.
 fn labels(params: &[&serde_json::Value]) -> Vec<String> {
-    fn flatten(prefix: &str, value: &serde_json::Value, out: &mut BTreeMap<String, String>) {
-        match value {
-            serde_json::Value::Object(fields) => {
-                for (name, v) in fields {
-                    let path = if prefix.is_empty() { name.clone() } else { format!("{prefix}.{name}") };
-                    flatten(&path, v, out);
-                }
-            }
-            other => {
-                out.insert(prefix.to_owned(), other.to_string());
-            }
-        }
-    }
-    let flat: Vec<BTreeMap<String, String>> = params
-        .iter()
-        .map(|p| {
-            let mut out = BTreeMap::new();
-            flatten("", p, &mut out);
-            out
-        })
-        .collect();
-    let names: BTreeSet<&String> = flat.iter().flat_map(|f| f.keys()).collect();
-    let differing: Vec<&String> =
-        names.into_iter().filter(|name| flat.iter().any(|f| f.get(*name) != flat[0].get(*name))).collect();
+    let flat: Vec<BTreeMap<String, String>> = params.iter().map(|p| flat_params(p)).collect();
+    let differing = differing_params(&flat);
     flat.iter()
         .map(|f| {
-            let value = |name: &String| f.get(name).map_or("(absent)", String::as_str).to_owned();
+            let value = |name: &String| f.get(name).map_or(ABSENT, String::as_str).to_owned();
             differing.iter().map(|name| format!("{name}={}", value(name))).collect::<Vec<_>>().join(", ")
         })
         .collect()

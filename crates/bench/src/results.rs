@@ -213,13 +213,10 @@ impl RunConfig {
     }
 
     /// What makes `other` another run than this one, each as "what, this
-    /// run's value, not other's" (a parameter that is not a plain value, such
-    /// as the scenes' texts, is only named), for a refusal to say.
+    /// run's value, not other's", for a refusal to say: the shard, the
+    /// methods `other` leaves out, and [`Self::parameter_differences`].
     fn differences(&self, other: &RunConfig) -> Vec<String> {
         let mut found = Vec::new();
-        if self.benchmark != other.benchmark {
-            found.push(format!("the benchmark {}, not {}", self.benchmark, other.benchmark));
-        }
         if self.shard != other.shard {
             found.push(format!("shard {}, not {}", self.shard, other.shard));
         }
@@ -228,32 +225,63 @@ impl RunConfig {
         if !left_out.is_empty() {
             found.push(format!("the methods {} as well", left_out.join(", ")));
         }
-        let plain = |v: Option<&serde_json::Value>| match v {
-            None => Some("none".to_string()),
-            Some(
-                v @ (serde_json::Value::Null | serde_json::Value::Bool(_) | serde_json::Value::Number(_)),
-            ) => Some(v.to_string()),
-            Some(serde_json::Value::String(text)) if text.len() <= 40 => Some(text.clone()),
-            Some(_) => None,
-        };
-        match (self.params.as_object(), other.params.as_object()) {
-            (Some(mine), Some(theirs)) => {
-                let keys: BTreeSet<&String> = mine.keys().chain(theirs.keys()).collect();
-                for key in keys.into_iter().filter(|k| mine.get(*k) != theirs.get(*k)) {
-                    found.push(match (plain(mine.get(key)), plain(theirs.get(key))) {
-                        (Some(a), Some(b)) => format!("{key} {a}, not {b}"),
-                        _ => format!("other {key}"),
-                    });
-                }
-            }
-            _ if self.params != other.params => found.push("other parameters".to_string()),
-            _ => {}
-        }
+        found.extend(self.parameter_differences(other));
         if found.is_empty() {
             found.push("another configuration".to_string());
         }
         found
     }
+
+    /// The benchmark and each parameter ([`flat_params`]) that differ, as
+    /// "what, this run's value, not other's"; a value too long to read (the
+    /// scenes' texts) is only named.
+    fn parameter_differences(&self, other: &RunConfig) -> Vec<String> {
+        let mut found = Vec::new();
+        if self.benchmark != other.benchmark {
+            found.push(format!("the benchmark {}, not {}", self.benchmark, other.benchmark));
+        }
+        let flat = [flat_params(&self.params), flat_params(&other.params)];
+        for name in differing_params(&flat) {
+            let value = |f: &BTreeMap<String, String>| f.get(name).map_or(ABSENT.to_owned(), String::clone);
+            let (mine, theirs) = (value(&flat[0]), value(&flat[1]));
+            found.push(if mine.len().max(theirs.len()) <= 40 {
+                format!("{name} {mine}, not {theirs}")
+            } else {
+                format!("other {name}")
+            });
+        }
+        found
+    }
+}
+
+/// How a parameter that one run has and another has not reads.
+pub(crate) const ABSENT: &str = "(absent)";
+
+/// A run's parameters as dotted paths into nested objects (`gaze.period_s`)
+/// and their values as JSON text (arrays, such as the scenes, whole).
+pub(crate) fn flat_params(params: &serde_json::Value) -> BTreeMap<String, String> {
+    fn flatten(prefix: &str, value: &serde_json::Value, out: &mut BTreeMap<String, String>) {
+        match value {
+            serde_json::Value::Object(fields) => {
+                for (name, v) in fields {
+                    let path = if prefix.is_empty() { name.clone() } else { format!("{prefix}.{name}") };
+                    flatten(&path, v, out);
+                }
+            }
+            other => {
+                out.insert(prefix.to_owned(), other.to_string());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    flatten("", params, &mut out);
+    out
+}
+
+/// The parameters of [`flat_params`] that are not the same in all of `flat`.
+pub(crate) fn differing_params(flat: &[BTreeMap<String, String>]) -> Vec<&String> {
+    let names: BTreeSet<&String> = flat.iter().flat_map(|f| f.keys()).collect();
+    names.into_iter().filter(|name| flat.iter().any(|f| f.get(*name) != flat[0].get(*name))).collect()
 }
 
 /// Reads `DIR/config.json`; `None` when there is none.
@@ -419,9 +447,10 @@ pub fn merge(inputs: &[PathBuf], out: &Path, only: Option<&[GazeMethod]>) -> Res
     for (dir, config) in inputs.iter().zip(&configs) {
         if config.benchmark != first.benchmark || config.params != first.params {
             return Err(BenchError::Invalid(format!(
-                "{} and {} hold different runs (benchmark or parameters differ)",
+                "{} and {} hold different runs ({})",
                 inputs[0].display(),
-                dir.display()
+                dir.display(),
+                first.parameter_differences(config).join("; ")
             )));
         }
     }
@@ -554,7 +583,7 @@ mod tests {
         assert!(refusal(&fewer).contains("(the methods horizon, "), "{}", refusal(&fewer));
         let scenes = RunConfig {
             benchmark: "3d".into(),
-            params: serde_json::json!({ "tasks": 200, "scenes": [{ "name": "free", "ron": "(seed: 1)" }] }),
+            params: serde_json::json!({ "tasks": 200, "scenes": [{ "name": "free", "ron": "(seed: 1, time_limit_s: 120.0)" }] }),
             ..more
         };
         let message = refusal(&scenes);
@@ -652,6 +681,6 @@ mod tests {
         assert!(twice.contains("both shard 1/1 of a method"), "{twice}");
         write_run(&dir("other"), &config(&[Panning], 3), &[]);
         let other = merge(&[dir("constant"), dir("other")], &dir("bad"), None).unwrap_err().to_string();
-        assert!(other.contains("hold different runs"), "{other}");
+        assert!(other.contains("hold different runs (tasks 2, not 3)"), "{other}");
     }
 }
