@@ -171,16 +171,41 @@ pub struct VoxelMap {
     at_free_clamp: RowBits,
     /// Per image row of the frame being integrated: its distinct-in-a-run hit
     /// voxels, packed at the row's start, and how many there are (scratch).
-    pixel_voxels: Vec<u32>,
+    pixel_voxels: Vec<HitVoxel>,
     row_counts: Vec<usize>,
+    /// Per image row of the frame being integrated, the box of its hit voxels (scratch).
+    row_hit_boxes: Vec<VoxelBox>,
     /// Per image row and tile column of the frame being integrated: the
     /// largest optical depth its pixels see free space up to (scratch).
     row_reach: Vec<f32>,
     /// Distinct hit voxels of the frame being integrated (scratch).
-    hit_list: Vec<u32>,
+    hit_list: Vec<HitVoxel>,
 }
 
 const NO_VOXEL: u32 = u32::MAX;
+
+/// A voxel holding a return, addressed as the map's bitsets address it: its
+/// grid row `k·ny + j` and `i` along it. Its linear index is `row·nx + i`, so
+/// neither marking it nor updating it takes a division (`GridGeometry::coords`
+/// takes three, which were most of a 640 × 480 frame's serial hit updates).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct HitVoxel {
+    row: u32,
+    i: u32,
+}
+
+impl HitVoxel {
+    /// No voxel: a pixel without a return in the map.
+    const NONE: Self = Self { row: u32::MAX, i: u32::MAX };
+
+    fn at(grid: &GridGeometry, [i, j, k]: [u32; 3]) -> Self {
+        Self { row: grid_row(grid, j, k) as u32, i }
+    }
+
+    fn index(&self, grid: &GridGeometry) -> usize {
+        self.row as usize * grid.nx as usize + self.i as usize
+    }
+}
 
 /// The free-space pass cuts the image into up to this many tiles a side and
 /// visits each tile's voxels only out to the farthest point its pixels see
@@ -223,6 +248,7 @@ impl VoxelMap {
             at_free_clamp: RowBits::for_grid(&grid),
             pixel_voxels: Vec::new(),
             row_counts: Vec::new(),
+            row_hit_boxes: Vec::new(),
             row_reach: Vec::new(),
             hit_list: Vec::new(),
         })
@@ -242,10 +268,11 @@ impl VoxelMap {
             + self.stamps.capacity() * 4
             + self.hit_marks.memory_bytes()
             + self.at_free_clamp.memory_bytes()
-            + self.pixel_voxels.capacity() * 4
+            + self.pixel_voxels.capacity() * std::mem::size_of::<HitVoxel>()
             + self.row_counts.capacity() * 8
+            + self.row_hit_boxes.capacity() * std::mem::size_of::<VoxelBox>()
             + self.row_reach.capacity() * 4
-            + self.hit_list.capacity() * 4
+            + self.hit_list.capacity() * std::mem::size_of::<HitVoxel>()
     }
 
     // ----- observation stamps and coverage -----
@@ -440,26 +467,36 @@ impl VoxelMap {
 
         // 1. The voxel of each pixel's return, in parallel by image row; each row
         //    keeps only the first of a run of equal voxels (neighbouring pixels
-        //    mostly share one), packed at the start of its slice. Beside it, how
-        //    deep each tile column of the row sees free space.
-        self.pixel_voxels.resize(width * height, NO_VOXEL);
+        //    mostly share one), packed at the start of its slice, and the box
+        //    that holds them. Beside it, how deep each tile column of the row
+        //    sees free space.
+        let empty = VoxelBox { min: [0; 3], end: [0; 3] };
+        self.pixel_voxels.resize(width * height, HitVoxel::NONE);
         self.row_counts.resize(height, 0);
+        self.row_hit_boxes.resize(height, empty);
         self.row_reach.resize(height * columns.count(), 0.0);
         self.pixel_voxels
             .par_chunks_mut(width.max(1))
             .zip(self.row_counts.par_iter_mut())
+            .zip(self.row_hit_boxes.par_iter_mut())
             .zip(self.row_reach.par_chunks_mut(columns.count().max(1)))
             .enumerate()
-            .for_each(|(v, ((row, count), reach))| {
+            .for_each(|(v, (((row, count), hit_box), reach))| {
                 let mut n = 0;
-                let mut previous = NO_VOXEL;
+                let mut previous = HitVoxel::NONE;
+                *hit_box = empty;
                 for u in 0..row.len() {
-                    let index = projector.hit_voxel(&grid, u as u32, v as u32);
-                    if index != NO_VOXEL && index != previous {
-                        row[n] = index;
+                    let Some(c) = projector.hit_coords(&grid, u as u32, v as u32) else {
+                        previous = HitVoxel::NONE;
+                        continue;
+                    };
+                    let voxel = HitVoxel::at(&grid, c);
+                    if voxel != previous {
+                        row[n] = voxel;
                         n += 1;
+                        *hit_box = hit_box.union(&VoxelBox { min: c, end: c.map(|x| x + 1) });
                     }
-                    previous = index;
+                    previous = voxel;
                 }
                 *count = n;
                 for (t, reach) in reach.iter_mut().enumerate() {
@@ -471,17 +508,15 @@ impl VoxelMap {
 
         // 2. Distinct hit voxels, in pixel order, marked in the bitset.
         self.hit_list.clear();
-        let mut hit_box = VoxelBox { min: [0; 3], end: [0; 3] };
         for (row, &count) in self.pixel_voxels.chunks(width.max(1)).zip(&self.row_counts) {
-            for &index in &row[..count] {
-                let c @ [i, j, k] = grid.coords(index as usize);
-                if !self.hit_marks.get(grid_row(&grid, j, k), i) {
-                    self.hit_marks.set(grid_row(&grid, j, k), i, true);
-                    self.hit_list.push(index);
-                    hit_box = hit_box.union(&VoxelBox { min: c, end: c.map(|x| x + 1) });
+            for &voxel in &row[..count] {
+                if !self.hit_marks.get(voxel.row as usize, voxel.i) {
+                    self.hit_marks.set(voxel.row as usize, voxel.i, true);
+                    self.hit_list.push(voxel);
                 }
             }
         }
+        let hit_box = self.row_hit_boxes.iter().fold(empty, |b, row| b.union(row));
 
         // 3. Miss updates over the frustum's voxels, tile by tile of the image,
         //    in parallel by layer. Each tile's voxels are visited out to the
@@ -555,12 +590,11 @@ impl VoxelMap {
             .sum();
 
         // 4. Hit updates (no voxel stays at the free clamp); clear the marks for the next frame.
-        for &index in &self.hit_list {
-            let index = index as usize;
-            let [i, j, k] = grid.coords(index);
+        for &voxel in &self.hit_list {
+            let (index, row) = (voxel.index(&grid), voxel.row as usize);
             self.log_odds[index] = log.apply(self.log_odds[index], log.hit);
-            self.at_free_clamp.set(grid_row(&grid, j, k), i, self.log_odds[index] == log.min);
-            self.hit_marks.set(grid_row(&grid, j, k), i, false);
+            self.at_free_clamp.set(row, voxel.i, self.log_odds[index] == log.min);
+            self.hit_marks.set(row, voxel.i, false);
         }
 
         Ok(IntegrationReport { hit_voxels: self.hit_list.len(), free_voxels, region: bounds.union(&hit_box) })
@@ -669,11 +703,16 @@ impl<'a> Projector<'a> {
     }
 
     /// The map voxel holding pixel (u, v)'s return, or `NO_VOXEL`.
-    #[inline]
     fn hit_voxel(&self, grid: &GridGeometry, u: u32, v: u32) -> u32 {
+        self.hit_coords(grid, u, v).map_or(NO_VOXEL, |[i, j, k]| grid.index(i, j, k) as u32)
+    }
+
+    /// The coordinates of the map voxel holding pixel (u, v)'s return, if any.
+    #[inline]
+    fn hit_coords(&self, grid: &GridGeometry, u: u32, v: u32) -> Option<[u32; 3]> {
         let depth = self.frame.image.depth[v as usize * self.frame.image.width as usize + u as usize];
         if !(depth.is_finite() && depth > 0.0) {
-            return NO_VOXEL;
+            return None;
         }
         let (uf, vf) = (u as f64, v as f64);
         let ray = Vector3::new(
@@ -683,7 +722,6 @@ impl<'a> Projector<'a> {
         );
         let hit_in_world = self.apex + ray * depth as f64;
         grid.voxel_of_scaled(&hit_in_world, self.inv_voxel_size)
-            .map_or(NO_VOXEL, |[i, j, k]| grid.index(i, j, k) as u32)
     }
 
     /// [`Self::sees_free`] for the centres of row `(j, k)`, with the row's
