@@ -182,8 +182,6 @@ pub struct VoxelMap {
     hit_list: Vec<HitVoxel>,
 }
 
-const NO_VOXEL: u32 = u32::MAX;
-
 /// A voxel holding a return, addressed as the map's bitsets address it: its
 /// grid row `k·ny + j` and `i` along it. Its linear index is `row·nx + i`, so
 /// neither marking it nor updating it takes a division (`GridGeometry::coords`
@@ -608,9 +606,8 @@ impl VoxelMap {
         let mut hits = std::collections::BTreeSet::new();
         for v in 0..frame.image.height {
             for u in 0..frame.image.width {
-                let index = projector.hit_voxel(&self.grid, u, v);
-                if index != NO_VOXEL {
-                    hits.insert(index as usize);
+                if let Some([i, j, k]) = projector.hit_coords(&self.grid, u, v) {
+                    hits.insert(self.grid.index(i, j, k));
                 }
             }
         }
@@ -700,11 +697,6 @@ impl<'a> Projector<'a> {
 
     fn frustum(&self) -> Frustum {
         self.frustum
-    }
-
-    /// The map voxel holding pixel (u, v)'s return, or `NO_VOXEL`.
-    fn hit_voxel(&self, grid: &GridGeometry, u: u32, v: u32) -> u32 {
-        self.hit_coords(grid, u, v).map_or(NO_VOXEL, |[i, j, k]| grid.index(i, j, k) as u32)
     }
 
     /// The coordinates of the map voxel holding pixel (u, v)'s return, if any.
