@@ -202,7 +202,7 @@ fn benches(c: &mut Criterion) {
             let mut flip = false;
             b.iter(|| {
                 flip = !flip;
-                let changed = field.update(if flip { &without } else { &with_box }, &report.region);
+                let changed = field.update(if flip { &without } else { &with_box }, &report.occupied_changed);
                 assert!(changed);
             })
         });
@@ -394,7 +394,7 @@ fn update_per_check(c: &mut Criterion, ws: &Workspace, name: &str, frames: &[Dep
             // The map's part of a check: integrating its three frames.
             let integrate = |map: &mut VoxelMap, frames: &[DepthFrame]| {
                 frames.iter().fold(VoxelBox { min: [0; 3], end: [0; 3] }, |r, f| {
-                    r.union(&map.integrate(f).unwrap().region)
+                    r.union(&map.integrate(f).unwrap().occupied_changed)
                 })
             };
             for chunk in frames.chunks(3).chain(frames.chunks(3)) {

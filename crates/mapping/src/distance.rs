@@ -319,7 +319,7 @@ impl DistanceField {
         self.transform_all();
     }
 
-    /// Re-reads the columns of `region` (e.g. [`crate::IntegrationReport::region`])
+    /// Re-reads the columns of `region` (e.g. [`crate::IntegrationReport::occupied_changed`])
     /// and recomputes the field if an obstacle cell changed. Returns whether one did.
     ///
     /// # Panics
@@ -547,9 +547,10 @@ pub(crate) mod tests {
         };
         let (occupied, free) = (clip(occupied), clip(free));
         map.set_log_odds_for_tests(&occupied, &free);
-        occupied.iter().chain(&free).fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, c| {
-            b.union(&VoxelBox { min: *c, end: c.map(|x| x + 1) })
-        })
+        occupied
+            .iter()
+            .chain(&free)
+            .fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, c| b.union(&VoxelBox::of_voxel(*c)))
     }
 
     #[test]

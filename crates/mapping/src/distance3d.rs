@@ -182,7 +182,7 @@ impl DistanceField3d {
         self.transform(all, all);
     }
 
-    /// Re-reads the voxels of `region` (e.g. [`crate::IntegrationReport::region`])
+    /// Re-reads the voxels of `region` (e.g. [`crate::IntegrationReport::occupied_changed`])
     /// and recomputes the field where an obstacle voxel changed. Returns
     /// whether one did.
     ///
@@ -291,7 +291,7 @@ impl DistanceField3d {
                         if *flag != occupied {
                             *flag = occupied;
                             let i = (i0 + u) as u32;
-                            let here = VoxelBox { min: [i, j, k], end: [i + 1, j + 1, k + 1] };
+                            let here = VoxelBox::of_voxel([i, j, k]);
                             let key = (i / tile) as usize + tiles_x * (j / tile) as usize;
                             match changed.iter_mut().find(|(other, _)| *other == key) {
                                 Some((_, b)) => *b = b.union(&here),

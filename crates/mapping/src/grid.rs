@@ -29,6 +29,11 @@ pub struct VoxelBox {
 }
 
 impl VoxelBox {
+    /// The box of the one voxel `[i, j, k]`.
+    pub fn of_voxel(c: [u32; 3]) -> VoxelBox {
+        VoxelBox { min: c, end: c.map(|x| x + 1) }
+    }
+
     pub fn is_empty(&self) -> bool {
         (0..3).any(|a| self.min[a] >= self.end[a])
     }

@@ -119,6 +119,13 @@ impl LogOdds {
         let prior = if value.is_nan() { 0.0 } else { value };
         (prior + delta).clamp(self.min, self.max)
     }
+
+    /// Whether a voxel going from `before` to `after` changed whether it
+    /// reads [`Occupancy::Occupied`] (NaN, unknown, reads not occupied).
+    #[inline]
+    fn flips(&self, before: f32, after: f32) -> bool {
+        (before > self.occupied) != (after > self.occupied)
+    }
 }
 
 /// What a voxel's occupancy reads as.
@@ -138,9 +145,13 @@ pub struct IntegrationReport {
     /// Voxels a miss (free) update changed: every voxel seen through except
     /// those already at the free clamp (`p_min`), which a miss leaves as they are.
     pub free_voxels: usize,
-    /// A box containing every voxel whose occupancy may have changed (for
-    /// [`crate::DistanceField::update`]).
-    pub region: VoxelBox,
+    /// The bounding box of the voxels whose occupied reading changed (log-odds
+    /// above `p_occupied` before and not after, or the other way): all that
+    /// [`crate::DistanceField::update`] and [`crate::DistanceField3d::update`]
+    /// need to re-read, since their obstacles are exactly the occupied
+    /// voxels. Empty when none changed, as in most frames of a room seen for
+    /// a while.
+    pub occupied_changed: VoxelBox,
 }
 
 /// The map over the workspace.
@@ -173,8 +184,6 @@ pub struct VoxelMap {
     /// voxels, packed at the row's start, and how many there are (scratch).
     pixel_voxels: Vec<HitVoxel>,
     row_counts: Vec<usize>,
-    /// Per image row of the frame being integrated, the box of its hit voxels (scratch).
-    row_hit_boxes: Vec<VoxelBox>,
     /// Per image row and tile column of the frame being integrated: the
     /// largest optical depth its pixels see free space up to (scratch).
     row_reach: Vec<f32>,
@@ -198,6 +207,11 @@ impl HitVoxel {
 
     fn at(grid: &GridGeometry, [i, j, k]: [u32; 3]) -> Self {
         Self { row: grid_row(grid, j, k) as u32, i }
+    }
+
+    /// Its `[i, j, k]` (two divisions: for the few voxels whose occupancy flips).
+    fn coords(&self, grid: &GridGeometry) -> [u32; 3] {
+        [self.i, self.row % grid.ny, self.row / grid.ny]
     }
 
     fn index(&self, grid: &GridGeometry) -> usize {
@@ -246,7 +260,6 @@ impl VoxelMap {
             at_free_clamp: RowBits::for_grid(&grid),
             pixel_voxels: Vec::new(),
             row_counts: Vec::new(),
-            row_hit_boxes: Vec::new(),
             row_reach: Vec::new(),
             hit_list: Vec::new(),
         })
@@ -268,7 +281,6 @@ impl VoxelMap {
             + self.at_free_clamp.memory_bytes()
             + self.pixel_voxels.capacity() * std::mem::size_of::<HitVoxel>()
             + self.row_counts.capacity() * 8
-            + self.row_hit_boxes.capacity() * std::mem::size_of::<VoxelBox>()
             + self.row_reach.capacity() * 4
             + self.hit_list.capacity() * std::mem::size_of::<HitVoxel>()
     }
@@ -465,24 +477,20 @@ impl VoxelMap {
 
         // 1. The voxel of each pixel's return, in parallel by image row; each row
         //    keeps only the first of a run of equal voxels (neighbouring pixels
-        //    mostly share one), packed at the start of its slice, and the box
-        //    that holds them. Beside it, how deep each tile column of the row
-        //    sees free space.
+        //    mostly share one), packed at the start of its slice. Beside it, how
+        //    deep each tile column of the row sees free space.
         let empty = VoxelBox { min: [0; 3], end: [0; 3] };
         self.pixel_voxels.resize(width * height, HitVoxel::NONE);
         self.row_counts.resize(height, 0);
-        self.row_hit_boxes.resize(height, empty);
         self.row_reach.resize(height * columns.count(), 0.0);
         self.pixel_voxels
             .par_chunks_mut(width.max(1))
             .zip(self.row_counts.par_iter_mut())
-            .zip(self.row_hit_boxes.par_iter_mut())
             .zip(self.row_reach.par_chunks_mut(columns.count().max(1)))
             .enumerate()
-            .for_each(|(v, (((row, count), hit_box), reach))| {
+            .for_each(|(v, ((row, count), reach))| {
                 let mut n = 0;
                 let mut previous = HitVoxel::NONE;
-                *hit_box = empty;
                 for u in 0..row.len() {
                     let Some(c) = projector.hit_coords(&grid, u as u32, v as u32) else {
                         previous = HitVoxel::NONE;
@@ -492,7 +500,6 @@ impl VoxelMap {
                     if voxel != previous {
                         row[n] = voxel;
                         n += 1;
-                        *hit_box = hit_box.union(&VoxelBox { min: c, end: c.map(|x| x + 1) });
                     }
                     previous = voxel;
                 }
@@ -514,7 +521,6 @@ impl VoxelMap {
                 }
             }
         }
-        let hit_box = self.row_hit_boxes.iter().fold(empty, |b, row| b.union(row));
 
         // 3. Miss updates over the frustum's voxels, tile by tile of the image,
         //    in parallel by layer. Each tile's voxels are visited out to the
@@ -536,7 +542,7 @@ impl VoxelMap {
         let log = self.log;
         let nx = grid.nx as usize;
         let layer_words = self.at_free_clamp.words_per_row() * grid.ny as usize;
-        let free_voxels: usize = self
+        let (free_voxels, freed_box) = self
             .log_odds
             .par_chunks_mut(grid.layer_len())
             .zip(self.at_free_clamp.words_mut().par_chunks_mut(layer_words))
@@ -545,6 +551,8 @@ impl VoxelMap {
             .map(|(k, (layer, clamped))| {
                 let k = k as u32;
                 let mut freed = 0;
+                // The voxels of the layer a miss turned from occupied to free.
+                let mut flipped = empty;
                 for tile in tiles.iter() {
                     for RowSpan { j, first, end, .. } in tile.rows.layer(k) {
                         let row = j as usize * nx;
@@ -572,10 +580,14 @@ impl VoxelMap {
                                 // `bench 2d`'s sensor update.)
                                 if tile.owns(pixel) && projector.passes_in_front(pixel, q[2]) {
                                     debug_assert!(frustum.contains(&grid.centre(i as u32, j, k)));
-                                    let value = log.apply(layer[row + i], log.miss);
+                                    let before = layer[row + i];
+                                    let value = log.apply(before, log.miss);
                                     layer[row + i] = value;
                                     if value == log.min {
                                         clamped[row_words + w] |= 1 << (i % 64);
+                                    }
+                                    if log.flips(before, value) {
+                                        flipped = flipped.union(&VoxelBox::of_voxel([i as u32, j, k]));
                                     }
                                     freed += 1;
                                 }
@@ -583,19 +595,24 @@ impl VoxelMap {
                         }
                     }
                 }
-                freed
+                (freed, flipped)
             })
-            .sum();
+            .reduce(|| (0, empty), |(n, a), (m, b)| (n + m, a.union(&b)));
 
         // 4. Hit updates (no voxel stays at the free clamp); clear the marks for the next frame.
+        let mut occupied_changed = freed_box;
         for &voxel in &self.hit_list {
             let (index, row) = (voxel.index(&grid), voxel.row as usize);
-            self.log_odds[index] = log.apply(self.log_odds[index], log.hit);
+            let before = self.log_odds[index];
+            self.log_odds[index] = log.apply(before, log.hit);
             self.at_free_clamp.set(row, voxel.i, self.log_odds[index] == log.min);
             self.hit_marks.set(row, voxel.i, false);
+            if log.flips(before, self.log_odds[index]) {
+                occupied_changed = occupied_changed.union(&VoxelBox::of_voxel(voxel.coords(&grid)));
+            }
         }
 
-        Ok(IntegrationReport { hit_voxels: self.hit_list.len(), free_voxels, region: bounds.union(&hit_box) })
+        Ok(IntegrationReport { hit_voxels: self.hit_list.len(), free_voxels, occupied_changed })
     }
 
     /// Reference for [`Self::integrate`]: the same per-voxel rule applied by a
@@ -611,26 +628,27 @@ impl VoxelMap {
                 }
             }
         }
+        let before = self.log_odds.clone();
         let mut free_voxels = 0;
-        let mut region = VoxelBox { min: [0; 3], end: [0; 3] };
-        let mut touch = |c: [u32; 3]| {
-            region = region.union(&VoxelBox { min: c, end: c.map(|x| x + 1) });
-        };
-        for index in 0..self.grid.len() {
+        for (index, &was) in before.iter().enumerate() {
             let centre = self.grid.centre_of_index(index);
             if !hits.contains(&index) && frustum.contains(&centre) && projector.sees_free(&centre) {
-                let before = self.log_odds[index];
-                self.log_odds[index] = self.log.apply(before, self.log.miss);
-                free_voxels += (self.log_odds[index].to_bits() != before.to_bits()) as usize;
-                touch(self.grid.coords(index));
+                self.log_odds[index] = self.log.apply(was, self.log.miss);
+                free_voxels += (self.log_odds[index].to_bits() != was.to_bits()) as usize;
             }
         }
         for &index in &hits {
             self.log_odds[index] = self.log.apply(self.log_odds[index], self.log.hit);
-            touch(self.grid.coords(index));
         }
         self.at_free_clamp = bits_where(&self.grid, &self.log_odds, self.log.min);
-        Ok(IntegrationReport { hit_voxels: hits.len(), free_voxels, region })
+        // Every voxel of the map compared before and after, by `Occupancy`.
+        let occupied = |l: f32| l > self.log.occupied;
+        let occupied_changed = (0..self.grid.len())
+            .filter(|&n| occupied(before[n]) != occupied(self.log_odds[n]))
+            .fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, n| {
+                b.union(&VoxelBox::of_voxel(self.grid.coords(n)))
+            });
+        Ok(IntegrationReport { hit_voxels: hits.len(), free_voxels, occupied_changed })
     }
 }
 
@@ -1062,7 +1080,14 @@ pub(crate) mod tests {
         }
         assert_eq!(occupied, report.hit_voxels);
         assert!(free >= report.free_voxels - report.hit_voxels && free > 1000);
-        assert!(report.region.contains(grid.voxel_of(&Point3::new(wall_x, 0.0, 1.0)).unwrap()));
+        // The wall's voxels became occupied, and nothing in front of it did:
+        // the changed box is the wall's, at most two voxels deep in x.
+        let changed = report.occupied_changed;
+        assert!(changed.contains(grid.voxel_of(&Point3::new(wall_x, 0.0, 1.0)).unwrap()), "{changed:?}");
+        assert!(changed.end[0] - changed.min[0] <= 2, "{changed:?}");
+        // Seen again, the wall stays occupied and the space in front free: no flag changes.
+        let again = map.integrate(&frame).unwrap();
+        assert!(again.occupied_changed.is_empty() && again.free_voxels > 1000, "{again:?}");
     }
 
     #[test]
@@ -1278,7 +1303,7 @@ pub(crate) mod tests {
                 prop_assert!(one.free_clamp_bits_agree() && two.free_clamp_bits_agree());
                 prop_assert_eq!((got1.hit_voxels, got1.free_voxels), (expected.hit_voxels, expected.free_voxels));
                 prop_assert_eq!(got1, got2);
-                prop_assert!(expected.region.is_empty() || got1.region.union(&expected.region) == got1.region);
+                prop_assert_eq!(got1, expected);
             }
         }
     }

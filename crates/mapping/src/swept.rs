@@ -258,7 +258,7 @@ impl SweptVolume {
             if value != 0 {
                 self.swept += 1;
                 let c = grid.coords(index);
-                bounds = bounds.union(&VoxelBox { min: c, end: c.map(|x| x + 1) });
+                bounds = bounds.union(&VoxelBox::of_voxel(c));
             }
         }
         self.bounds = bounds;

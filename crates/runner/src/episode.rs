@@ -68,7 +68,8 @@ pub struct Episode<'a, P, S> {
     metrics: Metrics,
     phase: Phase,
     head_target: HeadTarget,
-    /// The region the frames changed since the field's last update.
+    /// The box of the voxels whose occupied reading the frames changed since
+    /// the fields' last update: all the distance fields need to re-read.
     dirty: VoxelBox,
     next_gaze_tick: u64,
     /// Whether the last replan failed (the observer hears of the first failure only).
@@ -221,7 +222,7 @@ impl<'a, P: Plant, S: Sensor<P>> Episode<'a, P, S> {
             map.stamp_frustum(&frustum);
             report
         });
-        self.dirty = self.dirty.union(&report.map_err(RunError::Mapping)?.region);
+        self.dirty = self.dirty.union(&report.map_err(RunError::Mapping)?.occupied_changed);
         let base = self.plant.base_pose();
         metrics
             .body
