@@ -341,17 +341,29 @@ impl VoxelMap {
 
     /// One sensor update: advances the update count and stamps every voxel
     /// whose centre is inside `frustum` (occlusion ignored, as in the paper).
+    /// In parallel by layer.
     pub fn stamp_frustum(&mut self, frustum: &Frustum) {
         self.update_count += 1;
         let now = self.update_count;
-        let mut newly = 0u64;
-        for row in frustum.rows(&self.grid) {
-            let start = self.grid.row_start(row.j, row.k);
-            for stamp in &mut self.stamps[start + row.first as usize..start + row.end as usize] {
-                newly += (*stamp == 0) as u64;
-                *stamp = now;
-            }
-        }
+        let grid = self.grid;
+        let rows = LayerRows::new(*frustum, &grid);
+        let nx = grid.nx as usize;
+        let newly: u64 = self
+            .stamps
+            .par_chunks_mut(grid.layer_len())
+            .enumerate()
+            .map(|(k, layer)| {
+                let mut newly = 0;
+                for RowSpan { j, first, end, .. } in rows.layer(k as u32) {
+                    let row = j as usize * nx;
+                    for stamp in &mut layer[row + first as usize..row + end as usize] {
+                        newly += (*stamp == 0) as u64;
+                        *stamp = now;
+                    }
+                }
+                newly
+            })
+            .sum();
         self.observed += newly;
     }
 
