@@ -519,7 +519,18 @@ impl VoxelMap {
                 for (t, reach) in reach.iter_mut().enumerate() {
                     let pixels = v * width..v * width + width;
                     let depth = &frame.image.depth[pixels][columns.range(t)];
-                    *reach = depth.iter().map(|&d| projector.free_reach(d)).fold(0.0, f32::max);
+                    let deepest = depth.iter().map(|&d| projector.free_reach(d)).fold(0.0, f32::max);
+                    // A clearing ray sees free space to the end of its range, but
+                    // no voxel lies beyond where its pixels' rays leave the grid
+                    // (a ray towards the floor, which has no collider, leaves it
+                    // within a few metres).
+                    *reach = if deepest == f32::INFINITY {
+                        let finite = depth.iter().map(|&d| projector.free_reach(d)).filter(|r| r.is_finite());
+                        let exit = projector.grid_exit_depth(&grid, columns.range(t), v..v + 1);
+                        finite.fold(exit, f32::max)
+                    } else {
+                        deepest
+                    };
                 }
             });
 
@@ -814,6 +825,61 @@ impl<'a> Projector<'a> {
         }
     }
 
+    /// The bounds of x/z and of y/z (in the optical frame) of the points that
+    /// project into the pixels `u` × `v`, widened against rounding: a centre
+    /// projecting to pixel column u has x/z in [(u − cx)/fx, (u + 1 − cx)/fx)
+    /// up to rounding, and the window is widened far beyond it.
+    fn image_window(&self, u: std::ops::Range<usize>, v: std::ops::Range<usize>) -> [[f64; 2]; 2] {
+        let camera = &self.frame.camera;
+        let widen = |[lo, hi]: [f64; 2]| [lo - 1e-7 * (1.0 + lo.abs()), hi + 1e-7 * (1.0 + hi.abs())];
+        [
+            widen([(u.start as f64 - camera.cx) / camera.fx, (u.end as f64 - camera.cx) / camera.fx]),
+            widen([(v.start as f64 - camera.cy) / camera.fy, (v.end as f64 - camera.cy) / camera.fy]),
+        ]
+    }
+
+    /// A bound on the optical depth of every voxel centre of `grid` that
+    /// projects into the pixels `u` × `v` ([`Self::image_window`]), next to 0 if none can: where the window's pyramid
+    /// has left the box of the grid's centres along some axis. A point of the
+    /// pyramid at optical depth `s` is `apex + s·r` with `r` a camera ray
+    /// (optical z = 1) through the window, and each world coordinate of `r` is
+    /// linear in the window's x and y, so its extremes are at the window's
+    /// corners: if every corner ray descends along an axis (at least as
+    /// steeply as the least steep corner), every point beyond the bound lies
+    /// below the lowest centre along it; likewise above the highest.
+    fn grid_exit_depth(
+        &self,
+        grid: &GridGeometry,
+        u: std::ops::Range<usize>,
+        v: std::ops::Range<usize>,
+    ) -> f32 {
+        let [x, y] = self.image_window(u, v);
+        let lowest = grid.centre(0, 0, 0);
+        let highest = grid.centre(grid.nx - 1, grid.ny - 1, grid.nz - 1);
+        let r = &self.camera_from_world;
+        let mut bound = f64::INFINITY;
+        for a in 0..3 {
+            // World coordinate `a` of the ray (x, y, 1): row `a` of world-from-camera.
+            let (along_x, along_y, at_axis) = (r[(0, a)], r[(1, a)], r[(2, a)]);
+            let extremes = |pick: fn(f64, f64) -> f64| {
+                at_axis + pick(along_x * x[0], along_x * x[1]) + pick(along_y * y[0], along_y * y[1])
+            };
+            let (least, most) = (extremes(f64::min), extremes(f64::max));
+            // Slopes within a billionth of level are left alone: their rounding
+            // (a few 1e-16) could flip their sign, and the bound they would give
+            // is beyond any camera's range.
+            if most < -1e-9 {
+                bound = bound.min((self.apex[a] - lowest[a]) / -most);
+            } else if least > 1e-9 {
+                bound = bound.min((highest[a] - self.apex[a]) / least);
+            }
+        }
+        // A millionth against the rounding of the corners and of the division
+        // (a tile's range adds its own).
+        let bound = bound.max(0.0) * (1.0 + 1e-6) + 1e-9;
+        if bound.is_finite() { bound as f32 } else { f32::INFINITY }
+    }
+
     /// The largest optical depth a pixel reading `depth` sees free space to
     /// ([`Self::passes_in_front`]): its return, infinity for a clearing ray
     /// that met nothing in range, and 0 when it clears nothing.
@@ -891,15 +957,10 @@ impl Tile {
         v: std::ops::Range<usize>,
         reach: f32,
     ) -> Option<Self> {
-        let camera = &projector.frame.camera;
         if reach <= 0.0 || u.is_empty() || v.is_empty() {
             return None;
         }
-        // A centre projecting to pixel column u has x/z in [(u − cx)/fx, (u + 1 − cx)/fx)
-        // up to rounding; the window is widened far beyond the rounding.
-        let widen = |[lo, hi]: [f64; 2]| [lo - 1e-7 * (1.0 + lo.abs()), hi + 1e-7 * (1.0 + hi.abs())];
-        let x = widen([(u.start as f64 - camera.cx) / camera.fx, (u.end as f64 - camera.cx) / camera.fx]);
-        let y = widen([(v.start as f64 - camera.cy) / camera.fy, (v.end as f64 - camera.cy) / camera.fy]);
+        let [x, y] = projector.image_window(u.clone(), v.clone());
         // A point at optical depth z inside the window is at most z·spread from the apex.
         let spread = (1.0 + x[0].abs().max(x[1].abs()).powi(2) + y[0].abs().max(y[1].abs()).powi(2)).sqrt();
         let covering = projector.frustum.range();
@@ -1100,6 +1161,31 @@ pub(crate) mod tests {
         // Seen again, the wall stays occupied and the space in front free: no flag changes.
         let again = map.integrate(&frame).unwrap();
         assert!(again.occupied_changed.is_empty() && again.free_voxels > 1000, "{again:?}");
+    }
+
+    #[test]
+    fn clearing_rays_reach_only_as_deep_as_the_grid() {
+        // The room's grid: x from -1 to 3 m, centres 2.5 cm inside; z from 0 to 2 m.
+        let grid = GridGeometry::new(&room_workspace());
+        let params = OccupancyParams::default();
+        let exit = |pose, u: std::ops::Range<usize>, v: std::ops::Range<usize>| {
+            let frame = render(pose, xtion(64, 48), &[]);
+            Projector::new(&frame, &grid, &params).unwrap().grid_exit_depth(&grid, u, v) as f64
+        };
+        // Straight down from 1 m: no centre lies deeper than the lowest layer's (z = 2.5 cm).
+        let down = camera_pose(Point3::new(0.0, 0.0, 1.0), 0.0, -std::f64::consts::FRAC_PI_2, 0.0);
+        let centre = exit(down, 31..33, 23..25);
+        assert!((0.975..0.975 * (1.0 + 1e-5)).contains(&centre), "{centre}");
+        // The image's corner pixels look down at an angle: still within a few metres.
+        assert!((0.975..1.5).contains(&exit(down, 0..1, 0..1)));
+        // Level along +x from x = 0, the whole image: every ray's optical depth is its
+        // distance along x, so none reaches a centre deeper than the last one's, 2.975 m.
+        let level = camera_pose(Point3::new(0.0, 0.0, 1.0), 0.0, 0.0, 0.0);
+        let whole = exit(level, 0..64, 0..48);
+        assert!((2.975..2.975 * (1.0 + 1e-5)).contains(&whole), "{whole}");
+        // A camera below the grid looking down sees no centre at all.
+        let below = camera_pose(Point3::new(0.0, 0.0, -0.5), 0.0, -1.2, 0.0);
+        assert!(exit(below, 0..64, 0..48) < 1e-6);
     }
 
     #[test]
