@@ -187,14 +187,14 @@ pub struct VoxelMap {
     /// Per image row and tile column of the frame being integrated: the
     /// largest optical depth its pixels see free space up to (scratch).
     row_reach: Vec<f32>,
-    /// Distinct hit voxels of the frame being integrated (scratch).
-    hit_list: Vec<HitVoxel>,
+    /// Distinct hit voxels of the frame being integrated, per layer (scratch).
+    layer_hits: Vec<Vec<HitVoxel>>,
 }
 
 /// A voxel holding a return, addressed as the map's bitsets address it: its
-/// grid row `k·ny + j` and `i` along it. Its linear index is `row·nx + i`, so
-/// neither marking it nor updating it takes a division (`GridGeometry::coords`
-/// takes three, which were most of a 640 × 480 frame's serial hit updates).
+/// grid row `k·ny + j` and `i` along it. Marking it takes no division and
+/// listing it by layer one (`GridGeometry::coords` takes three, which were
+/// most of a 640 × 480 frame's serial hit updates).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct HitVoxel {
     row: u32,
@@ -209,13 +209,9 @@ impl HitVoxel {
         Self { row: grid_row(grid, j, k) as u32, i }
     }
 
-    /// Its `[i, j, k]` (two divisions: for the few voxels whose occupancy flips).
-    fn coords(&self, grid: &GridGeometry) -> [u32; 3] {
-        [self.i, self.row % grid.ny, self.row / grid.ny]
-    }
-
-    fn index(&self, grid: &GridGeometry) -> usize {
-        self.row as usize * grid.nx as usize + self.i as usize
+    /// Its layer `k` (one division, once per distinct hit voxel).
+    fn layer(&self, grid: &GridGeometry) -> u32 {
+        self.row / grid.ny
     }
 }
 
@@ -261,7 +257,7 @@ impl VoxelMap {
             pixel_voxels: Vec::new(),
             row_counts: Vec::new(),
             row_reach: Vec::new(),
-            hit_list: Vec::new(),
+            layer_hits: vec![Vec::new(); grid.nz as usize],
         })
     }
 
@@ -282,7 +278,7 @@ impl VoxelMap {
             + self.pixel_voxels.capacity() * std::mem::size_of::<HitVoxel>()
             + self.row_counts.capacity() * 8
             + self.row_reach.capacity() * 4
-            + self.hit_list.capacity() * std::mem::size_of::<HitVoxel>()
+            + self.layer_hits.iter().map(|l| l.capacity() * std::mem::size_of::<HitVoxel>()).sum::<usize>()
     }
 
     // ----- observation stamps and coverage -----
@@ -534,13 +530,16 @@ impl VoxelMap {
                 }
             });
 
-        // 2. Distinct hit voxels, in pixel order, marked in the bitset.
-        self.hit_list.clear();
+        // 2. Distinct hit voxels, in pixel order, marked in the bitset and
+        //    listed by layer.
+        self.layer_hits.iter_mut().for_each(Vec::clear);
+        let mut hit_voxels = 0;
         for (row, &count) in self.pixel_voxels.chunks(width.max(1)).zip(&self.row_counts) {
             for &voxel in &row[..count] {
                 if !self.hit_marks.get(voxel.row as usize, voxel.i) {
                     self.hit_marks.set(voxel.row as usize, voxel.i, true);
-                    self.hit_list.push(voxel);
+                    self.layer_hits[voxel.layer(&grid) as usize].push(voxel);
+                    hit_voxels += 1;
                 }
             }
         }
@@ -561,26 +560,33 @@ impl VoxelMap {
                 Tile::new(&projector, &grid, columns.range(tu), rows.range(tv), reach)
             })
             .collect();
-        let marks = &self.hit_marks;
+        //    Then, in the same pass (the layer's values and bits still in
+        //    cache), 4. the layer's hit updates, which leave no voxel at the
+        //    free clamp, and its marks cleared for the next frame.
         let log = self.log;
         let nx = grid.nx as usize;
-        let layer_words = self.at_free_clamp.words_per_row() * grid.ny as usize;
-        let (free_voxels, freed_box) = self
+        let words_per_row = self.at_free_clamp.words_per_row();
+        let layer_words = words_per_row * grid.ny as usize;
+        let (free_voxels, occupied_changed) = self
             .log_odds
             .par_chunks_mut(grid.layer_len())
             .zip(self.at_free_clamp.words_mut().par_chunks_mut(layer_words))
+            .zip(self.hit_marks.words_mut().par_chunks_mut(layer_words))
+            .zip(self.layer_hits.par_iter())
             .enumerate()
-            .filter(|(k, _)| (bounds.min[2] as usize..bounds.end[2] as usize).contains(k))
-            .map(|(k, (layer, clamped))| {
+            .filter(|(k, (_, hits))| {
+                (bounds.min[2] as usize..bounds.end[2] as usize).contains(k) || !hits.is_empty()
+            })
+            .map(|(k, (((layer, clamped), marks), layer_hits))| {
                 let k = k as u32;
                 let mut freed = 0;
-                // The voxels of the layer a miss turned from occupied to free.
+                // The voxels of the layer whose occupied reading changed.
                 let mut flipped = empty;
                 for tile in tiles.iter() {
                     for RowSpan { j, first, end, .. } in tile.rows.layer(k) {
                         let row = j as usize * nx;
-                        let row_words = j as usize * marks.words_per_row();
-                        let hits = marks.row(grid_row(&grid, j, k));
+                        let row_words = j as usize * words_per_row;
+                        let hits = &marks[row_words..row_words + words_per_row];
                         let view = projector.row_view(&grid, j, k);
                         for w in first as usize / 64..=(end as usize - 1) / 64 {
                             // The span's voxels of this word, less those at the
@@ -618,24 +624,27 @@ impl VoxelMap {
                         }
                     }
                 }
+                for voxel in layer_hits {
+                    let (i, j) = (voxel.i as usize, (voxel.row - k * grid.ny) as usize);
+                    let (index, word, bit) = (j * nx + i, j * words_per_row + i / 64, 1u64 << (i % 64));
+                    let before = layer[index];
+                    let value = log.apply(before, log.hit);
+                    layer[index] = value;
+                    if value == log.min {
+                        clamped[word] |= bit;
+                    } else {
+                        clamped[word] &= !bit;
+                    }
+                    marks[word] &= !bit;
+                    if log.flips(before, value) {
+                        flipped = flipped.union(&VoxelBox::of_voxel([voxel.i, j as u32, k]));
+                    }
+                }
                 (freed, flipped)
             })
             .reduce(|| (0, empty), |(n, a), (m, b)| (n + m, a.union(&b)));
 
-        // 4. Hit updates (no voxel stays at the free clamp); clear the marks for the next frame.
-        let mut occupied_changed = freed_box;
-        for &voxel in &self.hit_list {
-            let (index, row) = (voxel.index(&grid), voxel.row as usize);
-            let before = self.log_odds[index];
-            self.log_odds[index] = log.apply(before, log.hit);
-            self.at_free_clamp.set(row, voxel.i, self.log_odds[index] == log.min);
-            self.hit_marks.set(row, voxel.i, false);
-            if log.flips(before, self.log_odds[index]) {
-                occupied_changed = occupied_changed.union(&VoxelBox::of_voxel(voxel.coords(&grid)));
-            }
-        }
-
-        Ok(IntegrationReport { hit_voxels: self.hit_list.len(), free_voxels, occupied_changed })
+        Ok(IntegrationReport { hit_voxels, free_voxels, occupied_changed })
     }
 
     /// Reference for [`Self::integrate`]: the same per-voxel rule applied by a
