@@ -515,15 +515,19 @@ impl VoxelMap {
                 for (t, reach) in reach.iter_mut().enumerate() {
                     let pixels = v * width..v * width + width;
                     let depth = &frame.image.depth[pixels][columns.range(t)];
-                    let deepest = depth.iter().map(|&d| projector.free_reach(d)).fold(0.0, f32::max);
+                    // The deepest return, and whether a ray clears to its range.
+                    let (deepest, clears) = depth.iter().map(|&d| projector.free_reach(d)).fold(
+                        (0.0, false),
+                        |(deepest, clears), r| {
+                            if r == f32::INFINITY { (deepest, true) } else { (f32::max(deepest, r), clears) }
+                        },
+                    );
                     // A clearing ray sees free space to the end of its range, but
                     // no voxel lies beyond where its pixels' rays leave the grid
                     // (a ray towards the floor, which has no collider, leaves it
                     // within a few metres).
-                    *reach = if deepest == f32::INFINITY {
-                        let finite = depth.iter().map(|&d| projector.free_reach(d)).filter(|r| r.is_finite());
-                        let exit = projector.grid_exit_depth(&grid, columns.range(t), v..v + 1);
-                        finite.fold(exit, f32::max)
+                    *reach = if clears {
+                        deepest.max(projector.grid_exit_depth(&grid, columns.range(t), v..v + 1))
                     } else {
                         deepest
                     };
@@ -561,8 +565,8 @@ impl VoxelMap {
             })
             .collect();
         //    Then, in the same pass (the layer's values and bits still in
-        //    cache), 4. the layer's hit updates, which leave no voxel at the
-        //    free clamp, and its marks cleared for the next frame.
+        //    cache), 4. the layer's hit updates, each voxel's clamp bit set
+        //    from its new value, and its marks cleared for the next frame.
         let log = self.log;
         let nx = grid.nx as usize;
         let words_per_row = self.at_free_clamp.words_per_row();
