@@ -1,8 +1,9 @@
 //! The fast caster: a per-frame candidate list instead of a BVH walk per ray.
 //!
 //! Each obstacle's local bounding box is projected into the image once per
-//! frame; a pixel is cast only against the obstacles whose projected box
-//! (widened by a pixel) contains it, nearest box first, stopping as soon as the
+//! frame, and cut by each image row's plane of rays once per row; a pixel is
+//! cast only against the obstacles whose section by its row's plane projects
+//! (widened by a pixel) over it, nearest box first, stopping as soon as the
 //! next box cannot be nearer than the hit so far. Each test is the cuboid's own
 //! parry ray cast on the ray in the cuboid's frame, computed with the same
 //! operations as parry's `RayCast::cast_ray`, so a hit has exactly the distance
@@ -43,6 +44,9 @@ struct Target<'a> {
     /// Inclusive pixel ranges that may see the shape.
     u: [u32; 2],
     v: [u32; 2],
+    /// The widened box's corners in the camera frame, or `None` when the box
+    /// is near enough to cover the whole image (see [`projected_box`]).
+    corners: Option<[Point3<f64>; 8]>,
 }
 
 impl std::fmt::Debug for Target<'_> {
@@ -62,12 +66,31 @@ pub(crate) struct FrameTargets<'a> {
 /// The obstacles one image row may see, nearest first, and the world's query
 /// pipeline (not `Sync`: one per row).
 pub(crate) struct RowTargets<'s, 'a> {
-    targets: Vec<&'s Target<'a>>,
+    /// Each with the inclusive pixel columns of this row that may see it.
+    targets: Vec<(&'s Target<'a>, [u32; 2])>,
     pipeline: QueryPipeline<'a>,
     v: u32,
-    /// The camera ray's x of each pixel column and y of this row (`PinholeCamera::ray_in_camera`).
-    columns: &'s [f64],
-    y: f64,
+    /// Each pixel's ray, taken for the whole row before any is cast: its square
+    /// roots and divisions then overlap, where a cast's branches between them
+    /// would stall on each.
+    rays: Vec<RowRay>,
+}
+
+/// One pixel's ray as `World::cast_ray` casts it.
+#[derive(Debug, Clone, Copy)]
+struct RowRay {
+    /// The unit direction, normalised in f64, then cast to f32.
+    dir: Vector,
+    /// The distance along the ray at which the depth reaches `max_range`, in f32.
+    max: f32,
+    /// The distance along the ray per metre of depth.
+    length: f64,
+}
+
+impl RowRay {
+    /// The ray of a pixel that no obstacle may be seen from: with no range,
+    /// its cast stops before the first obstacle (no `near` is below 0).
+    const SEES_NOTHING: Self = Self { dir: Vector::ZERO, max: 0.0, length: 1.0 };
 }
 
 impl std::fmt::Debug for RowTargets<'_, '_> {
@@ -115,7 +138,9 @@ impl<'a> FrameTargets<'a> {
                 let lo = lo - Vector3::repeat(margin);
                 let hi = hi + Vector3::repeat(margin);
                 let camera_from_shape = camera_from_world * to_isometry(pose);
-                let (u, v) = projected_box(model, &camera_from_shape, &lo, &hi, near < slab_reach)?;
+                let whole_image = near < slab_reach;
+                let corners = box_corners(&camera_from_shape, &lo, &hi);
+                let (u, v) = projected_box(model, &corners, whole_image)?;
                 Some(Target {
                     shape,
                     curved: shape.as_cuboid().is_none(),
@@ -124,6 +149,7 @@ impl<'a> FrameTargets<'a> {
                     near: near.max(0.0) as f32,
                     u,
                     v,
+                    corners: (!whole_image).then_some(corners),
                 })
             })
             .collect();
@@ -133,8 +159,41 @@ impl<'a> FrameTargets<'a> {
     }
 
     pub(crate) fn row(&self, v: u32, pipeline: QueryPipeline<'a>, rig: &Rig) -> RowTargets<'_, 'a> {
-        let targets = self.targets.iter().filter(|t| (t.v[0]..=t.v[1]).contains(&v)).collect();
-        RowTargets { targets, pipeline, v, columns: &self.columns, y: rig.model.ray_in_camera(0, v).y }
+        let y = rig.model.ray_in_camera(0, v).y;
+        let targets: Vec<(&Target, [u32; 2])> = self
+            .targets
+            .iter()
+            .filter(|t| (t.v[0]..=t.v[1]).contains(&v))
+            .filter_map(|t| {
+                let Some(corners) = &t.corners else { return Some((t, t.u)) };
+                let [first, last] = row_columns(&rig.model, corners, y)?;
+                let (first, last) = (first.max(t.u[0]), last.min(t.u[1]));
+                (first <= last).then_some((t, [first, last]))
+            })
+            .collect();
+        // A pixel no obstacle's columns cover sees nothing: its ray is not taken.
+        let mut covered = vec![false; self.columns.len()];
+        for &(_, [first, last]) in &targets {
+            covered[first as usize..=last as usize].fill(true);
+        }
+        let rays = self
+            .columns
+            .iter()
+            .zip(covered)
+            .map(|(&x, covered)| {
+                if !covered {
+                    return RowRay::SEES_NOTHING;
+                }
+                let ray = rig.ray_through(Vector3::new(x, y, 1.0));
+                // As `World::cast_ray` does: normalise in f64, then cast in f32.
+                RowRay {
+                    dir: to_glam(&ray.dir_in_world.normalize()),
+                    max: ray.max_distance as f32,
+                    length: ray.length,
+                }
+            })
+            .collect();
+        RowTargets { targets, pipeline, v, rays }
     }
 }
 
@@ -142,18 +201,13 @@ impl RowTargets<'_, '_> {
     /// The depth of the first hit through pixel `(u, self.v)` within the
     /// camera's maximum range, before the range limits and noise.
     pub(crate) fn depth(&self, rig: &Rig, u: u32) -> Option<f64> {
-        // `rig.ray(u, v)`, with the divisions of the pixel's ray taken once per column and row.
-        let ray = rig.ray_through(Vector3::new(self.columns[u as usize], self.y, 1.0));
-        // As `World::cast_ray` does: normalise in f64, then cast in f32.
-        let dir = to_glam(&ray.dir_in_world.normalize());
-        let max = ray.max_distance as f32;
-        let ray_length = ray.length;
+        let RowRay { dir, max, length: ray_length } = self.rays[u as usize];
         let mut best = max;
-        for target in &self.targets {
+        for &(target, columns) in &self.targets {
             if target.near >= best {
                 break;
             }
-            if !(target.u[0]..=target.u[1]).contains(&u) {
+            if !(columns[0]..=columns[1]).contains(&u) {
                 continue;
             }
             if target.curved {
@@ -183,19 +237,13 @@ impl RowTargets<'_, '_> {
 /// the plane is never missed.
 fn projected_box(
     model: &sightline_core::PinholeCamera,
-    camera_from_box: &Isometry3<f64>,
-    lo: &Vector3<f64>,
-    hi: &Vector3<f64>,
+    corners: &[Point3<f64>; 8],
     near: bool,
 ) -> Option<([u32; 2], [u32; 2])> {
     let (w, h) = (model.width, model.height);
     if near {
         return Some(([0, w.saturating_sub(1)], [0, h.saturating_sub(1)]));
     }
-    let corners: [Point3<f64>; 8] = std::array::from_fn(|i| {
-        let pick = |bit: usize, axis: usize| if i & bit == 0 { lo[axis] } else { hi[axis] };
-        camera_from_box * Point3::new(pick(1, 0), pick(2, 1), pick(4, 2))
-    });
     let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) =
         (f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY);
     let mut add = |c: &Point3<f64>| {
@@ -219,13 +267,86 @@ fn projected_box(
         // Every pixel ray has positive depth: a box wholly behind the plane is never met.
         return None;
     }
-    // Pixel i's centre is at i + 0.5.
-    let range = |lo: f64, hi: f64, n: u32| -> Option<[u32; 2]> {
-        let first = (lo - 0.5 - PIXEL_MARGIN).floor().max(0.0);
-        let last = (hi - 0.5 + PIXEL_MARGIN).ceil().min(n as f64 - 1.0);
-        (first <= last).then_some([first as u32, last as u32])
-    };
-    Some((range(u_lo, u_hi, w)?, range(v_lo, v_hi, h)?))
+    Some((pixel_range(u_lo, u_hi, w)?, pixel_range(v_lo, v_hi, h)?))
+}
+
+/// The corners of the box `lo ..= hi` given in its own frame, in the camera
+/// frame; corner `i` takes `hi` on axis `k` where bit `k` of `i` is set.
+fn box_corners(camera_from_box: &Isometry3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>) -> [Point3<f64>; 8] {
+    std::array::from_fn(|i| {
+        let pick = |bit: usize, axis: usize| if i & bit == 0 { lo[axis] } else { hi[axis] };
+        camera_from_box * Point3::new(pick(1, 0), pick(2, 1), pick(4, 2))
+    })
+}
+
+/// The inclusive pixel columns whose rays in the row with camera-ray slope `y`
+/// may meet the box with these camera-frame `corners` (from [`box_corners`]),
+/// or `None` when none can.
+///
+/// The row's rays `(x, y, 1)` span the plane `Y = y Z`. The rays meet the box
+/// in front of the plane `z = NEAR_PLANE` only at points of its section by the
+/// row's plane there: a convex polygon, over which the column's `x = X / Z` is
+/// extreme at vertices. Those are where the row's plane crosses the box's edges
+/// (kept when in front of the near plane), and the ends of the box's chord
+/// along the line where the row's plane meets the near plane.
+fn row_columns(
+    model: &sightline_core::PinholeCamera,
+    corners: &[Point3<f64>; 8],
+    y: f64,
+) -> Option<[u32; 2]> {
+    let side = corners.map(|c| c.y - y * c.z);
+    let (mut x_lo, mut x_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut add = |x: f64| (x_lo, x_hi) = (x_lo.min(x), x_hi.max(x));
+    for i in 0..8 {
+        if side[i] == 0.0 && corners[i].z >= NEAR_PLANE {
+            add(corners[i].x / corners[i].z);
+        }
+        for bit in [1, 2, 4] {
+            let j = i | bit;
+            if i & bit == 0 && (side[i] < 0.0) != (side[j] < 0.0) {
+                let s = side[i] / (side[i] - side[j]);
+                let (a, b) = (&corners[i], &corners[j]);
+                let z = a.z + s * (b.z - a.z);
+                if z >= NEAR_PLANE {
+                    add((a.x + s * (b.x - a.x)) / z);
+                }
+            }
+        }
+    }
+    // The chord along the line (t, y·NEAR_PLANE, NEAR_PLANE): in the box's own
+    // axes (edges 1, 2 and 4 from corner 0) it is a slab test.
+    let origin = Point3::new(0.0, y * NEAR_PLANE, NEAR_PLANE);
+    let (mut t_lo, mut t_hi) = (f64::NEG_INFINITY, f64::INFINITY);
+    for bit in [1, 2, 4] {
+        let edge = corners[bit] - corners[0];
+        let length2 = edge.norm_squared();
+        // Along the edge's axis, the box spans 0 ..= 1 of the edge.
+        let (at, rate) = ((origin - corners[0]).dot(&edge) / length2, edge.x / length2);
+        if rate == 0.0 {
+            if !(0.0..=1.0).contains(&at) {
+                (t_lo, t_hi) = (f64::INFINITY, f64::NEG_INFINITY);
+            }
+        } else {
+            let (t0, t1) = (-at / rate, (1.0 - at) / rate);
+            (t_lo, t_hi) = (t_lo.max(t0.min(t1)), t_hi.min(t0.max(t1)));
+        }
+    }
+    if t_lo <= t_hi {
+        add(t_lo / NEAR_PLANE);
+        add(t_hi / NEAR_PLANE);
+    }
+    if x_lo > x_hi {
+        return None;
+    }
+    pixel_range(model.fx * x_lo + model.cx, model.fx * x_hi + model.cx, model.width)
+}
+
+/// The inclusive pixels `0 .. n` whose centres (pixel i's is at i + 0.5) lie
+/// within `PIXEL_MARGIN` of the projected interval `lo ..= hi`, or `None`.
+fn pixel_range(lo: f64, hi: f64, n: u32) -> Option<[u32; 2]> {
+    let first = (lo - 0.5 - PIXEL_MARGIN).floor().max(0.0);
+    let last = (hi - 0.5 + PIXEL_MARGIN).ceil().min(n as f64 - 1.0);
+    (first <= last).then_some([first as u32, last as u32])
 }
 
 fn to_glam(v: &Vector3<f64>) -> Vector {

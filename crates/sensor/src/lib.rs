@@ -24,10 +24,11 @@
 //! them (the viz crate does).
 //!
 //! The fast caster ([`DepthCamera::capture`]) runs in parallel over image rows
-//! and casts each pixel only against the boxes whose projected bounding box
-//! contains it, nearest first, with the very ray-cuboid test the world's query
-//! pipeline calls; a pixel that may see a cylinder goes through the pipeline
-//! itself. So it agrees bit for bit with the plain per-pixel loop of
+//! and casts each pixel only against the boxes whose section by its row's plane
+//! of rays projects over it, nearest first, with the very ray-cuboid test the
+//! world's query pipeline calls; a pixel that may see a cylinder goes through
+//! the pipeline itself, and one that may see nothing is not cast (nor are its
+//! noise draws computed: the stream jumps past them). So it agrees bit for bit with the plain per-pixel loop of
 //! [`World::cast_ray`] ([`DepthCamera::capture_reference`]), which the tests check.
 
 mod cast;
@@ -118,12 +119,21 @@ impl DepthCamera {
             let v = v as u32;
             let mut raw = row(v);
             let mut noise = self.noise.map(|n| PixelNoise::new(n, self.seed, tick, v));
+            // The pixels without a return since the last noise draw (the floor's runs).
+            let mut unseen = 0;
             for (u, pixel) in pixels.iter_mut().enumerate() {
                 let hit = raw(u as u32);
-                let mut d = hit;
-                if let Some(noise) = &mut noise {
-                    d = noise.apply(d);
-                }
+                let d = match (&mut noise, hit) {
+                    (Some(noise), Some(_)) => {
+                        noise.skip(std::mem::take(&mut unseen));
+                        hit.and_then(|d| noise.apply(d))
+                    }
+                    (Some(_), None) => {
+                        unseen += 1;
+                        None
+                    }
+                    (None, _) => hit,
+                };
                 let range = self.model.min_range..=self.model.max_range;
                 *pixel = match (d, hit) {
                     (Some(d), _) if range.contains(&d) => d as f32,
