@@ -386,19 +386,33 @@ impl VoxelMap {
         self.log.occupied
     }
 
-    /// The indices of every voxel that reads [`Occupancy::Occupied`], in
-    /// increasing order (the same as filtering [`Self::occupancy`] over the
-    /// map, in parallel by layer).
-    pub fn occupied_indices(&self) -> Vec<usize> {
-        let (layer_len, occupied) = (self.grid.layer_len(), self.log.occupied);
-        let layers: Vec<Vec<usize>> = self
+    /// The centre of every voxel that reads [`Occupancy::Occupied`], in f32
+    /// (for drawing), in increasing index order: the same as filtering
+    /// [`Self::occupancy`] over the map and taking each one's
+    /// [`GridGeometry::centre_of_index`], in parallel by layer.
+    pub fn occupied_centres(&self) -> Vec<[f32; 3]> {
+        let (grid, occupied) = (self.grid, self.log.occupied);
+        let nx = grid.nx as usize;
+        let layers: Vec<Vec<[f32; 3]>> = self
             .log_odds
-            .par_chunks(layer_len.max(1))
+            .par_chunks(grid.layer_len().max(1))
             .enumerate()
             .map(|(k, layer)| {
-                // NaN (unknown) compares false.
-                let start = k * layer_len;
-                layer.iter().enumerate().filter(|(_, l)| **l > occupied).map(|(n, _)| start + n).collect()
+                let z = grid.centre_z(k as u32) as f32;
+                let mut centres = Vec::new();
+                for (j, row) in layer.chunks(nx.max(1)).enumerate() {
+                    let y = grid.centre_y(j as u32) as f32;
+                    // Most of a map is not occupied: a block of 16 is passed
+                    // over on one (vectorised) test. NaN (unknown) compares false.
+                    for (b, block) in row.chunks(16).enumerate() {
+                        if block.iter().fold(false, |any, &l| any | (l > occupied)) {
+                            for (n, _) in block.iter().enumerate().filter(|(_, l)| **l > occupied) {
+                                centres.push([grid.centre_x((b * 16 + n) as u32) as f32, y, z]);
+                            }
+                        }
+                    }
+                }
+                centres
             })
             .collect();
         layers.concat()
@@ -1255,13 +1269,18 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn occupied_indices_are_the_voxels_reading_occupied() {
-        let mut map = VoxelMap::new(&room_workspace());
+    fn occupied_centres_are_those_of_the_voxels_reading_occupied() {
+        // Rows of 83: five blocks of 16 and a part block.
+        let ws = Workspace { nx: 83, ny: 30, nz: 12, voxel_size: 0.05, origin: Some([-1.0, -2.0, 0.0]) };
+        let mut map = VoxelMap::new(&ws);
         map.scramble_log_odds_for_tests(3);
-        let expected: Vec<usize> =
-            (0..map.grid().len()).filter(|&n| map.occupancy(n) == Occupancy::Occupied).collect();
-        assert!(!expected.is_empty() && expected.len() < map.grid().len() / 2);
-        assert_eq!(map.occupied_indices(), expected);
+        let grid = *map.grid();
+        let expected: Vec<[f32; 3]> = (0..grid.len())
+            .filter(|&n| map.occupancy(n) == Occupancy::Occupied)
+            .map(|n| grid.centre_of_index(n).coords.map(|c| c as f32).into())
+            .collect();
+        assert!(!expected.is_empty() && expected.len() < grid.len() / 2);
+        assert_eq!(map.occupied_centres(), expected);
     }
 
     #[test]

@@ -25,16 +25,7 @@ impl<'r> EpisodeRecorder<'r> {
     }
 
     fn occupied(&self, map: &VoxelMap) -> Result<(), VizError> {
-        let grid = map.grid();
-        let centres: Vec<[f32; 3]> = map
-            .occupied_indices()
-            .into_iter()
-            .map(|index| {
-                let c = grid.centre_of_index(index);
-                [c.x as f32, c.y as f32, c.z as f32]
-            })
-            .collect();
-        self.rec.log_occupied_voxels(&centres, grid.voxel_size)
+        self.rec.log_occupied_voxels(&map.occupied_centres(), map.grid().voxel_size)
     }
 }
 
