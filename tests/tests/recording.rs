@@ -9,9 +9,14 @@ use sightline_scene::Scene;
 use sightline_tests::scene_path;
 use sightline_viz::{EpisodeRecorder, Recorder, Sinks};
 
-/// Runs a scene into an .rrd file and returns the summary and the base link's
+/// Runs a scene into an .rrd file and returns the summary and the base's
 /// logged translation per tick.
 fn record(scene: &str, dir: &std::path::Path) -> (Summary, BTreeMap<i64, [f32; 3]>) {
+    let (summary, path) = record_to_file(scene, dir);
+    (summary, translations(&path, "/world/robot"))
+}
+
+fn record_to_file(scene: &str, dir: &std::path::Path) -> (Summary, std::path::PathBuf) {
     let loaded = Scene::load(&scene_path(scene)).unwrap();
     let path = dir.join(format!("{scene}.rrd"));
     let mut recorder =
@@ -23,10 +28,11 @@ fn record(scene: &str, dir: &std::path::Path) -> (Summary, BTreeMap<i64, [f32; 3
             .unwrap();
     recorder.flush(std::time::Duration::from_secs(10)).unwrap();
     drop(recorder);
-    (summary, base_translations(&path))
+    (summary, path)
 }
 
-fn base_translations(path: &std::path::Path) -> BTreeMap<i64, [f32; 3]> {
+/// The translations logged at `entity`, by tick.
+fn translations(path: &std::path::Path, entity: &str) -> BTreeMap<i64, [f32; 3]> {
     let mut file = std::fs::File::open(path).unwrap();
     let stores = ChunkStore::from_rrd_reader(&ChunkStoreConfig::ALL_DISABLED, &mut file).unwrap();
     let component = rerun::Transform3D::descriptor_translation().component;
@@ -34,7 +40,7 @@ fn base_translations(path: &std::path::Path) -> BTreeMap<i64, [f32; 3]> {
     let mut poses = BTreeMap::new();
     for store in stores.values() {
         for chunk in store.iter_physical_chunks() {
-            if chunk.entity_path().to_string() != "/world/robot/base_link" {
+            if chunk.entity_path().to_string() != entity {
                 continue;
             }
             let times = chunk.iter_component_indices(tick, component).map(|(t, _)| t.as_i64());
@@ -51,8 +57,15 @@ fn base_translations(path: &std::path::Path) -> BTreeMap<i64, [f32; 3]> {
 #[test]
 fn recorded_poses_follow_the_run() {
     let dir = tempfile::tempdir().unwrap();
-    let (summary, poses) = record("free.ron", dir.path());
+    let (summary, path) = record_to_file("free.ron", dir.path());
+    let poses = translations(&path, "/world/robot");
     assert!(summary.success, "{summary:?}");
+    // A link's pose on the base is logged when it changes: the base link's and
+    // the held arm's once, the head's whenever the head turns.
+    for link in ["base_link", "arm_flex_link", "hand_palm_link"] {
+        assert_eq!(translations(&path, &format!("/world/robot/{link}")).len(), 1, "{link} once");
+    }
+    assert!(translations(&path, "/world/robot/head_tilt_link").len() > 100, "the head turns");
     assert_eq!(poses.len() as u64, summary.ticks + 1, "one base pose per tick, tick 0 included");
     let first = poses[&0];
     let start = summary.start_pose;

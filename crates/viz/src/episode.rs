@@ -1,5 +1,7 @@
 //! An episode's events into a recording: the runner's [`Observer`] for rerun.
 
+use nalgebra::Isometry3;
+use sightline_core::camera::PinholeCamera;
 use sightline_core::robot::JointState;
 use sightline_mapping::VoxelMap;
 use sightline_runner::observer::{Contact, End, Frame, Gaze, Plan, Poses, Setup};
@@ -7,21 +9,32 @@ use sightline_runner::{Observer, ObserverError};
 
 use crate::{GazeArrow, Recorder, VizError};
 
-/// Records an episode as it runs: the robot and moving obstacles every tick,
-/// each camera frame (the depth image every `image_every`-th), plans, gaze
-/// decisions with the swept volume they scored, contacts, and once a second
-/// the stage timings and the occupied voxels.
+/// Records an episode as it runs: the robot's base and moving obstacles every
+/// tick (and each link whose pose on the base changed), each camera frame (the
+/// depth image every `image_every`-th), plans, gaze decisions with the swept
+/// volume they scored, contacts, and once a second the stage timings and the
+/// occupied voxels.
 #[derive(Debug)]
 pub struct EpisodeRecorder<'r> {
     rec: &'r mut Recorder,
     image_every: u32,
     ticks_per_second: u64,
+    /// Each link's pose on the base as last logged (empty before the first tick).
+    logged_links: Vec<Isometry3<f64>>,
+    /// The camera model as last logged.
+    logged_camera: Option<PinholeCamera>,
 }
 
 impl<'r> EpisodeRecorder<'r> {
     /// `image_every` ≥ 1 (the scene's `sensor.record_every`); `tick_hz` the loop's rate.
     pub fn new(rec: &'r mut Recorder, image_every: u32, tick_hz: f64) -> Self {
-        Self { rec, image_every: image_every.max(1), ticks_per_second: (tick_hz.round() as u64).max(1) }
+        Self {
+            rec,
+            image_every: image_every.max(1),
+            ticks_per_second: (tick_hz.round() as u64).max(1),
+            logged_links: Vec::new(),
+            logged_camera: None,
+        }
     }
 
     fn occupied(&self, map: &VoxelMap) -> Result<(), VizError> {
@@ -41,14 +54,14 @@ impl Observer for EpisodeRecorder<'_> {
     fn poses(&mut self, poses: &Poses) -> Result<(), ObserverError> {
         let rec = &*self.rec;
         rec.set_time(poses.tick, poses.time_s);
-        let world_from_base = poses.base.world_from_base();
-        let world_from_links: Vec<_> = poses
-            .robot
-            .base_from_links(&poses.joints)
-            .into_iter()
-            .map(|pose| world_from_base * pose)
-            .collect();
-        rec.log_robot(&world_from_links)?;
+        let base_from_links = poses.robot.base_from_links(&poses.joints);
+        // Most links ride on the base: logged once, they move with its pose.
+        let changed = base_from_links
+            .iter()
+            .enumerate()
+            .filter(|&(link, pose)| self.logged_links.get(link) != Some(pose));
+        rec.log_robot(&poses.base.world_from_base(), changed)?;
+        self.logged_links = base_from_links;
         rec.log_moving_obstacles(poses.obstacles, poses.obstacle_poses)?;
         if poses.tick > 0 && poses.tick.is_multiple_of(self.ticks_per_second) {
             for (stage, ms) in poses.timings.latest() {
@@ -64,7 +77,9 @@ impl Observer for EpisodeRecorder<'_> {
         rec.set_time(frame.tick, frame.time_s);
         let with_image = self.image_every == 1 || frame.map.update_count() % self.image_every == 1;
         let image = with_image.then_some(&frame.frame.image);
-        rec.log_camera(&frame.frame.world_from_camera, &frame.frame.camera, image)?;
+        let camera = (self.logged_camera != Some(frame.frame.camera)).then_some(&frame.frame.camera);
+        rec.log_camera(&frame.frame.world_from_camera, camera, image)?;
+        self.logged_camera = Some(frame.frame.camera);
         Ok(rec.log_scalar("plots/coverage", frame.map.coverage_percent())?)
     }
 

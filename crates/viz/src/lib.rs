@@ -10,8 +10,9 @@
 //!
 //! Entity layout:
 //! - `world`: z up (static `ViewCoordinates`).
-//! - `world/robot/<link>`: the link's pose each tick; `…/<link>/<shape>` its
-//!   collision shapes (static).
+//! - `world/robot`: the base's pose each tick; `…/<link>` the link's pose in
+//!   the base's frame, logged when it changes (the head, a moving arm);
+//!   `…/<link>/<shape>` its collision shapes (static).
 //! - `world/obstacles/<name>`: the obstacle's shape (static) and pose (static
 //!   for static obstacles, each tick for moving ones).
 //! - `world/goal`: the goal pose. `world/contacts`: ground-truth contacts.
@@ -202,10 +203,17 @@ impl Recorder {
         self.stream.set_duration_secs("sim_time", time_s);
     }
 
-    /// The pose of every robot link in the world (indexed like the model's link names).
-    pub fn log_robot(&self, world_from_links: &[Isometry3<f64>]) -> Result<(), VizError> {
-        for (path, pose) in self.robot_links.iter().zip(world_from_links) {
-            self.stream.log(path.as_str(), &transform(pose)).map_err(stream_err)?;
+    /// The base's pose in the world, and the pose in the base's frame of each
+    /// link given (by its index among the model's link names): the links not
+    /// given keep the pose they were last logged with.
+    pub fn log_robot<'a>(
+        &self,
+        world_from_base: &Isometry3<f64>,
+        base_from_links: impl IntoIterator<Item = (usize, &'a Isometry3<f64>)>,
+    ) -> Result<(), VizError> {
+        self.stream.log("world/robot", &transform(world_from_base)).map_err(stream_err)?;
+        for (link, pose) in base_from_links {
+            self.stream.log(self.robot_links[link].as_str(), &transform(pose)).map_err(stream_err)?;
         }
         Ok(())
     }
@@ -245,27 +253,30 @@ impl Recorder {
         self.stream.log("log", &rerun::TextLog::new(text).with_level(level)).map_err(stream_err)
     }
 
-    /// The camera (pose and pinhole) and, when given, its depth image in metres
-    /// (no return, NaN in Sightline's images, is logged as 0, rerun's "no depth").
+    /// The camera's pose, its pinhole when given (it keeps the one last
+    /// logged otherwise) and, when given, its depth image in metres (no
+    /// return, NaN in Sightline's images, is logged as 0, rerun's "no depth").
     pub fn log_camera(
         &self,
         world_from_camera: &Isometry3<f64>,
-        camera: &PinholeCamera,
+        camera: Option<&PinholeCamera>,
         depth: Option<&DepthImage>,
     ) -> Result<(), VizError> {
         let rec = &self.stream;
         rec.log("world/camera", &transform(world_from_camera)).map_err(stream_err)?;
-        rec.log(
-            "world/camera",
-            &rerun::Pinhole::from_focal_length_and_resolution(
-                [camera.fx as f32, camera.fy as f32],
-                [camera.width as f32, camera.height as f32],
+        if let Some(camera) = camera {
+            rec.log(
+                "world/camera",
+                &rerun::Pinhole::from_focal_length_and_resolution(
+                    [camera.fx as f32, camera.fy as f32],
+                    [camera.width as f32, camera.height as f32],
+                )
+                .with_principal_point([camera.cx as f32, camera.cy as f32])
+                .with_camera_xyz(rerun::components::ViewCoordinates::RDF)
+                .with_image_plane_distance(0.3),
             )
-            .with_principal_point([camera.cx as f32, camera.cy as f32])
-            .with_camera_xyz(rerun::components::ViewCoordinates::RDF)
-            .with_image_plane_distance(0.3),
-        )
-        .map_err(stream_err)?;
+            .map_err(stream_err)?;
+        }
         if let Some(depth) = depth {
             let bytes: Vec<u8> =
                 depth.depth.iter().flat_map(|d| if d.is_finite() { *d } else { 0.0 }.to_le_bytes()).collect();
