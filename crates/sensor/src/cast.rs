@@ -16,7 +16,6 @@ use nalgebra::{Isometry3, Point3, Quaternion, Translation3, UnitQuaternion, Vect
 use rapier3d::glamx::Rot3;
 use rapier3d::math::{Pose, Vector};
 use rapier3d::parry::query::Ray;
-use rapier3d::parry::shape::Shape;
 use rapier3d::prelude::QueryPipeline;
 
 use crate::Rig;
@@ -31,12 +30,18 @@ const PIXEL_MARGIN: f64 = 1.0;
 const NEAR_PLANE: f64 = 1e-3;
 
 /// One obstacle, prepared for one frame.
-struct Target<'a> {
-    shape: &'a dyn Shape,
+struct Target {
+    /// A cuboid's half extents; a curved shape's are not used.
+    half_extents: Vector,
     /// Not a cuboid: the pixels that may see it go through the query pipeline.
     curved: bool,
     /// parry's `pose.rotation.inverse()`, taken once.
     inv_rotation: Rot3,
+    /// The rotation is the identity: the ray's direction in the cuboid's frame
+    /// is its world direction (glam's rotation by the identity returns it
+    /// unchanged but for the sign of a zero component, which the slab test
+    /// never divides by), so the direction's reciprocals are the pixel's.
+    axis_aligned: bool,
     /// parry's `pose.inverse_transform_point(origin)`, taken once.
     origin_local: Vector,
     /// A lower bound of the distance from the camera to the shape (m).
@@ -49,7 +54,7 @@ struct Target<'a> {
     corners: Option<[Point3<f64>; 8]>,
 }
 
-impl std::fmt::Debug for Target<'_> {
+impl std::fmt::Debug for Target {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Target").field("near", &self.near).field("u", &self.u).field("v", &self.v).finish()
     }
@@ -57,8 +62,8 @@ impl std::fmt::Debug for Target<'_> {
 
 /// The obstacles of one frame, nearest first.
 #[derive(Debug)]
-pub(crate) struct FrameTargets<'a> {
-    targets: Vec<Target<'a>>,
+pub(crate) struct FrameTargets {
+    targets: Vec<Target>,
     /// The camera ray's x of each pixel column, computed once per frame.
     columns: Vec<f64>,
 }
@@ -67,7 +72,7 @@ pub(crate) struct FrameTargets<'a> {
 /// pipeline (not `Sync`: one per row).
 pub(crate) struct RowTargets<'s, 'a> {
     /// Each with the inclusive pixel columns of this row that may see it.
-    targets: Vec<(&'s Target<'a>, [u32; 2])>,
+    targets: Vec<(&'s Target, [u32; 2])>,
     pipeline: QueryPipeline<'a>,
     v: u32,
     /// Each pixel's ray, taken for the whole row before any is cast: its square
@@ -81,6 +86,8 @@ pub(crate) struct RowTargets<'s, 'a> {
 struct RowRay {
     /// The unit direction, normalised in f64, then cast to f32.
     dir: Vector,
+    /// `1.0 / dir` per axis, as parry's slab test takes it.
+    inv_dir: Vector,
     /// The distance along the ray at which the depth reaches `max_range`, in f32.
     max: f32,
     /// The distance along the ray per metre of depth.
@@ -90,7 +97,7 @@ struct RowRay {
 impl RowRay {
     /// The ray of a pixel that no obstacle may be seen from: with no range,
     /// its cast stops before the first obstacle (no `near` is below 0).
-    const SEES_NOTHING: Self = Self { dir: Vector::ZERO, max: 0.0, length: 1.0 };
+    const SEES_NOTHING: Self = Self { dir: Vector::ZERO, inv_dir: Vector::ZERO, max: 0.0, length: 1.0 };
 }
 
 impl std::fmt::Debug for RowTargets<'_, '_> {
@@ -102,8 +109,8 @@ impl std::fmt::Debug for RowTargets<'_, '_> {
     }
 }
 
-impl<'a> FrameTargets<'a> {
-    pub(crate) fn new(pipeline: &QueryPipeline<'a>, rig: &Rig) -> Self {
+impl FrameTargets {
+    pub(crate) fn new(pipeline: &QueryPipeline<'_>, rig: &Rig) -> Self {
         let origin = to_glam(&rig.origin_in_world.coords);
         let camera_from_world = rig.world_from_camera.inverse();
         let model = &rig.model;
@@ -117,7 +124,7 @@ impl<'a> FrameTargets<'a> {
         // In-image rays meet the clipped-off slab `z < NEAR_PLANE` within this distance.
         let slab_reach = 2.0 * NEAR_PLANE * longest;
         let colliders = pipeline.colliders;
-        let mut targets: Vec<Target<'a>> = colliders
+        let mut targets: Vec<Target> = colliders
             .iter()
             .filter(|(handle, co)| pipeline.filter.test(pipeline.bodies, *handle, co))
             .filter_map(|(_, co)| {
@@ -142,9 +149,10 @@ impl<'a> FrameTargets<'a> {
                 let corners = box_corners(&camera_from_shape, &lo, &hi);
                 let (u, v) = projected_box(model, &corners, whole_image)?;
                 Some(Target {
-                    shape,
+                    half_extents: shape.as_cuboid().map_or(Vector::ZERO, |c| c.half_extents),
                     curved: shape.as_cuboid().is_none(),
                     inv_rotation,
+                    axis_aligned: inv_rotation == Rot3::IDENTITY,
                     origin_local,
                     near: near.max(0.0) as f32,
                     u,
@@ -158,7 +166,7 @@ impl<'a> FrameTargets<'a> {
         Self { targets, columns }
     }
 
-    pub(crate) fn row(&self, v: u32, pipeline: QueryPipeline<'a>, rig: &Rig) -> RowTargets<'_, 'a> {
+    pub(crate) fn row<'a>(&self, v: u32, pipeline: QueryPipeline<'a>, rig: &Rig) -> RowTargets<'_, 'a> {
         let y = rig.model.ray_in_camera(0, v).y;
         let targets: Vec<(&Target, [u32; 2])> = self
             .targets
@@ -186,11 +194,8 @@ impl<'a> FrameTargets<'a> {
                 }
                 let ray = rig.ray_through(Vector3::new(x, y, 1.0));
                 // As `World::cast_ray` does: normalise in f64, then cast in f32.
-                RowRay {
-                    dir: to_glam(&ray.dir_in_world.normalize()),
-                    max: ray.max_distance as f32,
-                    length: ray.length,
-                }
+                let dir = to_glam(&ray.dir_in_world.normalize());
+                RowRay { dir, inv_dir: Vector::ONE / dir, max: ray.max_distance as f32, length: ray.length }
             })
             .collect();
         RowTargets { targets, pipeline, v, rays }
@@ -201,7 +206,7 @@ impl RowTargets<'_, '_> {
     /// The depth of the first hit through pixel `(u, self.v)` within the
     /// camera's maximum range, before the range limits and noise.
     pub(crate) fn depth(&self, rig: &Rig, u: u32) -> Option<f64> {
-        let RowRay { dir, max, length: ray_length } = self.rays[u as usize];
+        let RowRay { dir, inv_dir, max, length: ray_length } = self.rays[u as usize];
         let mut best = max;
         for &(target, columns) in &self.targets {
             if target.near >= best {
@@ -215,8 +220,13 @@ impl RowTargets<'_, '_> {
                 let ray = Ray::new(to_glam(&rig.origin_in_world.coords), dir);
                 return self.pipeline.cast_ray(&ray, max, true).map(|(_, toi)| toi as f64 / ray_length);
             }
-            let local = Ray::new(target.origin_local, target.inv_rotation * dir);
-            if let Some(toi) = target.shape.cast_local_ray(&local, best, true)
+            let toi = if target.axis_aligned {
+                cuboid_toi(target.half_extents, target.origin_local, dir, inv_dir, best)
+            } else {
+                let local = target.inv_rotation * dir;
+                cuboid_toi(target.half_extents, target.origin_local, local, Vector::ONE / local, best)
+            };
+            if let Some(toi) = toi
                 && toi < best
             {
                 best = toi;
@@ -224,6 +234,34 @@ impl RowTargets<'_, '_> {
         }
         (best < max).then(|| best as f64 / ray_length)
     }
+}
+
+/// parry's `Cuboid::cast_local_ray` (solid) on the cuboid `-half ..= half`:
+/// `Aabb::cast_local_ray`'s slab test, operation for operation, with the
+/// direction's reciprocals `inv_dir` (`1.0 / dir`) taken by the caller, once
+/// per pixel for every axis-aligned box.
+#[inline]
+fn cuboid_toi(half: Vector, origin: Vector, dir: Vector, inv_dir: Vector, max: f32) -> Option<f32> {
+    let (mut tmin, mut tmax) = (0.0f32, max);
+    for i in 0..3 {
+        let (lo, hi, o) = (-half[i], half[i], origin[i]);
+        if dir[i] == 0.0 {
+            if o < lo || o > hi {
+                return None;
+            }
+        } else {
+            let (mut near, mut far) = ((lo - o) * inv_dir[i], (hi - o) * inv_dir[i]);
+            if near > far {
+                std::mem::swap(&mut near, &mut far);
+            }
+            tmin = tmin.max(near);
+            tmax = tmax.min(far);
+            if tmin > tmax {
+                return None;
+            }
+        }
+    }
+    Some(tmin)
 }
 
 /// The inclusive pixel ranges that may see a box given in its own frame, or
