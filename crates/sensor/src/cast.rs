@@ -4,10 +4,11 @@
 //! frame, and cut by each image row's plane of rays once per row; a pixel is
 //! cast only against the obstacles whose section by its row's plane projects
 //! (widened by a pixel) over it, nearest box first, stopping as soon as the
-//! next box cannot be nearer than the hit so far. Each test is the cuboid's own
-//! parry ray cast on the ray in the cuboid's frame, computed with the same
-//! operations as parry's `RayCast::cast_ray`, so a hit has exactly the distance
-//! the world's query pipeline reports. A pixel that may see any other shape (a
+//! next box cannot be nearer than the hit so far. Each test is parry's cuboid
+//! ray cast on the ray in the cuboid's frame, written out operation for
+//! operation ([`cuboid_toi`]) with the ray taken into that frame as parry's
+//! `RayCast::cast_ray` does, so a hit has exactly the distance the world's
+//! query pipeline reports. A pixel that may see any other shape (a
 //! cylinder: parry casts it with GJK, whose f32 hits can stray millimetres off
 //! the surface, and the BVH's leaf boxes decide which of those strays count)
 //! is cast through the world's query pipeline itself, as the reference does.
