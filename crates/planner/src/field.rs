@@ -7,7 +7,8 @@ use nalgebra::{Point3, Vector3};
 
 /// A signed distance field over the world, in metres: positive in free space,
 /// negative inside obstacles. Space the map has not observed counts as free.
-pub trait DistanceQuery {
+/// (`Sync`: a trajectory's clearance is read at its times in parallel.)
+pub trait DistanceQuery: Sync {
     /// The distance at `p` and its gradient (unit length where the field is
     /// exact, zero where it is flat).
     fn distance_and_gradient(&self, p: &Point3<f64>) -> (f64, Vector3<f64>);

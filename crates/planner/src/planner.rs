@@ -4,6 +4,7 @@
 use std::f64::consts::TAU;
 
 use nalgebra::{Point3, SVector};
+use rayon::prelude::*;
 use sightline_core::world::BaseLimits;
 use sightline_core::{ArmJoints, BasePose, FieldError, JointState, RobotModel, wrap_angle};
 
@@ -409,32 +410,54 @@ impl Planner {
     }
 
     /// The trajectory's clearance from `from_time` to its end, checked every
-    /// `collision_check_dt` and at every support state.
+    /// `collision_check_dt` and at every support state: each time's in
+    /// parallel, the worst then taken in time order as
+    /// [`Self::clearance_reference`] takes it, so the same.
     pub fn clearance(
         &self,
         field: &(impl DistanceQuery + ?Sized),
         trajectory: &Trajectory,
         from_time: f64,
     ) -> Clearance {
+        let (from, times) = self.clearance_times(trajectory, from_time);
+        let times: Vec<f64> = times.collect();
+        let clearances: Vec<f64> =
+            times.par_iter().map(|&time| self.clearance_at(field, trajectory, time)).collect();
+        worst_clearance(from, times.into_iter().zip(clearances))
+    }
+
+    /// Reference for [`Self::clearance`]: one time after the other.
+    pub fn clearance_reference(
+        &self,
+        field: &(impl DistanceQuery + ?Sized),
+        trajectory: &Trajectory,
+        from_time: f64,
+    ) -> Clearance {
+        let (from, times) = self.clearance_times(trajectory, from_time);
+        worst_clearance(from, times.map(|time| (time, self.clearance_at(field, trajectory, time))))
+    }
+
+    /// The clamped start and the times [`Self::clearance`] checks, in order.
+    fn clearance_times<'t>(
+        &self,
+        trajectory: &'t Trajectory,
+        from_time: f64,
+    ) -> (f64, impl Iterator<Item = f64> + 't) {
         let from = from_time.clamp(trajectory.start_time(), trajectory.end_time());
         let step = self.options.collision_check_dt;
         let samples = ((trajectory.end_time() - from) / step).ceil() as usize;
         let times = (0..=samples)
-            .map(|k| (from + k as f64 * step).min(trajectory.end_time()))
-            .chain((0..trajectory.len()).map(|i| trajectory.time_at_index(i)).filter(|&t| t >= from));
-        let mut worst = Clearance { clearance: f64::INFINITY, time: from };
-        for time in times {
-            let pose = trajectory.pose_at(time);
-            let clearance = match trajectory.arm_at(time) {
-                None => self.pose_clearance(field, &pose),
-                Some(arm) => self.whole_body_clearance(field, &pose, &arm.joints),
-            };
-            // A NaN clearance (a broken field) counts as the worst.
-            if clearance.is_nan() || clearance < worst.clearance {
-                worst = Clearance { clearance, time };
-            }
+            .map(move |k| (from + k as f64 * step).min(trajectory.end_time()))
+            .chain((0..trajectory.len()).map(|i| trajectory.time_at_index(i)).filter(move |&t| t >= from));
+        (from, times)
+    }
+
+    fn clearance_at(&self, field: &(impl DistanceQuery + ?Sized), trajectory: &Trajectory, time: f64) -> f64 {
+        let pose = trajectory.pose_at(time);
+        match trajectory.arm_at(time) {
+            None => self.pose_clearance(field, &pose),
+            Some(arm) => self.whole_body_clearance(field, &pose, &arm.joints),
         }
-        worst
     }
 
     /// The obstacle cost of each support interval of `trajectory` on `field`
@@ -885,4 +908,16 @@ fn warm_start<const S: usize>(
         .collect();
     x[0] = *start;
     x
+}
+
+/// The first time of the smallest clearance, from `from` on; a NaN clearance
+/// (a broken field) counts as the worst, the last one found.
+fn worst_clearance(from: f64, clearances: impl IntoIterator<Item = (f64, f64)>) -> Clearance {
+    let mut worst = Clearance { clearance: f64::INFINITY, time: from };
+    for (time, clearance) in clearances {
+        if clearance.is_nan() || clearance < worst.clearance {
+            worst = Clearance { clearance, time };
+        }
+    }
+    worst
 }

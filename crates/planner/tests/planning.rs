@@ -221,3 +221,43 @@ fn plans_on_the_voxel_maps_distance_field() {
     let request = PlanRequest { goal: BasePose::new(7.0, 0.0, 0.0), ..clutter_request() };
     assert!(matches!(planner.plan(&field, &request), Err(PlanError::GoalInCollision { .. })));
 }
+
+/// Distances that are NaN beyond `x = broken` (a broken field), the clutter's elsewhere.
+struct BrokenBeyond {
+    field: BoxField,
+    broken: f64,
+}
+
+impl DistanceQuery for BrokenBeyond {
+    fn distance_and_gradient(&self, p: &nalgebra::Point3<f64>) -> (f64, nalgebra::Vector3<f64>) {
+        if p.x > self.broken {
+            (f64::NAN, nalgebra::Vector3::zeros())
+        } else {
+            self.field.distance_and_gradient(p)
+        }
+    }
+}
+
+#[test]
+fn a_trajectorys_clearance_read_in_parallel_is_the_one_read_in_order() {
+    let planner = planner();
+    let field = cluttered_room();
+    let plan = planner.plan(&field, &clutter_request()).expect("a way around exists");
+    let trajectory = &plan.trajectory;
+    let (start, end) = (trajectory.start_time(), trajectory.end_time());
+    let broken = BrokenBeyond { field: field.clone(), broken: 1.0 };
+    for from in [start - 1.0, start, start + 0.37, (start + end) / 2.0, end, end + 1.0] {
+        for field in [&field as &dyn DistanceQuery, &broken] {
+            let fast = planner.clearance(field, trajectory, from);
+            let reference = planner.clearance_reference(field, trajectory, from);
+            let bits = |c: sightline_planner::Clearance| (c.clearance.to_bits(), c.time.to_bits());
+            assert_eq!(bits(fast), bits(reference), "from {from}");
+        }
+    }
+    // Where the whole body reads NaN its clearance is unbounded (the spheres'
+    // minimum passes over NaN): the broken field's worst is elsewhere.
+    let (whole, cut) =
+        (planner.clearance(&field, trajectory, start), planner.clearance(&broken, trajectory, start));
+    assert!(whole.clearance.is_finite() && cut.clearance >= whole.clearance, "{whole:?} {cut:?}");
+    assert!(trajectory.pose_at(cut.time).x < 1.0, "{cut:?}");
+}
