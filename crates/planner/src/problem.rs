@@ -19,6 +19,7 @@
 //! Jacobian, so they cannot disagree.
 
 use nalgebra::{Matrix2, Point3, SVector, Vector3};
+use rayon::prelude::*;
 use sightline_core::{ArmJoints, JointState};
 
 use crate::banded::NormalEquations;
@@ -228,8 +229,29 @@ impl<'a, F: DistanceQuery + ?Sized, const S: usize> Problem<'a, F, S> {
 
     /// The obstacle cost attributed to each interval: interval `i` holds the
     /// checks strictly inside it and support state `i + 1` (interval 0 also
-    /// support state 0).
+    /// support state 0). The intervals in parallel, each summed in
+    /// `obstacle_cost_by_interval_reference`'s order (the tests'), so the same.
     pub(crate) fn obstacle_cost_by_interval(&self, x: &[SVector<f64, S>]) -> Vec<f64> {
+        (0..self.states - 1)
+            .into_par_iter()
+            .map(|i| {
+                let mut cost = 0.0;
+                if i == 0 {
+                    cost += self.obstacle_cost_at(&x[0]);
+                }
+                cost += self.obstacle_cost_at(&x[i + 1]);
+                for at in &self.interpolations {
+                    cost += self.obstacle_cost_at(&interpolated_state(&x[i], &x[i + 1], at));
+                }
+                cost
+            })
+            .collect()
+    }
+
+    /// Reference for [`Self::obstacle_cost_by_interval`]: the states, then the
+    /// checks, one after the other (only the tests ask for it).
+    #[cfg(test)]
+    pub(crate) fn obstacle_cost_by_interval_reference(&self, x: &[SVector<f64, S>]) -> Vec<f64> {
         let mut costs = vec![0.0; self.states - 1];
         for (i, state) in x.iter().enumerate() {
             costs[i.saturating_sub(1)] += self.obstacle_cost_at(state);
@@ -987,6 +1009,8 @@ mod tests {
         let body = body(&config);
         let problem = Problem::new(&field, Body::Base(&body), w, 0.5, x.len(), x[0], x[7]);
         let by_interval = problem.obstacle_cost_by_interval(&x);
+        let bits = |costs: &[f64]| costs.iter().map(|c| c.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&by_interval), bits(&problem.obstacle_cost_by_interval_reference(&x)));
         assert_eq!(by_interval.len(), 7);
         assert!(by_interval.iter().any(|&c| c > 1.0));
         let total: f64 = by_interval.iter().sum();
