@@ -165,6 +165,19 @@ fn bench(c: &mut Criterion) {
     });
     group.finish();
 
+    // A check's clearance over the whole warm plan on the sampled field: the
+    // times read in parallel against one after the other.
+    let plan = planner.plan(&sampled, &warm).expect("the warm replan plans");
+    let mut group = c.benchmark_group("clearance_40_states");
+    group.warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(3)).sample_size(30);
+    group.bench_function("parallel", |b| {
+        b.iter(|| planner.clearance(black_box(&sampled), black_box(&plan.trajectory), 2.0))
+    });
+    group.bench_function("reference", |b| {
+        b.iter(|| planner.clearance_reference(black_box(&sampled), black_box(&plan.trajectory), 2.0))
+    });
+    group.finish();
+
     // The guide across the whole 12.8 m map (128 × 128 cells of 0.1 m), corner
     // to corner of the room round its boxes; and a goal walled off in a ring,
     // where the search fails only after visiting every cell it can reach.

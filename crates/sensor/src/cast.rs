@@ -78,8 +78,9 @@ pub(crate) struct RowTargets<'s, 'a> {
     v: u32,
     /// Each pixel's ray, taken for the whole row before any is cast: its square
     /// roots and divisions then overlap, where a cast's branches between them
-    /// would stall on each.
-    rays: Vec<RowRay>,
+    /// would stall on each. `None` for a pixel no obstacle's columns cover: it
+    /// sees nothing, and its ray is not taken.
+    rays: Vec<Option<RowRay>>,
 }
 
 /// One pixel's ray as `World::cast_ray` casts it.
@@ -93,12 +94,6 @@ struct RowRay {
     max: f32,
     /// The distance along the ray per metre of depth.
     length: f64,
-}
-
-impl RowRay {
-    /// The ray of a pixel that no obstacle may be seen from: with no range,
-    /// its cast stops before the first obstacle (no `near` is below 0).
-    const SEES_NOTHING: Self = Self { dir: Vector::ZERO, inv_dir: Vector::ZERO, max: 0.0, length: 1.0 };
 }
 
 impl std::fmt::Debug for RowTargets<'_, '_> {
@@ -180,7 +175,6 @@ impl FrameTargets {
                 (first <= last).then_some((t, [first, last]))
             })
             .collect();
-        // A pixel no obstacle's columns cover sees nothing: its ray is not taken.
         let mut covered = vec![false; self.columns.len()];
         for &(_, [first, last]) in &targets {
             covered[first as usize..=last as usize].fill(true);
@@ -190,13 +184,17 @@ impl FrameTargets {
             .iter()
             .zip(covered)
             .map(|(&x, covered)| {
-                if !covered {
-                    return RowRay::SEES_NOTHING;
-                }
-                let ray = rig.ray_through(Vector3::new(x, y, 1.0));
-                // As `World::cast_ray` does: normalise in f64, then cast in f32.
-                let dir = to_glam(&ray.dir_in_world.normalize());
-                RowRay { dir, inv_dir: Vector::ONE / dir, max: ray.max_distance as f32, length: ray.length }
+                covered.then(|| {
+                    let ray = rig.ray_through(Vector3::new(x, y, 1.0));
+                    // As `World::cast_ray` does: normalise in f64, then cast in f32.
+                    let dir = to_glam(&ray.dir_in_world.normalize());
+                    RowRay {
+                        dir,
+                        inv_dir: Vector::ONE / dir,
+                        max: ray.max_distance as f32,
+                        length: ray.length,
+                    }
+                })
             })
             .collect();
         RowTargets { targets, pipeline, v, rays }
@@ -207,7 +205,7 @@ impl RowTargets<'_, '_> {
     /// The depth of the first hit through pixel `(u, self.v)` within the
     /// camera's maximum range, before the range limits and noise.
     pub(crate) fn depth(&self, rig: &Rig, u: u32) -> Option<f64> {
-        let RowRay { dir, inv_dir, max, length: ray_length } = self.rays[u as usize];
+        let RowRay { dir, inv_dir, max, length: ray_length } = self.rays[u as usize]?;
         let mut best = max;
         for &(target, columns) in &self.targets {
             if target.near >= best {

@@ -28,8 +28,9 @@
 //! of rays projects over it, nearest first, with the very ray-cuboid test the
 //! world's query pipeline calls; a pixel that may see a cylinder goes through
 //! the pipeline itself, and one that may see nothing is not cast (nor are its
-//! noise draws computed: the stream jumps past them). So it agrees bit for bit with the plain per-pixel loop of
-//! [`World::cast_ray`] ([`DepthCamera::capture_reference`]), which the tests check.
+//! noise draws computed: the stream jumps past them). So it agrees bit for bit
+//! with the plain per-pixel loop of [`World::cast_ray`]
+//! ([`DepthCamera::capture_reference`]), which the tests check.
 
 mod cast;
 mod config;
@@ -124,9 +125,9 @@ impl DepthCamera {
             for (u, pixel) in pixels.iter_mut().enumerate() {
                 let hit = raw(u as u32);
                 let d = match (&mut noise, hit) {
-                    (Some(noise), Some(_)) => {
+                    (Some(noise), Some(depth)) => {
                         noise.skip(std::mem::take(&mut unseen));
-                        hit.and_then(|d| noise.apply(d))
+                        noise.apply(depth)
                     }
                     (Some(_), None) => {
                         unseen += 1;
