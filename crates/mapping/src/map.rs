@@ -514,15 +514,15 @@ impl VoxelMap {
                 let mut n = 0;
                 let mut previous = HitVoxel::NONE;
                 for u in 0..row.len() {
-                    let Some(c) = projector.hit_coords(&grid, u as u32, v as u32) else {
-                        previous = HitVoxel::NONE;
-                        continue;
-                    };
-                    let voxel = HitVoxel::at(&grid, c);
-                    if voxel != previous {
-                        row[n] = voxel;
-                        n += 1;
-                    }
+                    let voxel = projector
+                        .hit_coords(&grid, u as u32, v as u32)
+                        .map_or(HitVoxel::NONE, |c| HitVoxel::at(&grid, c));
+                    // Written whether kept or not (n ≤ u, so in the slice), and
+                    // counted without a branch: depth noise moves a run's return
+                    // between two or three voxels along the ray, which made the
+                    // branch on it a coin toss.
+                    row[n] = voxel;
+                    n += (voxel != HitVoxel::NONE && voxel != previous) as usize;
                     previous = voxel;
                 }
                 *count = n;
