@@ -548,18 +548,24 @@ impl VoxelMap {
                 }
             });
 
-        // 2. Distinct hit voxels, in pixel order, marked in the bitset and
-        //    listed by layer.
-        self.layer_hits.iter_mut().for_each(Vec::clear);
+        // 2. Distinct hit voxels, in pixel order, marked in the bitset (packed
+        //    in place at the start of the pixels' slice, each written whether
+        //    new or not and counted without a branch: noise makes a repeat as
+        //    likely as not), then listed by layer.
         let mut hit_voxels = 0;
-        for (row, &count) in self.pixel_voxels.chunks(width.max(1)).zip(&self.row_counts) {
-            for &voxel in &row[..count] {
-                if !self.hit_marks.get(voxel.row as usize, voxel.i) {
-                    self.hit_marks.set(voxel.row as usize, voxel.i, true);
-                    self.layer_hits[voxel.layer(&grid) as usize].push(voxel);
-                    hit_voxels += 1;
-                }
+        for (v, &count) in self.row_counts.iter().enumerate() {
+            for entry in v * width..v * width + count {
+                let voxel = self.pixel_voxels[entry];
+                let new = !self.hit_marks.get(voxel.row as usize, voxel.i);
+                self.hit_marks.set(voxel.row as usize, voxel.i, true);
+                // hit_voxels ≤ entry: no entry not yet read is overwritten.
+                self.pixel_voxels[hit_voxels] = voxel;
+                hit_voxels += new as usize;
             }
+        }
+        self.layer_hits.iter_mut().for_each(Vec::clear);
+        for &voxel in &self.pixel_voxels[..hit_voxels] {
+            self.layer_hits[voxel.layer(&grid) as usize].push(voxel);
         }
 
         // 3. Miss updates over the frustum's voxels, tile by tile of the image,
