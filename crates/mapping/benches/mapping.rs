@@ -132,6 +132,21 @@ fn benches(c: &mut Criterion) {
             .collect()
     };
     let sequence = |width: u32, height: u32| drive(width, height, -0.5);
+    // Structured-light noise (σ = 0.002·d², the shipped scenes'), a fresh
+    // draw for every frame: a surface's returns then move between two or
+    // three voxels along their rays, as in an episode.
+    let noisy = |mut frames: Vec<DepthFrame>| {
+        let mut rng = TestRng::from_seed(RngAlgorithm::ChaCha, &[7; 32]);
+        for depth in frames.iter_mut().flat_map(|f| f.image.depth.iter_mut()).filter(|d| d.is_finite()) {
+            // Box–Muller from two uniforms in (0, 1].
+            let mut uniform = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+            let (u1, u2) = (1.0 - uniform(), uniform());
+            let normal = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+            let d = *depth as f64;
+            *depth = (d + 0.002 * d * d * normal) as f32;
+        }
+        frames
+    };
     for (width, height) in [(160, 120), (640, 480)] {
         let frames = sequence(width, height);
         let update = |map: &mut VoxelMap, frame: &DepthFrame| {
@@ -151,6 +166,20 @@ fn benches(c: &mut Criterion) {
             let mut next = frames.iter().cycle();
             b.iter(|| update(&mut map, next.next().unwrap()))
         });
+        // The same with noisy depth (the drive three times over, fresh noise
+        // each time): what the integration's branch-free counts are for.
+        let noisy_frames = noisy(std::iter::repeat_n(frames.clone(), 3).flatten().collect());
+        c.bench_function(
+            &format!("sensor update {width}x{height}, head sweeping, noisy depth (steady state)"),
+            |b| {
+                let mut map = VoxelMap::new(&ws);
+                for frame in &noisy_frames {
+                    update(&mut map, frame);
+                }
+                let mut next = noisy_frames.iter().cycle();
+                b.iter(|| update(&mut map, next.next().unwrap()))
+            },
+        );
         // The first second of the same drive on a map new to the room, as an
         // episode starts: few voxels at the free clamp, so most of what the
         // frusta hold is projected (the time is for 30 updates; the map is a
@@ -247,18 +276,6 @@ fn benches(c: &mut Criterion) {
     // noise (σ = 0.002·d², the shipped scenes'; the drive six times over,
     // fresh noise each time), so that every check sees walls whose surface
     // voxels flip, as in the episode.
-    let noisy = |mut frames: Vec<DepthFrame>| {
-        let mut rng = TestRng::from_seed(RngAlgorithm::ChaCha, &[7; 32]);
-        for depth in frames.iter_mut().flat_map(|f| f.image.depth.iter_mut()).filter(|d| d.is_finite()) {
-            // Box–Muller from two uniforms in (0, 1].
-            let mut uniform = || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
-            let (u1, u2) = (1.0 - uniform(), uniform());
-            let normal = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-            let d = *depth as f64;
-            *depth = (d + 0.002 * d * d * normal) as f32;
-        }
-        frames
-    };
     for (name, frames) in [
         ("head sweeping", sequence(160, 120)),
         ("level head, noisy depth", noisy(std::iter::repeat_n(drive(160, 120, 0.0), 6).flatten().collect())),
