@@ -7,20 +7,23 @@
 //! 2D: a 1000 × 1000 × 1 map, 17 absolute pans, opening π/2, range 200 cells.
 //!
 //! The 3D case also times the receding-horizon decision (H = 3) and the
-//! predictive one.
+//! predictive one. A second 3D case has every voxel just observed: every
+//! reward 1, the worst case for pruning the candidates that cannot win.
 //!
 //! Each is measured on a rayon pool of one thread and of two.
 
-use std::f64::consts::FRAC_PI_2;
+use std::f64::consts::{FRAC_PI_2, PI};
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use sightline_core::world::Workspace;
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::GazeConfig;
 use sightline_gaze::{
-    CameraPlacement, GazeContext, GazeController, Horizon, HorizonConfig, Observations, Optimised,
-    OptimisedConfig, PredictionParams, Predictive, RewardMap, score_frusta, score_frustum,
+    BoundScratch, CameraPlacement, GazeContext, GazeController, Horizon, HorizonConfig, Observations,
+    Optimised, OptimisedConfig, PredictionParams, Predictive, RewardMap, score_bounds, score_frusta,
+    score_frustum,
 };
 use sightline_mapping::{Frustum, LayerRows, SweptVolume, VoxelBox, VoxelMap};
 
@@ -88,6 +91,22 @@ fn case_3d() -> Case {
     Case { name: "3D 256x256x64, 144 candidates", map, robot, plan, joints, config }
 }
 
+/// The worst case for pruning: the 3D case with every voxel of the map just
+/// observed, so every reward is 1 and nothing but the count of voxels in view
+/// tells the candidates apart (a bound then exceeds its score only by the
+/// cubes around the view).
+fn case_3d_just_observed() -> Case {
+    let mut case = case_3d();
+    let grid = *case.map.grid();
+    let centre = grid.origin + 0.5 * grid.voxel_size * Vector3::new(grid.nx as f64, grid.ny as f64, 0.0);
+    // From 50 m above the map's centre, looking straight down.
+    let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), PI);
+    let above = Isometry3::from_parts(Translation3::new(centre.x, centre.y, 50.0), down);
+    case.map.stamp_frustum(&Frustum::new(above, 0.5, 0.5, 60.0));
+    assert!(case.map.stamps().iter().all(|&s| s == case.map.update_count()), "every voxel in view");
+    Case { name: "3D 256x256x64, 144 candidates, every voxel just observed", ..case }
+}
+
 fn case_2d() -> Case {
     let ws = Workspace { nx: 1000, ny: 1000, nz: 1, voxel_size: 0.05, origin: None };
     let robot = RobotModel::builtin_hsr();
@@ -129,10 +148,11 @@ fn bench_case(c: &mut Criterion, case: &Case) {
         frusta.iter().fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, f| b.union(&f.bounding_box(&grid)));
     let swept = gaze.swept_volume().expect("swept after a decision").clone();
     eprintln!(
-        "{}: {} of {} candidates in range, {:.0} rows per candidate, reward region {:?}, {} swept voxels, target {:?}",
+        "{}: {} of {} candidates in range, {} of them pruned, {:.0} rows per candidate, reward region {:?}, {} swept voxels, target {:?}",
         case.name,
         frusta.len(),
         decision.candidates.len(),
+        decision.candidates.iter().filter(|c| c.pruned).count(),
         rows as f64 / frusta.len().max(1) as f64,
         region,
         swept.swept_count(),
@@ -151,6 +171,22 @@ fn bench_case(c: &mut Criterion, case: &Case) {
             })
         });
     }
+    c.bench_function(&format!("{}: all in-range candidates' bounds (1 thread)", case.name), |b| {
+        let pool = pool(1);
+        let mut scratch = BoundScratch::default();
+        b.iter(|| {
+            pool.install(|| {
+                score_bounds(
+                    &ctx.observations,
+                    (&swept).into(),
+                    &case.config.reward,
+                    &[],
+                    &frusta,
+                    &mut scratch,
+                )
+            })
+        })
+    });
     let mut rewards = RewardMap::new();
     rewards.build(&ctx.observations, swept.times(), &case.config.reward, region);
     c.bench_function(&format!("{}: all in-range candidates' scores (1 thread)", case.name), |b| {
@@ -222,6 +258,7 @@ fn benches(c: &mut Criterion) {
     let case = case_3d();
     bench_case(c, &case);
     bench_horizon(c, &case);
+    bench_case(c, &case_3d_just_observed());
     bench_case(c, &case_2d());
 }
 

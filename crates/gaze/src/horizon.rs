@@ -366,6 +366,12 @@ fn view_of(
     View { head, spans: frustum.rows(grid).collect(), bounds: frustum.bounding_box(grid), score: 0.0 }
 }
 
+/// In range and scored: what the beam starts from (a pruned candidate is
+/// below the `beam` best).
+fn is_scored(candidate: &crate::ScoredCandidate) -> bool {
+    candidate.score.is_finite() && !candidate.pruned
+}
+
 impl GazeController for Horizon {
     fn decide(&mut self, ctx: &GazeContext) -> GazeDecision {
         self.sequence.clear();
@@ -377,7 +383,9 @@ impl GazeController for Horizon {
             }
             None => Vec::new(),
         };
-        let first = self.greedy.decide_swept(ctx, s, &self.bonus, false);
+        // The beam's first views are the greedy's best `beam`: only those need scores.
+        let keep = if self.config.decisions == 1 { 1 } else { self.config.beam as usize };
+        let first = self.greedy.decide_swept(ctx, s, &self.bonus, keep, false);
         let Some(chosen) = first.chosen else { return first };
         let head_of = |n: usize| HeadTarget { pan: first.candidates[n].pan, tilt: first.candidates[n].tilt };
         if self.config.decisions == 1 {
@@ -392,7 +400,7 @@ impl GazeController for Horizon {
 
         // Decision 0: the greedy's best candidates, in its order (score, then motion, then index).
         let mut order: Vec<usize> =
-            (0..first.candidates.len()).filter(|&n| first.candidates[n].score.is_finite()).collect();
+            (0..first.candidates.len()).filter(|&n| is_scored(&first.candidates[n])).collect();
         order.sort_by(|&a, &b| {
             let (ha, hb) = (head_of(a), head_of(b));
             first.candidates[b]

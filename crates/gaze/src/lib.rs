@@ -25,9 +25,14 @@
 //! [`Frustum`], the same one that stamps the map) adds up two lookups per grid
 //! row it touches ([`score_frustum`]). A decision builds the map one layer at a
 //! time and scores every candidate's rows of that layer before the next
-//! ([`score_frusta`]), so the lookups hit a layer still in cache. A brute-force scorer
-//! ([`score_frustum_reference`], [`Optimised::decide_reference`]) tests every
-//! voxel of the map and is tested to give identical scores and the identical winner.
+//! ([`score_frusta`]), so the lookups hit a layer still in cache. Only the
+//! candidates that can still win are scored: each first gets an upper bound
+//! from cubes of the map ([`score_bounds`]), and in order of bound the rest
+//! are skipped once theirs falls below the best score so far
+//! ([`score_frusta_pruned`]). A brute-force scorer ([`score_frustum_reference`],
+//! [`Optimised::decide_reference`]) tests every voxel of the map and is tested
+//! to give identical scores (bounds no lower for the skipped) and the
+//! identical winner.
 //!
 //! It works from plain data only — the map's stamps, the robot model, the
 //! planned base poses and the measured joints ([`GazeContext`]) — so it runs the
@@ -52,9 +57,12 @@ pub use config::{
 pub use horizon::{Horizon, HorizonConfig, MAX_HORIZON_DECISIONS, PlannedView};
 pub use optimised::{Candidates, Optimised, OptimisedConfig, bonus_inside_reference};
 pub use predictive::{PredictionParams, Predictive, Predictor};
-pub use reward::{MAX_REWARD, RewardMap, RewardParams, score_frusta, score_frustum, score_frustum_reference};
+pub use reward::{
+    BoundScratch, MAX_REWARD, RewardMap, RewardParams, Score, Sweep, score_bounds, score_frusta,
+    score_frusta_pruned, score_frustum, score_frustum_reference,
+};
 pub use sightline_mapping::Frustum;
-pub use sightline_mapping::{Track, TrackerParams};
+pub use sightline_mapping::{STAMP_CUBE, Track, TrackerParams};
 pub use view::{CameraPlacement, aim_at, tilt_for_elevation};
 
 /// The paper's Panning baseline: the optical axis meets the floor at this angle.
@@ -72,6 +80,12 @@ pub struct Observations<'a> {
     pub update_count: u32,
     /// The map's occupancy, for controllers that track moving obstacles.
     pub occupancy: Option<OccupancyView<'a>>,
+    /// Per cube of [`STAMP_CUBE`]³ voxels (`grid.cubes(STAMP_CUBE)`, its
+    /// linear order), a stamp no voxel of the cube is older than
+    /// ([`VoxelMap::cube_stamps`](sightline_mapping::VoxelMap::cube_stamps));
+    /// without them, bounds on a view's reward ([`score_bounds`]) take every
+    /// voxel as the oldest.
+    pub cube_stamps: Option<&'a [u32]>,
 }
 
 /// A map's occupancy as plain data.
@@ -90,7 +104,14 @@ impl<'a> Observations<'a> {
     /// If `stamps` does not hold one value per voxel of `grid`.
     pub fn new(grid: GridGeometry, stamps: &'a [u32], update_count: u32) -> Self {
         assert_eq!(stamps.len(), grid.len(), "one stamp per voxel");
-        Self { grid, stamps, update_count, occupancy: None }
+        Self { grid, stamps, update_count, occupancy: None, cube_stamps: None }
+    }
+
+    /// # Panics
+    /// If `cube_stamps` does not hold one value per cube of `grid.cubes(STAMP_CUBE)`.
+    pub fn with_cube_stamps(self, cube_stamps: &'a [u32]) -> Self {
+        assert_eq!(cube_stamps.len(), self.grid.cubes(STAMP_CUBE).len(), "one stamp per cube");
+        Self { cube_stamps: Some(cube_stamps), ..self }
     }
 
     /// # Panics
@@ -103,10 +124,12 @@ impl<'a> Observations<'a> {
 
 impl<'a> From<&'a VoxelMap> for Observations<'a> {
     fn from(map: &'a VoxelMap) -> Self {
-        Self::new(*map.grid(), map.stamps(), map.update_count()).with_occupancy(OccupancyView {
-            log_odds: map.log_odds(),
-            occupied_above: map.occupied_log_odds(),
-        })
+        Self::new(*map.grid(), map.stamps(), map.update_count())
+            .with_occupancy(OccupancyView {
+                log_odds: map.log_odds(),
+                occupied_above: map.occupied_log_odds(),
+            })
+            .with_cube_stamps(map.cube_stamps())
     }
 }
 
@@ -159,8 +182,13 @@ pub struct HeadTarget {
 pub struct ScoredCandidate {
     pub pan: f64,
     pub tilt: f64,
-    /// The total reward inside its frustum; −∞ when outside the candidate ranges.
+    /// The total reward inside its frustum; −∞ when outside the candidate
+    /// ranges; when `pruned`, an upper bound on it.
     pub score: f64,
+    /// Not scored, since its bound ([`score_bounds`]) fell below the winner's
+    /// score (below the `keep`-th best, [`Optimised::decide_swept`]): it
+    /// could not have won.
+    pub pruned: bool,
 }
 
 /// What a controller decided.

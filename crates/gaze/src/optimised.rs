@@ -6,7 +6,7 @@ use sightline_core::world::Workspace;
 use sightline_core::{JointState, PinholeCamera};
 use sightline_mapping::{Frustum, GridGeometry, SweptVolume};
 
-use crate::reward::{RewardParams, score_frusta, score_frustum_reference};
+use crate::reward::{BoundScratch, RewardParams, Score, score_frusta_pruned, score_frustum_reference};
 use crate::view::CameraPlacement;
 use crate::{
     GazeConfig, GazeContext, GazeController, GazeDecision, GazeError, GazeMethod, HeadTarget, Primitives,
@@ -144,29 +144,36 @@ impl OptimisedConfig {
 ///    the measured joints, the robot's measured current volume left unswept;
 ///    its time index `v = n − s + 1` for the earliest plan index `n` sweeping a
 ///    voxel, so `v` counts plan steps from the sweep's start (1 = `plan[s]`);
-/// 2. the reward of every voxel by Eq. (2) ([`RewardParams`]), as per-row prefix
-///    sums ([`RewardMap`](crate::RewardMap)) over the box holding every
-///    candidate's frustum, one layer at a time ([`score_frusta`]);
+/// 2. the reward of every voxel by Eq. (2) ([`RewardParams`]);
 /// 3. every candidate head pose ([`Candidates`]) in range gets the camera pose
 ///    at `plan[s]` with its pan and tilt and the measured torso lift, and scores
 ///    the total reward of the voxels whose centres are inside its [`Frustum`];
-///    out-of-range candidates score −∞;
+///    out-of-range candidates score −∞. With whole-number rewards (the
+///    paper's) each first gets an upper bound from the map's cube stamps
+///    ([`score_bounds`](crate::score_bounds)); in order of their bounds, only
+///    those whose bound reaches the best score so far are scored
+///    ([`score_frusta_pruned`]), from per-row prefix sums
+///    ([`RewardMap`](crate::RewardMap)) built one layer at a time over their
+///    frusta ([`score_frusta`](crate::score_frusta)); the others keep their
+///    bound and are marked `pruned`: they could not have won;
 /// 4. the highest score wins; ties go to the smaller head motion
 ///    `|Δpan| + |Δtilt|` from the measured head, then to the earlier candidate.
 ///    With no candidate in range the head holds.
 ///
-/// Scores are computed in parallel over layers, and each layer's share added
-/// in layer order, so the decision does not depend on the number of threads.
+/// Scores and bounds are computed in parallel, each an exact whole number
+/// (or, for fractional rewards, every layer's share added in layer order), so
+/// the decision does not depend on the number of threads.
 #[derive(Debug)]
 pub struct Optimised {
     config: OptimisedConfig,
     swept: Option<SweptVolume>,
+    bounds: BoundScratch,
 }
 
 impl Optimised {
     pub fn new(config: OptimisedConfig) -> Result<Self, GazeError> {
         config.validate()?;
-        Ok(Self { config, swept: None })
+        Ok(Self { config, swept: None, bounds: BoundScratch::default() })
     }
 
     pub fn config(&self) -> &OptimisedConfig {
@@ -188,7 +195,7 @@ impl Optimised {
     /// and every candidate scored by testing every voxel of the map.
     pub fn decide_reference(&mut self, ctx: &GazeContext) -> GazeDecision {
         match self.sweep_reference(ctx) {
-            Some(s) => self.decide_swept(ctx, s, &[], true),
+            Some(s) => self.decide_swept(ctx, s, &[], 1, true),
             None => GazeDecision::hold(&ctx.joints),
         }
     }
@@ -226,6 +233,9 @@ impl Optimised {
     /// Steps 2–4 on the sweep of the last [`Self::sweep`] from view index `s`,
     /// each voxel's reward raised by `bonus` (voxel index and a whole-number
     /// reward, sorted by index, each index once; empty for the paper's rewards).
+    /// Candidates that cannot be among the `keep` best (1 for the winner) are
+    /// not scored ([`score_frusta_pruned`]) unless `reference` asks for every
+    /// score from the brute-force scorer.
     ///
     /// # Panics
     /// Without a sweep of this grid.
@@ -234,6 +244,7 @@ impl Optimised {
         ctx: &GazeContext,
         s: usize,
         bonus: &[(usize, f64)],
+        keep: usize,
         reference: bool,
     ) -> GazeDecision {
         let grid = ctx.observations.grid;
@@ -245,39 +256,64 @@ impl Optimised {
             .map(|head| config.in_range(head).then(|| config.candidate_frustum(ctx, s, head)))
             .collect();
         let params = config.reward;
-        let scores: Vec<f64> = if reference {
+        let scores: Vec<Score> = if reference {
             frusta
                 .iter()
                 .map(|f| {
-                    f.map_or(f64::NEG_INFINITY, |f| {
+                    Score::Exact(f.map_or(f64::NEG_INFINITY, |f| {
                         score_frustum_reference(&ctx.observations, swept.times(), &params, &f)
                             + bonus_inside_reference(&grid, bonus, &f)
-                    })
+                    }))
                 })
                 .collect()
         } else {
             let scored: Vec<Frustum> = frusta.iter().flatten().copied().collect();
-            let mut totals =
-                score_frusta(&ctx.observations, swept.times(), &params, bonus, &scored).into_iter();
+            let mut totals = score_frusta_pruned(
+                &ctx.observations,
+                swept.into(),
+                &params,
+                bonus,
+                &scored,
+                keep,
+                &mut self.bounds,
+            )
+            .into_iter();
             frusta
                 .iter()
-                .map(|f| f.map_or(f64::NEG_INFINITY, |_| totals.next().expect("one per frustum")))
+                .map(|f| {
+                    f.map_or(Score::Exact(f64::NEG_INFINITY), |_| totals.next().expect("one per frustum"))
+                })
                 .collect()
+        };
+        // A pruned candidate's bound is below the winner's score: never chosen.
+        let exact = |n: usize| match scores[n] {
+            Score::Exact(score) => Some(score),
+            Score::Below(_) => None,
         };
 
         // 4. The winner.
         let motion =
             |h: &HeadTarget| (h.pan - ctx.joints.head_pan).abs() + (h.tilt - ctx.joints.head_tilt).abs();
-        let chosen = (0..heads.len()).filter(|&n| frusta[n].is_some()).max_by(|&a, &b| {
-            scores[a]
-                .total_cmp(&scores[b])
-                .then(motion(&heads[b]).total_cmp(&motion(&heads[a])))
-                .then(b.cmp(&a))
-        });
+        let chosen = (0..heads.len())
+            .filter(|&n| frusta[n].is_some())
+            .filter_map(|n| exact(n).map(|score| (n, score)))
+            .max_by(|&(a, score_a), &(b, score_b)| {
+                score_a
+                    .total_cmp(&score_b)
+                    .then(motion(&heads[b]).total_cmp(&motion(&heads[a])))
+                    .then(b.cmp(&a))
+            })
+            .map(|(n, _)| n);
         let candidates = heads
             .iter()
             .zip(&scores)
-            .map(|(h, &score)| ScoredCandidate { pan: h.pan, tilt: h.tilt, score })
+            .map(|(h, &score)| {
+                let (score, pruned) = match score {
+                    Score::Exact(score) => (score, false),
+                    Score::Below(bound) => (bound, true),
+                };
+                ScoredCandidate { pan: h.pan, tilt: h.tilt, score, pruned }
+            })
             .collect();
         let target =
             chosen.map_or(HeadTarget { pan: ctx.joints.head_pan, tilt: ctx.joints.head_tilt }, |n| heads[n]);
@@ -294,7 +330,7 @@ pub fn bonus_inside_reference(grid: &GridGeometry, bonus: &[(usize, f64)], frust
 impl GazeController for Optimised {
     fn decide(&mut self, ctx: &GazeContext) -> GazeDecision {
         match self.sweep(ctx) {
-            Some(s) => self.decide_swept(ctx, s, &[], false),
+            Some(s) => self.decide_swept(ctx, s, &[], 1, false),
             None => GazeDecision::hold(&ctx.joints),
         }
     }

@@ -212,7 +212,7 @@ impl Predictive {
     /// sweep and every candidate scored voxel by voxel, with the last bonus.
     pub fn decide_reference(&mut self, ctx: &GazeContext) -> GazeDecision {
         match self.greedy.sweep_reference(ctx) {
-            Some(s) => self.greedy.decide_swept(ctx, s, &self.bonus, true),
+            Some(s) => self.greedy.decide_swept(ctx, s, &self.bonus, 1, true),
             None => GazeDecision::hold(&ctx.joints),
         }
     }
@@ -223,7 +223,7 @@ impl GazeController for Predictive {
         let Some(s) = self.greedy.sweep(ctx) else { return GazeDecision::hold(&ctx.joints) };
         let swept = self.greedy.swept_volume().expect("swept above");
         self.bonus = self.predictor.update(ctx, swept, s, &self.greedy.config().reward);
-        self.greedy.decide_swept(ctx, s, &self.bonus, false)
+        self.greedy.decide_swept(ctx, s, &self.bonus, 1, false)
     }
 
     fn swept_volume(&self) -> Option<&SweptVolume> {

@@ -5,9 +5,9 @@ use rayon::prelude::*;
 use sightline_core::field::{self, FieldError};
 
 use crate::GazeConfig;
-use sightline_mapping::{Frustum, GridGeometry, LayerRows, RowSpan, VoxelBox};
+use sightline_mapping::{Frustum, GridGeometry, LayerRows, RowSpan, SweptVolume, VoxelBox};
 
-use crate::Observations;
+use crate::{Observations, STAMP_CUBE};
 
 /// Largest reward of one voxel: whole-number rewards up to this keep the sum
 /// over a frustum of a million voxels exact in `f64` (below 2⁵³).
@@ -571,6 +571,347 @@ pub fn score_frusta(
     (0..frusta.len()).map(|n| per_layer.iter().map(|layer| layer[n]).sum()).collect()
 }
 
+/// A sweep's time indices as plain data: one per voxel (counted from the
+/// sweep's start, 0 = not swept), every non-zero one inside `bounds`.
+#[derive(Debug, Clone, Copy)]
+pub struct Sweep<'a> {
+    pub times: &'a [u16],
+    pub bounds: VoxelBox,
+}
+
+impl<'a> From<&'a SweptVolume> for Sweep<'a> {
+    fn from(swept: &'a SweptVolume) -> Self {
+        Self { times: swept.times(), bounds: swept.bounds() }
+    }
+}
+
+/// A frustum's score from [`score_frusta_pruned`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Score {
+    /// The total reward inside, as [`score_frusta`] gives it.
+    Exact(f64),
+    /// Not scored: an upper bound on the total ([`score_bounds`]) below the
+    /// `keep`-th best exact score, so it cannot be among the `keep` best.
+    Below(f64),
+}
+
+/// [`score_frusta`] of the frusta that can be among the `keep` best (at least
+/// one): the others get their bound ([`score_bounds`]). In order of their
+/// bounds, highest first (ties to the earlier), the first `keep` and up to
+/// two more are scored one by one from their voxels' rewards
+/// (no sums to build for a single view), the extra ones only while their
+/// bound reaches the `keep`-th best score so far; then every frustum whose
+/// bound reaches it is scored in one [`score_frusta`] pass. A frustum left
+/// has a bound, so a score, below the `keep` best, which (ties included) are
+/// the same as [`score_frusta`]'s. Without bounds (rewards not whole
+/// numbers) every frustum is scored in one pass.
+///
+/// # Panics
+/// If the sweep does not hold one time index per voxel.
+pub fn score_frusta_pruned(
+    observations: &Observations,
+    sweep: Sweep,
+    params: &RewardParams,
+    bonus: &[(usize, f64)],
+    frusta: &[Frustum],
+    keep: usize,
+    scratch: &mut BoundScratch,
+) -> Vec<Score> {
+    let times = sweep.times;
+    let Some(bounds) = score_bounds(observations, sweep, params, bonus, frusta, scratch) else {
+        return score_frusta(observations, times, params, bonus, frusta)
+            .into_iter()
+            .map(Score::Exact)
+            .collect();
+    };
+    let keep = keep.max(1);
+    let mut order: Vec<usize> = (0..frusta.len()).collect();
+    order.sort_by(|&a, &b| bounds[b].cmp(&bounds[a]).then(a.cmp(&b)));
+    let mut scores: Vec<Option<f64>> = vec![None; frusta.len()];
+    // The `keep` best scores so far, highest first.
+    let mut best: Vec<f64> = Vec::with_capacity(keep + 1);
+    // Scores are whole numbers (bounds exist only then), so comparing one
+    // with an integer bound is exact; no bound falls below a score of ±0.
+    let reaches = |best: &[f64], bound: u64| {
+        best.len() < keep || best[keep - 1] <= 0.0 || bound >= best[keep - 1] as u64
+    };
+    let mut next = 0;
+    while next < order.len() && next < keep + DIRECT_EXTRA && reaches(&best, bounds[order[next]]) {
+        let n = order[next];
+        let score = score_frustum_direct(observations, times, params, bonus, &frusta[n]);
+        scores[n] = Some(score);
+        let at = best.partition_point(|&b| b >= score);
+        best.insert(at, score);
+        best.truncate(keep);
+        next += 1;
+    }
+    let rest: Vec<usize> = order[next..].iter().copied().filter(|&n| reaches(&best, bounds[n])).collect();
+    let picked: Vec<Frustum> = rest.iter().map(|&n| frusta[n]).collect();
+    for (&n, score) in rest.iter().zip(score_frusta(observations, times, params, bonus, &picked)) {
+        scores[n] = Some(score);
+    }
+    scores
+        .into_iter()
+        .zip(bounds)
+        .map(|(score, bound)| score.map_or(Score::Below(bound as f64), Score::Exact))
+        .collect()
+}
+
+/// How many frusta past the first `keep` [`score_frusta_pruned`] may score
+/// one by one before scoring the rest that reach the `keep`-th best in one
+/// pass: the best is usually among the first few bounds, and each found
+/// early prunes more of the pass.
+const DIRECT_EXTRA: usize = 0;
+
+/// A frustum's exact score from its voxels' rewards, one span at a time, for
+/// whole-number rewards and bonuses: [`score_frusta`]'s value (−0 for a
+/// frustum without a voxel) without building sums. Parallel over layers; an
+/// integer total is the same in any order.
+fn score_frustum_direct(
+    observations: &Observations,
+    swept: &[u16],
+    params: &RewardParams,
+    bonus: &[(usize, f64)],
+    frustum: &Frustum,
+) -> f64 {
+    let (grid, update_count) = (observations.grid, observations.update_count);
+    let walk = LayerRows::new(*frustum, &grid);
+    let bounds = walk.bounds();
+    // A row's rewards summed in 32 bits where its total fits (the paper's
+    // constants), as the sums are built: what runs on vector lanes.
+    let narrow = params.whole_rows_fit_u32(grid.nx as usize).then(|| WholeRewards::new(params));
+    let [c1, c2, c3] = [params.c1, params.c2, params.c3].map(|c| c as u64);
+    let wide = |stamp: u32, v: u16| {
+        params.reward_as(params.age(stamp, update_count), v, [c1, c2], |t| (c3 * u64::from(t)).max(1))
+    };
+    let total: u64 = (bounds.min[2]..bounds.end[2])
+        .into_par_iter()
+        .map(|k| {
+            let mut total = 0u64;
+            for span in walk.layer(k) {
+                let start = grid.row_start(span.j, k);
+                let voxels = start + span.first as usize..start + span.end as usize;
+                let (stamps, times) = (&observations.stamps[voxels.clone()], &swept[voxels.clone()]);
+                total += match &narrow {
+                    Some(whole) => u64::from(
+                        stamps
+                            .iter()
+                            .zip(times)
+                            .map(|(&stamp, &v)| whole.reward(whole.params.age(stamp, update_count), v))
+                            .sum::<u32>(),
+                    ),
+                    None => stamps.iter().zip(times).map(|(&stamp, &v)| wide(stamp, v)).sum::<u64>(),
+                };
+                let from = bonus.partition_point(|&(n, _)| n < voxels.start);
+                total += bonus[from..]
+                    .iter()
+                    .take_while(|&&(n, _)| n < voxels.end)
+                    .map(|&(_, b)| b as u64)
+                    .sum::<u64>();
+            }
+            total
+        })
+        .sum();
+    // Every reward is at least 1: only a frustum without a voxel totals 0.
+    if total == 0 { -0.0 } else { total as f64 }
+}
+
+/// An upper bound on each frustum's score ([`score_frusta`]), at a small part
+/// of its cost: what lets a decision skip the candidates that cannot win.
+/// `None` unless every constant and bonus is a whole number (then so is every
+/// score, and the bounds are exact integers to compare with).
+///
+/// The grid is cut into the map's cubes of [`STAMP_CUBE`]³ voxels. No voxel of
+/// a cube is older than its cube stamp ([`Observations::cube_stamps`]; without
+/// them, every voxel may be the oldest), so no exploration reward in it exceeds
+/// `x`, that age's (`max(c3·max_age, 1)` for a cube never wholly stamped). A
+/// voxel's reward is then at most `x` plus its excess: its bonus, and for a
+/// swept voxel not recently observed `c − x` when its `c` (c1 or c2) is
+/// larger. A cube can hold a voxel centre inside a frustum only if its own
+/// centre lies within the cube's half-diagonal of it: inside the frustum
+/// grown by that much ([`Frustum::grown`]), which the grid of cube centres
+/// walks in row spans as the voxel grid walks the frustum, with a sixteenth
+/// of the rows. A frustum's bound is the sum over those cubes of `x` per voxel
+/// and their excess. Excess lives only in the sweep's box and the bonus
+/// voxels, so only they are read beside the cube stamps.
+///
+/// # Panics
+/// If the sweep does not hold one time index per voxel.
+pub fn score_bounds(
+    observations: &Observations,
+    sweep: Sweep,
+    params: &RewardParams,
+    bonus: &[(usize, f64)],
+    frusta: &[Frustum],
+    scratch: &mut BoundScratch,
+) -> Option<Vec<u64>> {
+    let grid = observations.grid;
+    assert_eq!(sweep.times.len(), grid.len(), "one swept time index per voxel");
+    let whole = |c: f64| c >= 0.0 && c.fract() == 0.0;
+    if ![params.c1, params.c2, params.c3].into_iter().all(whole) || !bonus.iter().all(|&(_, b)| whole(b)) {
+        return None;
+    }
+    // Every bound below is at most the grid's voxels times the largest
+    // reward plus the bonuses: when that fits 64 bits, no sum overflows.
+    let most = (params.c3 as u64).checked_mul(u64::from(params.max_age))?.max(1);
+    let largest = most.checked_add((params.c1.max(params.c2)) as u64)?;
+    let bonuses = bonus.iter().try_fold(0u64, |sum, &(_, b)| sum.checked_add(b as u64))?;
+    (grid.len() as u64).checked_mul(largest)?.checked_add(bonuses)?;
+    let (cubes, b) = (grid.cubes(STAMP_CUBE), STAMP_CUBE);
+    let grown: Vec<Option<Frustum>> = frusta
+        .par_iter()
+        .map(|frustum| {
+            // The cube's half-diagonal, with room for the rounding of the
+            // centres and of the point tests (ulps of metres, far inside a
+            // billionth of the scale).
+            let scale = 1.0 + frustum.range() + grid.origin.abs().max() + cubes.voxel_size;
+            let half_diagonal = f64::from(b - 1) / 2.0 * grid.voxel_size * 3f64.sqrt();
+            frustum.grown(half_diagonal * (1.0 + 1e-9) + 1e-9 * scale)
+        })
+        .collect();
+    let region = grown
+        .iter()
+        .flatten()
+        .fold(VoxelBox { min: [0; 3], end: [0; 3] }, |r, g| r.union(&g.bounding_box(&cubes)));
+    let cube_bounds = CubeBounds::new(observations, sweep, params, bonus, region, scratch);
+    Some(
+        grown
+            .par_iter()
+            .map(|g| g.map_or(u64::MAX, |g| g.rows(&cubes).map(|span| cube_bounds.span_sum(&span)).sum()))
+            .collect(),
+    )
+}
+
+/// The buffers of [`score_bounds`], reused across decisions.
+#[derive(Debug, Default)]
+pub struct BoundScratch {
+    most: Vec<u64>,
+    prefix: Vec<u64>,
+}
+
+/// Per cube of a box of the grid's [`STAMP_CUBE`]³ cubes, a bound on the sum
+/// of its voxels' rewards ([`score_bounds`]), as per-row prefix sums.
+#[derive(Debug)]
+struct CubeBounds<'a> {
+    region: VoxelBox,
+    stride: usize,
+    prefix: &'a [u64],
+}
+
+impl<'a> CubeBounds<'a> {
+    /// # Panics
+    /// Where a sum overflows 64 bits ([`score_bounds`] checks first that none can).
+    fn new(
+        observations: &Observations,
+        sweep: Sweep,
+        params: &RewardParams,
+        bonus: &[(usize, f64)],
+        region: VoxelBox,
+        scratch: &'a mut BoundScratch,
+    ) -> Self {
+        let (grid, b) = (observations.grid, STAMP_CUBE);
+        let cubes = grid.cubes(b);
+        let width = region.end[0].saturating_sub(region.min[0]) as usize;
+        let (stride, rows_per_layer) = (width + 1, region.end[1].saturating_sub(region.min[1]) as usize);
+        let layers = region.end[2].saturating_sub(region.min[2]) as usize;
+        let layer_len = stride * rows_per_layer;
+        let BoundScratch { most, prefix } = scratch;
+        for buffer in [&mut *most, &mut *prefix] {
+            buffer.clear();
+            buffer.resize(layer_len * layers, 0);
+        }
+        if region.is_empty() {
+            // No view reaches a cube: no span to sum.
+            return Self { region, stride, prefix: prefix.as_slice() };
+        }
+        let (c3, max_age, update_count) = (params.c3 as u64, params.max_age, observations.update_count);
+        let [c1, c2] = [params.c1, params.c2].map(|c| c as u64);
+        let dims = grid.dims();
+        let side = |a: usize, n: u32| u64::from((dims[a] - n * b).min(b));
+        // The sweep's voxels in the region's cubes: the only ones with excess.
+        let (swept, sweep) = (
+            sweep.times,
+            sweep.bounds.intersection(&VoxelBox {
+                min: region.min.map(|m| m * b),
+                end: [0, 1, 2].map(|a| (region.end[a] * b).min(dims[a])),
+            }),
+        );
+        // Cube layer by cube layer, each its own part of the buffers.
+        let layer_cubes = prefix.par_chunks_mut(layer_len).zip(most.par_chunks_mut(layer_len));
+        layer_cubes.enumerate().for_each(|(dk, (prefix, most))| {
+            let kc = region.min[2] + dk as u32;
+            // Where cube (i, j) of the layer is, after its row's leading 0.
+            let at =
+                |i: u32, j: u32| (j - region.min[1]) as usize * stride + 1 + (i - region.min[0]) as usize;
+            // Per cube its largest exploration reward `x`, and in `prefix`
+            // (before the sums) `x` times its voxels.
+            for jc in region.min[1]..region.end[1] {
+                let start = at(region.min[0], jc);
+                let (xs, row) = (&mut most[start..start + width], &mut prefix[start..start + width]);
+                let first = cubes.row_start(jc, kc) + region.min[0] as usize;
+                let stamps = observations.cube_stamps.map(|stamps| &stamps[first..first + width]);
+                let voxels = u64::from(b) * side(1, jc) * side(2, kc);
+                for n in 0..width {
+                    let stamp = stamps.map_or(0, |stamps| stamps[n]);
+                    let oldest =
+                        if stamp == 0 { max_age } else { update_count.saturating_sub(stamp).min(max_age) };
+                    xs[n] = (c3 * u64::from(oldest)).max(1);
+                    row[n] = xs[n] * voxels;
+                }
+                if region.end[0] == cubes.nx {
+                    // The row's last cube may be cut short by the grid.
+                    let last = width - 1;
+                    row[last] = xs[last] * side(0, cubes.nx - 1) * side(1, jc) * side(2, kc);
+                }
+            }
+            for k in (kc * b).max(sweep.min[2])..(kc * b + b).min(sweep.end[2]) {
+                for j in sweep.min[1]..sweep.end[1] {
+                    let first = grid.row_start(j, k) + sweep.min[0] as usize;
+                    let voxels = first..first + (sweep.end[0] - sweep.min[0]) as usize;
+                    let times = &swept[voxels.clone()];
+                    // Most rows of the sweep's box miss the body: one pass to tell.
+                    if times.iter().fold(0, |any, &v| any | v) == 0 {
+                        continue;
+                    }
+                    let stamps = &observations.stamps[voxels];
+                    for (i, (&v, &stamp)) in (sweep.min[0]..).zip(times.iter().zip(stamps)) {
+                        if v > 0 && params.age(stamp, update_count) >= params.tau_c {
+                            let c = if u32::from(v) <= params.near_steps { c1 } else { c2 };
+                            let at = at(i / b, j / b);
+                            prefix[at] += c.saturating_sub(most[at]);
+                        }
+                    }
+                }
+            }
+            for &(n, bonus) in bonus {
+                let [i, j, k] = grid.coords(n).map(|c| c / b);
+                if k == kc && region.contains([i, j, k]) {
+                    prefix[at(i, j)] += bonus as u64;
+                }
+            }
+            for row in prefix.chunks_exact_mut(stride) {
+                let mut sum = 0;
+                for at in row {
+                    sum += *at;
+                    *at = sum;
+                }
+            }
+        });
+        Self { region, stride, prefix: prefix.as_slice() }
+    }
+
+    /// The bound of the cubes of a row span inside the region.
+    fn span_sum(&self, span: &RowSpan) -> u64 {
+        let r = &self.region;
+        debug_assert!(r.contains([span.first, span.j, span.k]) && span.end <= r.end[0]);
+        let row = ((span.k - r.min[2]) as usize * (r.end[1] - r.min[1]) as usize
+            + (span.j - r.min[1]) as usize)
+            * self.stride;
+        self.prefix[row + (span.end - r.min[0]) as usize]
+            - self.prefix[row + (span.first - r.min[0]) as usize]
+    }
+}
+
 /// Reference for [`score_frustum`]: every voxel centre of the map tested
 /// against the frustum, rewards added one by one.
 pub fn score_frustum_reference(
@@ -658,7 +999,7 @@ mod tests {
             let mix = |n: u64| (n ^ seed).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 40;
             let stamps: Vec<u32> = (0..grid.len() as u64).map(|n| (mix(n) % 400) as u32).collect();
             let swept: Vec<u16> = (0..grid.len() as u64).map(|n| (mix(n + 7) % 40) as u16).collect();
-            let observations = Observations { grid, stamps: &stamps, update_count: 420, occupancy: None };
+            let observations = Observations::new(grid, &stamps, 420);
             let params = RewardParams { tau_c, c3, ..params() };
             let region = VoxelBox { min: [1, 2, 0], end: [8, 7, 3] };
             let mut ones = RewardMap::new();

@@ -1,19 +1,21 @@
 //! The fast scorer against the brute-force reference: identical scores and
-//! the identical winner, whatever the number of threads.
+//! the identical winner, whatever the number of threads; bounds that hold
+//! every score, and pruning that keeps the best.
 
 mod common;
 
-use common::{camera_pose, context};
+use common::{assert_matches_reference, camera_pose, context};
 use nalgebra::Point3;
 use proptest::prelude::*;
 use sightline_core::world::Workspace;
 use sightline_core::{ArmJoints, BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::GazeConfig;
 use sightline_gaze::{
-    CameraPlacement, GazeController, HeadTarget, Observations, Optimised, OptimisedConfig, RewardMap,
-    RewardParams, score_frusta, score_frustum, score_frustum_reference,
+    BoundScratch, CameraPlacement, GazeController, HeadTarget, Observations, Optimised, OptimisedConfig,
+    RewardMap, RewardParams, STAMP_CUBE, Score, Sweep, bonus_inside_reference, score_bounds, score_frusta,
+    score_frusta_pruned, score_frustum, score_frustum_reference,
 };
-use sightline_mapping::{Frustum, GridGeometry};
+use sightline_mapping::{Frustum, GridGeometry, VoxelBox};
 
 fn grid_strategy() -> impl Strategy<Value = GridGeometry> {
     (1u32..16, 1u32..16, 1u32..10, 0.05f64..0.3, -1.0f64..0.0, -1.0f64..0.0, -0.5f64..0.5).prop_map(
@@ -126,6 +128,137 @@ proptest! {
     }
 }
 
+/// Cube stamps that hold for these voxel stamps: each cube's oldest stamp (0
+/// when a voxel of it was never observed), less `shave` (any lower stamp holds too).
+fn cube_stamps(grid: &GridGeometry, stamps: &[u32], shave: u32) -> Vec<u32> {
+    let cubes = grid.cubes(STAMP_CUBE);
+    let mut oldest = vec![u32::MAX; cubes.len()];
+    for (n, &stamp) in stamps.iter().enumerate() {
+        let [i, j, k] = grid.coords(n).map(|c| c / STAMP_CUBE);
+        let cube = &mut oldest[cubes.index(i, j, k)];
+        *cube = (*cube).min(stamp);
+    }
+    oldest.into_iter().map(|s| s.saturating_sub(shave)).collect()
+}
+
+/// The box of the voxels with a swept time (what a sweep's bounds hold).
+fn sweep_box(grid: &GridGeometry, swept: &[u16]) -> VoxelBox {
+    (0..grid.len())
+        .filter(|&n| swept[n] != 0)
+        .fold(VoxelBox { min: [0; 3], end: [0; 3] }, |b, n| b.union(&VoxelBox::of_voxel(grid.coords(n))))
+}
+
+/// Whole-number bonuses on a few voxels, sorted by index, each once.
+fn bonus_strategy(len: usize) -> impl Strategy<Value = Vec<(usize, f64)>> {
+    prop::collection::btree_map(0..len, 0u32..5_000, 0..6)
+        .prop_map(|bonus| bonus.into_iter().map(|(n, b)| (n, b as f64)).collect())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(96))]
+
+    /// Every bound is at least its frustum's score, with cube stamps as a
+    /// map keeps them, lower ones, or none; with a bonus or without.
+    #[test]
+    fn bounds_hold_every_score(
+        (grid, params, (update_count, stamps, swept), frusta) in scoring_case(),
+        cubes in prop_oneof![Just(None), (0u32..3).prop_map(Some)],
+        bonus in bonus_strategy(16 * 16 * 10),
+        tight_box in any::<bool>(),
+    ) {
+        let bonus: Vec<(usize, f64)> = bonus.into_iter().filter(|&(n, _)| n < grid.len()).collect();
+        let cube_stamps = cubes.map(|shave| cube_stamps(&grid, &stamps, shave));
+        let mut observations = Observations::new(grid, &stamps, update_count);
+        if let Some(cube_stamps) = &cube_stamps {
+            observations = observations.with_cube_stamps(cube_stamps);
+        }
+        let bounds = if tight_box { sweep_box(&grid, &swept) } else { grid.full_box() };
+        let sweep = Sweep { times: &swept, bounds };
+        let bounds = score_bounds(&observations, sweep, &params, &bonus, &frusta, &mut BoundScratch::default())
+            .expect("whole rewards have bounds");
+        for (frustum, bound) in frusta.iter().zip(bounds) {
+            let score = score_frustum_reference(&observations, &swept, &params, frustum)
+                + bonus_inside_reference(&grid, &bonus, frustum);
+            prop_assert!(bound as f64 >= score, "bound {} below the score {}", bound, score);
+        }
+        // Fractional rewards have none.
+        let fractional = RewardParams { c3: params.c3 + 0.5, ..params };
+        prop_assert!(score_bounds(&observations, sweep, &fractional, &bonus, &frusta, &mut BoundScratch::default()).is_none());
+    }
+
+    /// Pruned scoring: every frustum scored is exact, every one pruned has a
+    /// bound at least its score and below the `keep`-th best, so the `keep`
+    /// best are all scored.
+    #[test]
+    fn pruning_keeps_the_best_exact(
+        (grid, params, (update_count, stamps, swept), frusta) in scoring_case(),
+        shave in 0u32..2,
+        bonus in bonus_strategy(16 * 16 * 10),
+        keep in 1usize..4,
+    ) {
+        let bonus: Vec<(usize, f64)> = bonus.into_iter().filter(|&(n, _)| n < grid.len()).collect();
+        let cube_stamps = cube_stamps(&grid, &stamps, shave);
+        let observations = Observations::new(grid, &stamps, update_count).with_cube_stamps(&cube_stamps);
+        let exact = score_frusta(&observations, &swept, &params, &bonus, &frusta);
+        let pruned = score_frusta_pruned(
+            &observations, Sweep { times: &swept, bounds: sweep_box(&grid, &swept) }, &params, &bonus, &frusta, keep, &mut BoundScratch::default(),
+        );
+        let mut ranked = exact.clone();
+        ranked.sort_by(|a, b| b.total_cmp(a));
+        let kth = ranked[keep.min(ranked.len()) - 1];
+        for (got, &score) in pruned.iter().zip(&exact) {
+            match *got {
+                Score::Exact(got) => prop_assert_eq!(got.to_bits(), score.to_bits()),
+                Score::Below(bound) => {
+                    prop_assert!(bound >= score && bound < kth, "bound {} of {} against the k-th best {}", bound, score, kth);
+                }
+            }
+        }
+    }
+}
+
+/// A view holding the whole grid, whose cubes each hold one stamp: its bound
+/// is its score exactly (every cube counted is wholly inside, every swept
+/// reward above every exploration reward), so a bound one short anywhere
+/// fails. A second copy of the view has the same bound, which reaches the
+/// first one's score: it is scored too.
+#[test]
+fn a_view_of_the_whole_grid_is_bounded_exactly() {
+    // 9 × 7 × 5 voxels: cubes of 4, the last of each axis cut short.
+    let grid = GridGeometry::new(&Workspace { nx: 9, ny: 7, nz: 5, voxel_size: 0.1, origin: Some([0.0; 3]) });
+    let cubes = grid.cubes(STAMP_CUBE);
+    let cube_of = |n: usize| {
+        let [i, j, k] = grid.coords(n).map(|c| c / STAMP_CUBE);
+        cubes.index(i, j, k)
+    };
+    // Per cube a stamp (some never observed), per voxel its cube's.
+    let per_cube: Vec<u32> =
+        (0..cubes.len() as u32).map(|c| if c % 5 == 0 { 0 } else { 3 + 7 * c }).collect();
+    let stamps: Vec<u32> = (0..grid.len()).map(|n| per_cube[cube_of(n)]).collect();
+    let swept: Vec<u16> = (0..grid.len()).map(|n| [0, 0, 1, 9][n % 4]).collect();
+    let params = RewardParams { c1: 1e6, c2: 1e4, c3: 2.0, near_steps: 4, tau_c: 10, max_age: 40 };
+    let observations = Observations::new(grid, &stamps, 60).with_cube_stamps(&per_cube);
+    let bonus = [(3, 7.0), (100, 250.0), (grid.len() - 1, 1.0)];
+    let eye = Point3::new(-5.0, 0.35, 0.25);
+    let view = Frustum::new(camera_pose(eye, 0.0, 0.0, 0.0), 1.0, 1.0, 20.0);
+    assert!((0..grid.len()).all(|n| view.contains(&grid.centre_of_index(n))));
+    let score = score_frustum_reference(&observations, &swept, &params, &view)
+        + bonus_inside_reference(&grid, &bonus, &view);
+    let sweep = Sweep { times: &swept, bounds: sweep_box(&grid, &swept) };
+    let bounds = score_bounds(&observations, sweep, &params, &bonus, &[view], &mut BoundScratch::default());
+    assert_eq!(bounds, Some(vec![score as u64]));
+    let scores = score_frusta_pruned(
+        &observations,
+        sweep,
+        &params,
+        &bonus,
+        &[view, view],
+        1,
+        &mut BoundScratch::default(),
+    );
+    assert_eq!(scores, vec![Score::Exact(score), Score::Exact(score)]);
+}
+
 /// 2.4 m × 2.4 m × 1.6 m around the origin.
 fn small_workspace(voxel_size: f64) -> Workspace {
     let n = |m: f64| (m / voxel_size).round() as u32;
@@ -182,7 +315,9 @@ proptest! {
         }
         let current = current.min(plan.len() - 1);
         let joints = JointState { arm: ArmJoints { lift: 2.0 * torso, ..ArmJoints::GO }, head_pan: pan, head_tilt: tilt };
-        let ctx = context(Observations::new(grid, &stamps, update_count), &robot, &plan, current, joints);
+        let cube_stamps = cube_stamps(&grid, &stamps, 0);
+        let observations = Observations::new(grid, &stamps, update_count).with_cube_stamps(&cube_stamps);
+        let ctx = context(observations, &robot, &plan, current, joints);
 
         let mut reference = Optimised::new(config.clone()).unwrap();
         let expected = reference.decide_reference(&ctx);
@@ -190,11 +325,7 @@ proptest! {
             let mut fast = Optimised::new(config.clone()).unwrap();
             let got = pool(threads).install(|| fast.decide(&ctx));
             prop_assert_eq!(got.candidates.len(), 144);
-            for (g, e) in got.candidates.iter().zip(&expected.candidates) {
-                prop_assert_eq!((g.pan, g.tilt), (e.pan, e.tilt));
-                prop_assert_eq!(g.score.to_bits(), e.score.to_bits(), "{} vs {}", g.score, e.score);
-            }
-            prop_assert_eq!(got.chosen, expected.chosen);
+            assert_matches_reference(&got, &expected);
             // The measured head itself is a candidate (zero deltas).
             if config.in_range(&HeadTarget { pan, tilt }) {
                 prop_assert!(got.chosen.is_some());

@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{context, room_workspace, straight_plan, sweep_like_the_controller};
+use common::{assert_matches_reference, context, room_workspace, straight_plan, sweep_like_the_controller};
 use nalgebra::Point3;
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::GazeConfig;
@@ -226,7 +226,7 @@ fn the_2d_configuration_picks_among_17_absolute_pans() {
     let decision = gaze.decide(&ctx);
     assert!(decision.candidates.iter().all(|c| c.score.is_finite() && c.tilt == 0.0));
     assert!((chosen(&decision).pan - direction).abs() < 0.4, "{:?}", decision.target);
-    assert_eq!(decision, gaze.decide_reference(&ctx));
+    assert_matches_reference(&decision, &gaze.decide_reference(&ctx));
 }
 
 #[test]

@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{context, room_workspace, straight_plan};
+use common::{assert_matches_reference, context, room_workspace, straight_plan};
 use sightline_core::{BasePose, JointState, PinholeCamera, RobotModel};
 use sightline_gaze::{
     CameraPlacement, GazeConfig, GazeController, GazeMethod, HeadTarget, Horizon, HorizonConfig,
@@ -107,7 +107,7 @@ fn the_mover_is_tracked_and_its_path_to_the_plan_draws_the_head_that_eq_2_sends_
     run_to_the_last_decision(&crossing, |ctx| {
         let decision = predictive.decide(ctx);
         let reference = predictive.decide_reference(ctx);
-        assert_eq!(decision, reference, "at {} s", ctx.time);
+        assert_matches_reference(&decision, &reference);
         last = Some((decision, optimised.decide(ctx)));
     });
     let (with_prediction, without) = last.unwrap();

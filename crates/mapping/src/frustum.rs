@@ -177,6 +177,30 @@ impl Frustum {
         self.range
     }
 
+    /// A frustum holding every point within `margin` of this one: the apex
+    /// moved back along the optical axis until every side plane lies at least
+    /// `margin` further out, the range grown by that distance and `margin`
+    /// (for bounds over blocks of voxels: a block whose centre is outside
+    /// cannot hold a voxel centre inside this one). `None` when the window
+    /// does not hold the optical axis, where moving the apex back does not
+    /// move every side plane out, or for a margin that is negative or not
+    /// finite.
+    pub fn grown(&self, margin: f64) -> Option<Frustum> {
+        let [x0, x1, y0, y1] = self.tangents;
+        if !(x0 < 0.0 && 0.0 < x1 && y0 < 0.0 && 0.0 < y1 && margin >= 0.0 && margin.is_finite()) {
+            return None;
+        }
+        // Moving the apex back by `back` moves the plane x = z·t out by
+        // back·|t|/√(1 + t²), the sine of its angle to the axis.
+        let sine = |t: f64| t.abs() / (1.0 + t * t).sqrt();
+        let least = sine(x0).min(sine(x1)).min(sine(y0)).min(sine(y1));
+        let back = margin / least;
+        let mut world_from_camera = self.world_from_camera;
+        world_from_camera.translation.vector -= back * self.axis();
+        let range = self.range + back + margin;
+        range.is_finite().then(|| Self::window(world_from_camera, [x0, x1], [y0, y1], range))
+    }
+
     /// Whether a world point lies inside (or on the boundary of) the frustum.
     #[inline]
     pub fn contains(&self, p: &Point3<f64>) -> bool {
@@ -556,5 +580,42 @@ pub(crate) mod tests {
             let by_layer: Vec<RowSpan> = (0..grid.nz + 2).flat_map(|k| walk.layer(k).collect::<Vec<_>>()).collect();
             prop_assert_eq!(by_layer, expected);
         }
+
+        /// Every point within the margin of an inside point is inside the
+        /// grown frustum (the offsets a hair short of the margin, for the
+        /// rounding of the points themselves).
+        #[test]
+        fn a_grown_frustum_holds_every_point_within_its_margin(
+            (grid, f) in grid_strategy().prop_flat_map(|g| (Just(g), frustum_strategy(g))),
+            margin in prop_oneof![Just(0.0), 0.0f64..0.5],
+            directions in prop::collection::vec((-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0), 1..8),
+        ) {
+            let [x0, x1, y0, y1] = f.tangents;
+            let Some(grown) = f.grown(margin) else {
+                prop_assert!(!(x0 < 0.0 && 0.0 < x1 && y0 < 0.0 && 0.0 < y1));
+                return Ok(());
+            };
+            let inside = (0..grid.len()).map(|n| grid.centre_of_index(n)).filter(|c| f.contains(c));
+            for centre in inside.chain([f.apex()]) {
+                for &(x, y, z) in &directions {
+                    let d = Vector3::new(x, y, z);
+                    let offset = if d.norm() > 1e-6 { d.normalize() * margin * (1.0 - 1e-9) } else { d };
+                    let p = centre + offset;
+                    prop_assert!(grown.contains(&p), "{:?} + {:?} outside the grown frustum", centre, offset);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn growing_needs_the_axis_inside_the_window() {
+        let pose = camera_pose(Point3::origin(), 0.0, 0.0, 0.0);
+        assert!(Frustum::window(pose, [0.1, 0.5], [-0.2, 0.2], 2.0).grown(0.1).is_none());
+        assert!(Frustum::new(pose, 1.0, 0.5, 2.0).grown(-0.1).is_none());
+        let grown = Frustum::new(pose, 1.0, 0.5, 2.0).grown(0.1).expect("a symmetric frustum grows");
+        // The narrower half-angle (0.25 rad) sets how far the apex moves back.
+        let back = 0.1 / 0.25f64.sin();
+        assert!((grown.apex() - Point3::new(-back, 0.0, 0.0)).norm() < 1e-12);
+        assert!((grown.range() - (2.0 + back + 0.1)).abs() < 1e-12);
     }
 }

@@ -109,6 +109,22 @@ impl GridGeometry {
         [self.nx, self.ny, self.nz]
     }
 
+    /// The grid of cubes of `side`³ voxels over this one: the same origin,
+    /// as many as cover it (the last of a short axis reaching past it).
+    ///
+    /// # Panics
+    /// If `side` is zero.
+    pub fn cubes(&self, side: u32) -> GridGeometry {
+        assert!(side > 0, "cubes of at least one voxel");
+        GridGeometry {
+            nx: self.nx.div_ceil(side),
+            ny: self.ny.div_ceil(side),
+            nz: self.nz.div_ceil(side),
+            voxel_size: self.voxel_size * f64::from(side),
+            origin: self.origin,
+        }
+    }
+
     /// The box of all voxels.
     pub fn full_box(&self) -> VoxelBox {
         VoxelBox { min: [0; 3], end: self.dims() }

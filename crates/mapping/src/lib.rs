@@ -37,7 +37,7 @@ pub use distance::{DistanceField, HeightBand};
 pub use distance3d::DistanceField3d;
 pub use frustum::{Frustum, LayerRows, RowSpan};
 pub use grid::{GridGeometry, VoxelBox};
-pub use map::{IntegrationReport, Occupancy, OccupancyParams, RegionCoverage, VoxelMap};
+pub use map::{IntegrationReport, Occupancy, OccupancyParams, RegionCoverage, STAMP_CUBE, VoxelMap};
 pub use swept::SweptVolume;
 pub use tracking::{GroundView, MotionTracker, Track, TrackerParams};
 

@@ -163,6 +163,11 @@ pub struct IntegrationReport {
 /// sensor updates, and a never-observed voxel has age `update_count`. A voxel is
 /// *ever observed* exactly when its stamp is non-zero; coverage counts those.
 ///
+/// Beside the stamps it keeps, per cube of [`STAMP_CUBE`]³ voxels, the last
+/// update that stamped every voxel of the cube ([`VoxelMap::cube_stamps`]): a
+/// lower bound on each of their stamps, which lets the gaze bound a view's
+/// reward from the cubes alone.
+///
 /// Memory: 8 bytes per voxel plus two bitsets (hits, free clamp: 1 bit per
 /// voxel each) and per-frame scratch: about 36 MiB for the default 256 × 256 × 64 map.
 #[derive(Debug, Clone)]
@@ -174,6 +179,12 @@ pub struct VoxelMap {
     stamps: Vec<u32>,
     update_count: u32,
     observed: u64,
+    /// Per cube of `STAMP_CUBE`³ voxels ([`VoxelMap::cube_grid`]'s order), the
+    /// last update that stamped all its voxels; 0 = none has.
+    cube_stamps: Vec<u32>,
+    /// Per grid row of the last `stamp_frustum` (layer by layer, `j` fastest),
+    /// the voxels it stamped, `first..end` (scratch).
+    stamped_rows: Vec<[u32; 2]>,
     /// One bit per voxel: the voxel holds a return of the frame being integrated.
     /// All clear between calls.
     hit_marks: RowBits,
@@ -226,6 +237,11 @@ impl HitVoxel {
 /// map is new to much of what it sees, the gain is smaller (0.96×).
 const TILES_PER_SIDE: u32 = 4;
 
+/// The side, in voxels, of the cubes [`VoxelMap::cube_stamps`] keeps a stamp
+/// for (the grid's cubes from its first voxel; the last of a short axis is cut
+/// short by the grid).
+pub const STAMP_CUBE: u32 = 4;
+
 impl VoxelMap {
     /// An empty map (all unknown, never observed) with the default occupancy model.
     pub fn new(workspace: &Workspace) -> Self {
@@ -252,6 +268,8 @@ impl VoxelMap {
             stamps: vec![0; len],
             update_count: 0,
             observed: 0,
+            cube_stamps: vec![0; grid.cubes(STAMP_CUBE).len()],
+            stamped_rows: vec![[0, 0]; grid.ny as usize * grid.nz as usize],
             hit_marks: RowBits::for_grid(&grid),
             at_free_clamp: RowBits::for_grid(&grid),
             pixel_voxels: Vec::new(),
@@ -273,6 +291,8 @@ impl VoxelMap {
     pub fn memory_bytes(&self) -> usize {
         self.log_odds.capacity() * 4
             + self.stamps.capacity() * 4
+            + self.cube_stamps.capacity() * 4
+            + self.stamped_rows.capacity() * 8
             + self.hit_marks.memory_bytes()
             + self.at_free_clamp.memory_bytes()
             + self.pixel_voxels.capacity() * std::mem::size_of::<HitVoxel>()
@@ -291,6 +311,19 @@ impl VoxelMap {
     /// Per-voxel update count at which each voxel was last observed (0 = never).
     pub fn stamps(&self) -> &[u32] {
         &self.stamps
+    }
+
+    /// The grid of [`STAMP_CUBE`]³ cubes: the map's origin, `STAMP_CUBE` voxels
+    /// a side, as many as cover the map (the cubes' centres are its voxel centres).
+    pub fn cube_grid(&self) -> GridGeometry {
+        self.grid.cubes(STAMP_CUBE)
+    }
+
+    /// Per cube of [`Self::cube_grid`] (its linear order), the last update
+    /// that stamped every voxel of the cube, 0 if none has: no voxel of the
+    /// cube has an older stamp.
+    pub fn cube_stamps(&self) -> &[u32] {
+        &self.cube_stamps
     }
 
     /// Sensor updates since the voxel was last observed; `update_count()` if never.
@@ -347,8 +380,10 @@ impl VoxelMap {
         let newly: u64 = self
             .stamps
             .par_chunks_mut(grid.layer_len())
+            .zip(self.stamped_rows.par_chunks_mut(grid.ny as usize))
             .enumerate()
-            .map(|(k, layer)| {
+            .map(|(k, (layer, stamped))| {
+                stamped.fill([0, 0]);
                 let mut newly = 0;
                 for RowSpan { j, first, end, .. } in rows.layer(k as u32) {
                     let row = j as usize * nx;
@@ -356,11 +391,58 @@ impl VoxelMap {
                         newly += (*stamp == 0) as u64;
                         *stamp = now;
                     }
+                    stamped[j as usize] = [first, end];
                 }
                 newly
             })
             .sum();
         self.observed += newly;
+        self.stamp_covered_cubes(&rows.bounds());
+    }
+
+    /// Gives every cube of `bounds` whose voxels the last stamp covered
+    /// entirely that stamp: a cube's voxels are the `b × b` rows of its
+    /// `(j, k)`, and it is covered where all of their stamped runs hold its `i`.
+    fn stamp_covered_cubes(&mut self, bounds: &VoxelBox) {
+        let (grid, cubes, b) = (self.grid, self.cube_grid(), STAMP_CUBE);
+        if bounds.is_empty() {
+            return;
+        }
+        let ny = grid.ny as usize;
+        for kc in bounds.min[2] / b..bounds.end[2].div_ceil(b) {
+            for jc in bounds.min[1] / b..bounds.end[1].div_ceil(b) {
+                // The run of i every row of the cubes' (j, k) stamped.
+                let (mut lo, mut hi) = (0, grid.nx);
+                for k in kc * b..(kc * b + b).min(grid.nz) {
+                    for j in jc * b..(jc * b + b).min(grid.ny) {
+                        let [first, end] = self.stamped_rows[k as usize * ny + j as usize];
+                        (lo, hi) = (lo.max(first), hi.min(end));
+                    }
+                }
+                // The cubes from the first that starts in the run to the last that ends in it.
+                let mut ic = lo.div_ceil(b);
+                while ic < cubes.nx && (ic * b + b).min(grid.nx) <= hi {
+                    self.cube_stamps[cubes.index(ic, jc, kc)] = self.update_count;
+                    ic += 1;
+                }
+            }
+        }
+    }
+
+    /// Reference for the cube stamps: every cube whose voxels all hold the
+    /// last update's stamp gets it.
+    fn stamp_covered_cubes_reference(&mut self) {
+        let (grid, cubes, b) = (self.grid, self.cube_grid(), STAMP_CUBE);
+        for n in 0..cubes.len() {
+            let [ic, jc, kc] = cubes.coords(n);
+            let mut voxels = (kc * b..(kc * b + b).min(grid.nz)).flat_map(|k| {
+                (jc * b..(jc * b + b).min(grid.ny))
+                    .flat_map(move |j| (ic * b..(ic * b + b).min(grid.nx)).map(move |i| grid.index(i, j, k)))
+            });
+            if voxels.all(|v| self.stamps[v] == self.update_count) {
+                self.cube_stamps[n] = self.update_count;
+            }
+        }
     }
 
     /// Reference for [`Self::stamp_frustum`]: a point test on every voxel centre of the map.
@@ -372,6 +454,7 @@ impl VoxelMap {
                 self.stamps[index] = self.update_count;
             }
         }
+        self.stamp_covered_cubes_reference();
     }
 
     // ----- occupancy -----
@@ -1312,6 +1395,29 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn a_cube_keeps_the_last_update_that_stamped_all_its_voxels() {
+        // 10 × 8 × 6 voxels: cubes of 4, the last of each axis cut short.
+        let ws = Workspace { nx: 10, ny: 8, nz: 6, voxel_size: 0.1, origin: Some([0.0, 0.0, 0.0]) };
+        let mut map = VoxelMap::new(&ws);
+        assert_eq!(map.cube_grid().dims(), [3, 2, 2]);
+        // From well behind the map, a wide view holds every voxel.
+        let everything =
+            Frustum::new(camera_pose(Point3::new(-5.0, 0.4, 0.3), 0.0, 0.0, 0.0), 2.0, 2.0, 20.0);
+        map.stamp_frustum(&everything);
+        assert!(map.cube_stamps().iter().all(|&s| s == 1), "{:?}", map.cube_stamps());
+        // A narrow view of a few voxels covers no whole cube: the cubes keep 1.
+        let narrow = Frustum::new(camera_pose(Point3::new(-0.05, 0.45, 0.35), 0.0, 0.0, 0.0), 0.1, 0.1, 0.5);
+        map.stamp_frustum(&narrow);
+        assert!(map.stamps().contains(&2));
+        assert!(map.cube_stamps().iter().all(|&s| s == 1));
+        for n in 0..map.grid().len() {
+            let [i, j, k] = map.grid().coords(n);
+            let cube = map.cube_grid().index(i / STAMP_CUBE, j / STAMP_CUBE, k / STAMP_CUBE);
+            assert!(map.cube_stamps()[cube] <= map.stamps()[n]);
+        }
+    }
+
+    #[test]
     fn region_coverage_counts_stamped_and_ray_seen_voxels_with_centres_inside() {
         let mut map = VoxelMap::new(&room_workspace());
         let pose = camera_pose(Point3::new(0.0, 0.0, 1.0), 0.0, 0.0, 0.0);
@@ -1381,6 +1487,7 @@ pub(crate) mod tests {
                 fast.stamp_frustum(f);
                 reference.stamp_frustum_reference(f);
                 prop_assert_eq!(fast.stamps(), reference.stamps());
+                prop_assert_eq!(fast.cube_stamps(), reference.cube_stamps());
                 prop_assert_eq!(fast.observed_count(), reference.observed_count());
                 prop_assert_eq!(fast.update_count(), reference.update_count());
             }

@@ -123,6 +123,7 @@ impl Observer for EpisodeRecorder<'_> {
                     direction: [axis.x as f32, axis.y as f32, axis.z as f32],
                     score: c.score,
                     chosen: decision.chosen == Some(i),
+                    pruned: c.pruned,
                 }
             })
             .collect();

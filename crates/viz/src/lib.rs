@@ -63,12 +63,16 @@ pub enum VizError {
     Stream(String),
 }
 
-/// One gaze candidate for the viewer: a unit direction in the world, its score, and whether it won.
+/// One gaze candidate for the viewer: a unit direction in the world, its score, and whether it won
+/// or was pruned.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GazeArrow {
     pub direction: [f32; 3],
     pub score: f64,
     pub chosen: bool,
+    /// Not scored (its bound was below the winner's): drawn short and grey,
+    /// outside the colour scale.
+    pub pruned: bool,
 }
 
 /// Where the recording goes.
@@ -364,21 +368,25 @@ impl Recorder {
     }
 
     /// Gaze candidates as arrows from the camera: length and colour by score
-    /// (blue low, red high; out-of-range candidates are not drawn), the winner in green.
+    /// (blue low, red high; out-of-range candidates are not drawn), the winner
+    /// in green, candidates pruned unscored short and grey.
     pub fn log_gaze_candidates(&self, origin: [f32; 3], candidates: &[GazeArrow]) -> Result<(), VizError> {
         let finite: Vec<&GazeArrow> = candidates.iter().filter(|c| c.score.is_finite()).collect();
         let (lo, hi) = finite
             .iter()
+            .filter(|c| !c.pruned)
             .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), c| (lo.min(c.score), hi.max(c.score)));
         let span = (hi - lo).max(f64::MIN_POSITIVE);
         let mut vectors = Vec::new();
         let mut colors = Vec::new();
         for c in &finite {
-            let s = ((c.score - lo) / span) as f32;
+            let s = if c.pruned { 0.0 } else { ((c.score - lo) / span) as f32 };
             let length = 0.3 + 0.5 * s;
             vectors.push(c.direction.map(|d| d * length));
             colors.push(if c.chosen {
                 [40, 230, 60, 255]
+            } else if c.pruned {
+                [120, 120, 120, 120]
             } else {
                 [(60.0 + 195.0 * s) as u8, 60, (255.0 - 195.0 * s) as u8, 200]
             });

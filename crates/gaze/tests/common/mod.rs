@@ -4,7 +4,7 @@
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use sightline_core::world::Workspace;
 use sightline_core::{BasePose, JointState, RobotModel};
-use sightline_gaze::{GazeContext, Observations};
+use sightline_gaze::{GazeContext, GazeDecision, Observations};
 use sightline_mapping::{GridGeometry, SweptVolume};
 
 /// A camera at `eye` whose optical axis has heading `yaw` and elevation
@@ -72,4 +72,31 @@ pub fn sweep_like_the_controller(ctx: &GazeContext, grid: &GridGeometry, s: usiz
     let states: Vec<_> = (s..ctx.plan.len()).map(|i| (ctx.plan[i], ctx.joints_at(i))).collect();
     swept.compute(ctx.robot, &states, 1, Some(&(ctx.base, ctx.joints))).unwrap();
     swept
+}
+
+/// A decision against its reference's: the same winner, target and view,
+/// and every candidate's score the same, or for one pruned unscored a bound
+/// at least its score and below the winner's.
+pub fn assert_matches_reference(got: &GazeDecision, reference: &GazeDecision) {
+    assert_eq!(
+        (got.chosen, got.target, got.view_index),
+        (reference.chosen, reference.target, reference.view_index)
+    );
+    assert_eq!(got.candidates.len(), reference.candidates.len());
+    let winner = reference.chosen.map_or(f64::NEG_INFINITY, |n| reference.candidates[n].score);
+    for (g, r) in got.candidates.iter().zip(&reference.candidates) {
+        assert_eq!((g.pan, g.tilt), (r.pan, r.tilt));
+        assert!(!r.pruned, "the reference scores every candidate");
+        if g.pruned {
+            assert!(
+                g.score >= r.score && g.score < winner,
+                "bound {} of {} against the winner's {}",
+                g.score,
+                r.score,
+                winner
+            );
+        } else {
+            assert_eq!(g.score.to_bits(), r.score.to_bits(), "{} against {}", g.score, r.score);
+        }
+    }
 }
