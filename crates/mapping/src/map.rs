@@ -376,6 +376,7 @@ impl VoxelMap {
         let now = self.update_count;
         let grid = self.grid;
         let rows = LayerRows::new(*frustum, &grid);
+        let bounds = rows.bounds();
         let nx = grid.nx as usize;
         let newly: u64 = self
             .stamps
@@ -383,7 +384,10 @@ impl VoxelMap {
             .zip(self.stamped_rows.par_chunks_mut(grid.ny as usize))
             .enumerate()
             .map(|(k, (layer, stamped))| {
-                stamped.fill([0, 0]);
+                // Only the rows of the frustum's box are read back (below).
+                if (bounds.min[2]..bounds.end[2]).contains(&(k as u32)) {
+                    stamped[bounds.min[1] as usize..bounds.end[1] as usize].fill([0, 0]);
+                }
                 let mut newly = 0;
                 for RowSpan { j, first, end, .. } in rows.layer(k as u32) {
                     let row = j as usize * nx;
@@ -397,20 +401,27 @@ impl VoxelMap {
             })
             .sum();
         self.observed += newly;
-        self.stamp_covered_cubes(&rows.bounds());
+        self.stamp_covered_cubes(&bounds);
     }
 
-    /// Gives every cube of `bounds` whose voxels the last stamp covered
-    /// entirely that stamp: a cube's voxels are the `b × b` rows of its
-    /// `(j, k)`, and it is covered where all of their stamped runs hold its `i`.
+    /// Gives every cube whose voxels the last stamp covered entirely that
+    /// stamp: a cube's voxels are the `b × b` rows of its `(j, k)`, and it is
+    /// covered where all of their stamped runs hold its `i`. Only the rows of
+    /// the frustum's `bounds` can hold a run, so only cubes whose rows all lie
+    /// in them can be covered.
     fn stamp_covered_cubes(&mut self, bounds: &VoxelBox) {
         let (grid, cubes, b) = (self.grid, self.cube_grid(), STAMP_CUBE);
         if bounds.is_empty() {
             return;
         }
         let ny = grid.ny as usize;
-        for kc in bounds.min[2] / b..bounds.end[2].div_ceil(b) {
-            for jc in bounds.min[1] / b..bounds.end[1].div_ceil(b) {
+        // The cubes whose rows lie in the bounds (clipped to the grid).
+        let inside = |a: usize, c: u32| {
+            let end = (c * b + b).min(grid.dims()[a]);
+            bounds.min[a] <= c * b && end <= bounds.end[a]
+        };
+        for kc in (bounds.min[2] / b..bounds.end[2].div_ceil(b)).filter(|&kc| inside(2, kc)) {
+            for jc in (bounds.min[1] / b..bounds.end[1].div_ceil(b)).filter(|&jc| inside(1, jc)) {
                 // The run of i every row of the cubes' (j, k) stamped.
                 let (mut lo, mut hi) = (0, grid.nx);
                 for k in kc * b..(kc * b + b).min(grid.nz) {
