@@ -597,11 +597,11 @@ pub enum Score {
 
 /// [`score_frusta`] of the frusta that can be among the `keep` best (at least
 /// one): the others get their bound ([`score_bounds`]). In order of their
-/// bounds, highest first (ties to the earlier), the first `keep` and up to
-/// two more are scored one by one from their voxels' rewards
-/// (no sums to build for a single view), the extra ones only while their
-/// bound reaches the `keep`-th best score so far; then every frustum whose
-/// bound reaches it is scored in one [`score_frusta`] pass. A frustum left
+/// bounds, highest first (ties to the earlier), the first `keep` are scored
+/// one by one from their voxels' rewards (no sums to build for a single
+/// view; measured, a pass of [`score_frusta`] over just one view's voxels
+/// is no faster); then every frustum whose bound reaches the `keep`-th best
+/// of their scores is scored in one [`score_frusta`] pass. A frustum left
 /// has a bound, so a score, below the `keep` best, which (ties included) are
 /// the same as [`score_frusta`]'s. Without bounds (rewards not whole
 /// numbers) every frustum is scored in one pass.
@@ -636,7 +636,7 @@ pub fn score_frusta_pruned(
         best.len() < keep || best[keep - 1] <= 0.0 || bound >= best[keep - 1] as u64
     };
     let mut next = 0;
-    while next < order.len() && next < keep + DIRECT_EXTRA && reaches(&best, bounds[order[next]]) {
+    while next < order.len() && next < keep {
         let n = order[next];
         let score = score_frustum_direct(observations, times, params, bonus, &frusta[n]);
         scores[n] = Some(score);
@@ -656,12 +656,6 @@ pub fn score_frusta_pruned(
         .map(|(score, bound)| score.map_or(Score::Below(bound as f64), Score::Exact))
         .collect()
 }
-
-/// How many frusta past the first `keep` [`score_frusta_pruned`] may score
-/// one by one before scoring the rest that reach the `keep`-th best in one
-/// pass: the best is usually among the first few bounds, and each found
-/// early prunes more of the pass.
-const DIRECT_EXTRA: usize = 0;
 
 /// A frustum's exact score from its voxels' rewards, one span at a time, for
 /// whole-number rewards and bonuses: [`score_frusta`]'s value (−0 for a
