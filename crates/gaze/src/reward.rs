@@ -86,9 +86,13 @@ impl RewardParams {
     /// Whether every reward is a whole number and a row of `width` voxels sums
     /// to at most `u32::MAX`: then [`RewardMap`] keeps its sums in 32 bits.
     fn whole_rows_fit_u32(&self, width: usize) -> bool {
-        let whole = [self.c1, self.c2, self.c3].iter().all(|c| c.fract() == 0.0);
         let largest = self.c1.max(self.c2).max((self.c3 * self.max_age as f64).max(1.0));
-        whole && largest * width as f64 <= u32::MAX as f64
+        self.is_whole() && largest * width as f64 <= u32::MAX as f64
+    }
+
+    /// Whether every reward is a whole number (`c1`, `c2` and `c3` are).
+    fn is_whole(&self) -> bool {
+        [self.c1, self.c2, self.c3].iter().all(|c| c.fract() == 0.0)
     }
 
     /// Positive rewards of at most [`MAX_REWARD`], and `tau_c ≤ max_age`.
@@ -741,8 +745,8 @@ pub fn score_bounds(
 ) -> Option<Vec<u64>> {
     let grid = observations.grid;
     assert_eq!(sweep.times.len(), grid.len(), "one swept time index per voxel");
-    let whole = |c: f64| c >= 0.0 && c.fract() == 0.0;
-    if ![params.c1, params.c2, params.c3].into_iter().all(whole) || !bonus.iter().all(|&(_, b)| whole(b)) {
+    let whole_bonus = bonus.iter().all(|&(_, b)| b >= 0.0 && b.fract() == 0.0);
+    if !params.is_whole() || params.validate().is_err() || !whole_bonus {
         return None;
     }
     // Every bound below is at most the grid's voxels times the largest
@@ -821,7 +825,7 @@ impl<'a> CubeBounds<'a> {
         let (c3, max_age, update_count) = (params.c3 as u64, params.max_age, observations.update_count);
         let [c1, c2] = [params.c1, params.c2].map(|c| c as u64);
         let dims = grid.dims();
-        let side = |a: usize, n: u32| u64::from((dims[a] - n * b).min(b));
+        let side = |a: usize, n: u32| u64::from(grid.cube_voxels(b, a, n).len() as u32);
         // The sweep's voxels in the region's cubes: the only ones with excess.
         let (swept, sweep) = (
             sweep.times,
@@ -858,7 +862,8 @@ impl<'a> CubeBounds<'a> {
                     row[last] = xs[last] * side(0, cubes.nx - 1) * side(1, jc) * side(2, kc);
                 }
             }
-            for k in (kc * b).max(sweep.min[2])..(kc * b + b).min(sweep.end[2]) {
+            let layers = grid.cube_voxels(b, 2, kc);
+            for k in layers.start.max(sweep.min[2])..layers.end.min(sweep.end[2]) {
                 for j in sweep.min[1]..sweep.end[1] {
                     let first = grid.row_start(j, k) + sweep.min[0] as usize;
                     let voxels = first..first + (sweep.end[0] - sweep.min[0]) as usize;

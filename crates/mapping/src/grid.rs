@@ -125,6 +125,13 @@ impl GridGeometry {
         }
     }
 
+    /// The voxels along `axis` of cube `n` of [`Self::cubes`]`(side)`: `side`
+    /// of them, fewer in the last cube of an axis the cubes overhang.
+    pub fn cube_voxels(&self, side: u32, axis: usize, n: u32) -> std::ops::Range<u32> {
+        let first = n * side;
+        first..(first + side).min(self.dims()[axis])
+    }
+
     /// The box of all voxels.
     pub fn full_box(&self) -> VoxelBox {
         VoxelBox { min: [0; 3], end: self.dims() }

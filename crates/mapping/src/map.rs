@@ -417,22 +417,22 @@ impl VoxelMap {
         let ny = grid.ny as usize;
         // The cubes whose rows lie in the bounds (clipped to the grid).
         let inside = |a: usize, c: u32| {
-            let end = (c * b + b).min(grid.dims()[a]);
-            bounds.min[a] <= c * b && end <= bounds.end[a]
+            let voxels = grid.cube_voxels(b, a, c);
+            bounds.min[a] <= voxels.start && voxels.end <= bounds.end[a]
         };
         for kc in (bounds.min[2] / b..bounds.end[2].div_ceil(b)).filter(|&kc| inside(2, kc)) {
             for jc in (bounds.min[1] / b..bounds.end[1].div_ceil(b)).filter(|&jc| inside(1, jc)) {
                 // The run of i every row of the cubes' (j, k) stamped.
                 let (mut lo, mut hi) = (0, grid.nx);
-                for k in kc * b..(kc * b + b).min(grid.nz) {
-                    for j in jc * b..(jc * b + b).min(grid.ny) {
+                for k in grid.cube_voxels(b, 2, kc) {
+                    for j in grid.cube_voxels(b, 1, jc) {
                         let [first, end] = self.stamped_rows[k as usize * ny + j as usize];
                         (lo, hi) = (lo.max(first), hi.min(end));
                     }
                 }
                 // The cubes from the first that starts in the run to the last that ends in it.
                 let mut ic = lo.div_ceil(b);
-                while ic < cubes.nx && (ic * b + b).min(grid.nx) <= hi {
+                while ic < cubes.nx && grid.cube_voxels(b, 0, ic).end <= hi {
                     self.cube_stamps[cubes.index(ic, jc, kc)] = self.update_count;
                     ic += 1;
                 }
@@ -446,9 +446,9 @@ impl VoxelMap {
         let (grid, cubes, b) = (self.grid, self.cube_grid(), STAMP_CUBE);
         for n in 0..cubes.len() {
             let [ic, jc, kc] = cubes.coords(n);
-            let mut voxels = (kc * b..(kc * b + b).min(grid.nz)).flat_map(|k| {
-                (jc * b..(jc * b + b).min(grid.ny))
-                    .flat_map(move |j| (ic * b..(ic * b + b).min(grid.nx)).map(move |i| grid.index(i, j, k)))
+            let mut voxels = grid.cube_voxels(b, 2, kc).flat_map(|k| {
+                grid.cube_voxels(b, 1, jc)
+                    .flat_map(move |j| grid.cube_voxels(b, 0, ic).map(move |i| grid.index(i, j, k)))
             });
             if voxels.all(|v| self.stamps[v] == self.update_count) {
                 self.cube_stamps[n] = self.update_count;
