@@ -36,6 +36,8 @@ mod cast;
 mod config;
 mod noise;
 
+use std::ops::RangeInclusive;
+
 use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
 use sightline_core::{DepthFrame, DepthImage, PinholeCamera};
@@ -43,7 +45,7 @@ use sightline_sim::World;
 
 pub use config::{DepthNoise, MAX_RESOLUTION, SensorConfig, SensorError};
 
-use crate::noise::PixelNoise;
+use crate::noise::{PixelNoise, RowScratch};
 
 /// The simulated depth camera at the robot's `head_rgbd_sensor_link`.
 #[derive(Debug, Clone, PartialEq)]
@@ -85,17 +87,18 @@ impl DepthCamera {
         let rig = Rig::new(&self.model, world.world_from_camera());
         let pipeline = world.query_pipeline();
         let scene = cast::FrameTargets::new(&pipeline, &rig);
-        self.render(world, &rig, |v| {
+        self.render(world, &rig, PixelNoise::apply_row, |v| {
             let row = scene.row(v, world.query_pipeline(), &rig);
             move |u| row.depth(&rig, u)
         })
     }
 
-    /// The same frame from a plain per-pixel loop of [`World::cast_ray`]: the
-    /// reference the fast caster is tested against.
+    /// The same frame from a plain per-pixel loop of [`World::cast_ray`], its
+    /// noise from libm's logarithm and cosine: the reference the fast caster
+    /// is tested against.
     pub fn capture_reference(&self, world: &World) -> DepthFrame {
         let rig = Rig::new(&self.model, world.world_from_camera());
-        self.render(world, &rig, |v| {
+        self.render(world, &rig, PixelNoise::apply_row_reference, |v| {
             let rig = &rig;
             move |u| {
                 let ray = rig.ray(u, v);
@@ -107,43 +110,48 @@ impl DepthCamera {
     }
 
     /// Fills the image row by row in parallel; `row(v)` gives the raw depth
-    /// (before range limits and noise) of each pixel `u` of row `v`.
-    fn render<R, P>(&self, world: &World, rig: &Rig, row: R) -> DepthFrame
+    /// (before range limits and noise) of each pixel `u` of row `v`, and
+    /// `noisy` what each pixel of a row stores under the noise.
+    fn render<N, R, P>(&self, world: &World, rig: &Rig, noisy: N, row: R) -> DepthFrame
     where
+        N: Fn(&mut PixelNoise, &[Option<f64>], &RangeInclusive<f64>, &mut [Option<f32>], &mut RowScratch)
+            + Sync,
         R: Fn(u32) -> P + Sync,
         P: FnMut(u32) -> Option<f64>,
     {
         let (width, height) = (self.model.width, self.model.height);
+        let range = self.model.min_range..=self.model.max_range;
         let tick = world.tick();
         let mut depth = vec![DepthImage::NO_RETURN; width as usize * height as usize];
-        depth.par_chunks_mut(width.max(1) as usize).enumerate().for_each(|(v, pixels)| {
-            let v = v as u32;
-            let mut raw = row(v);
-            let mut noise = self.noise.map(|n| PixelNoise::new(n, self.seed, tick, v));
-            // The pixels without a return since the last noise draw (the floor's runs).
-            let mut unseen = 0;
-            for (u, pixel) in pixels.iter_mut().enumerate() {
-                let hit = raw(u as u32);
-                let d = match (&mut noise, hit) {
-                    (Some(noise), Some(depth)) => {
-                        noise.skip(std::mem::take(&mut unseen));
-                        noise.apply(depth)
+        depth.par_chunks_mut(width.max(1) as usize).enumerate().for_each_init(
+            || (Vec::new(), Vec::new(), RowScratch::default()),
+            |(hits, kept, scratch), (v, pixels)| {
+                let v = v as u32;
+                let mut raw = row(v);
+                hits.clear();
+                hits.extend((0..width).map(&mut raw));
+                // The depth each pixel stores if its return is kept and in range.
+                kept.resize(hits.len(), None);
+                match self.noise {
+                    Some(params) => {
+                        noisy(&mut PixelNoise::new(params, self.seed, tick, v), hits, &range, kept, scratch)
                     }
-                    (Some(_), None) => {
-                        unseen += 1;
-                        None
+                    None => {
+                        for (kept, hit) in kept.iter_mut().zip(hits.iter()) {
+                            *kept = hit.and_then(|d| noise::stored(d, &range));
+                        }
                     }
-                    (None, _) => hit,
-                };
-                let range = self.model.min_range..=self.model.max_range;
-                *pixel = match (d, hit) {
-                    (Some(d), _) if range.contains(&d) => d as f32,
-                    (_, None) => DepthImage::NOTHING_IN_RANGE,
-                    (_, Some(hit)) if hit > self.model.max_range => DepthImage::NOTHING_IN_RANGE,
-                    _ => DepthImage::NO_RETURN,
-                };
-            }
-        });
+                }
+                for ((pixel, &kept), &hit) in pixels.iter_mut().zip(kept.iter()).zip(hits.iter()) {
+                    *pixel = match (kept, hit) {
+                        (Some(d), _) => d,
+                        (_, None) => DepthImage::NOTHING_IN_RANGE,
+                        (_, Some(hit)) if hit > self.model.max_range => DepthImage::NOTHING_IN_RANGE,
+                        _ => DepthImage::NO_RETURN,
+                    };
+                }
+            },
+        );
         DepthFrame {
             tick,
             world_from_camera: rig.world_from_camera,
