@@ -75,7 +75,7 @@ impl PixelNoise {
         stored_depths: &mut [Option<f32>],
         scratch: &mut RowScratch,
     ) {
-        let RowScratch { draws, kept, gaussians } = scratch;
+        let RowScratch { draws, kept, uniforms, gaussians } = scratch;
         draws.resize(DRAWS_PER_PIXEL * depths.len(), 0);
         let mut u = 0;
         while u < depths.len() {
@@ -87,18 +87,23 @@ impl PixelNoise {
             u += returns;
         }
         kept.clear();
+        let [first, second] = uniforms;
+        first.clear();
+        second.clear();
         for (u, (depth, stored_depth)) in depths.iter().zip(stored_depths.iter_mut()).enumerate() {
             *stored_depth = None;
-            if depth.is_some() && uniform(draws[DRAWS_PER_PIXEL * u]) >= self.params.dropout {
+            let draw = &draws[DRAWS_PER_PIXEL * u..DRAWS_PER_PIXEL * (u + 1)];
+            if depth.is_some() && uniform(draw[0]) >= self.params.dropout {
                 kept.push(u as u32);
+                first.push(uniform(draw[1]));
+                second.push(uniform(draw[2]));
             }
         }
+        // Over contiguous uniforms, the compiler runs this loop two lanes at a
+        // time (through the draws by pixel, it did not).
         gaussians.clear();
-        gaussians.extend(kept.iter().map(|&u| {
-            let u = DRAWS_PER_PIXEL * u as usize;
-            gaussian_fast(uniform(draws[u + 1]), uniform(draws[u + 2]))
-        }));
-        for (&u, &gaussian) in kept.iter().zip(gaussians.iter()) {
+        gaussians.extend(first.iter().zip(second.iter()).map(|(&u1, &u2)| gaussian_fast(u1, u2)));
+        for (k, (&u, &gaussian)) in kept.iter().zip(gaussians.iter()).enumerate() {
             let u = u as usize;
             let Some(depth) = depths[u] else { continue };
             let spread = self.params.sigma_per_m2 * depth * depth;
@@ -110,9 +115,7 @@ impl PixelNoise {
             stored_depths[u] = if stores_alike(measured - margin, measured + margin, range) {
                 stored(measured, range)
             } else {
-                let (u1, u2) =
-                    (uniform(draws[DRAWS_PER_PIXEL * u + 1]), uniform(draws[DRAWS_PER_PIXEL * u + 2]));
-                stored(depth + spread * gaussian_reference(u1, u2), range)
+                stored(depth + spread * gaussian_reference(first[k], second[k]), range)
             };
         }
     }
@@ -154,6 +157,8 @@ pub(crate) struct RowScratch {
     draws: Vec<u64>,
     /// The pixels with a return that did not drop out.
     kept: Vec<u32>,
+    /// Their Box–Muller uniforms, the first and the second.
+    uniforms: [Vec<f64>; 2],
     /// Their Gaussians.
     gaussians: Vec<f64>,
 }
