@@ -87,7 +87,10 @@ impl DepthCamera {
         let rig = Rig::new(&self.model, world.world_from_camera());
         let pipeline = world.query_pipeline();
         let scene = cast::FrameTargets::new(&pipeline, &rig);
-        self.render(world, &rig, PixelNoise::apply_row, |v| {
+        let noisy = |noise: &mut PixelNoise, hits: &_, range: &_, kept: &mut _, scratch: &mut _| {
+            noise.apply_row(hits, range, kept, scratch)
+        };
+        self.render(world, &rig, noisy, |v| {
             let row = scene.row(v, world.query_pipeline(), &rig);
             move |u| row.depth(&rig, u)
         })
@@ -98,7 +101,10 @@ impl DepthCamera {
     /// is tested against.
     pub fn capture_reference(&self, world: &World) -> DepthFrame {
         let rig = Rig::new(&self.model, world.world_from_camera());
-        self.render(world, &rig, PixelNoise::apply_row_reference, |v| {
+        let noisy = |noise: &mut PixelNoise, hits: &_, range: &_, kept: &mut _, _: &mut _| {
+            noise.apply_row_reference(hits, range, kept)
+        };
+        self.render(world, &rig, noisy, |v| {
             let rig = &rig;
             move |u| {
                 let ray = rig.ray(u, v);

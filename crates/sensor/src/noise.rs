@@ -127,7 +127,6 @@ impl PixelNoise {
         depths: &[Option<f64>],
         range: &RangeInclusive<f64>,
         stored_depths: &mut [Option<f32>],
-        _scratch: &mut RowScratch,
     ) {
         for (depth, stored_depth) in depths.iter().zip(stored_depths.iter_mut()) {
             *stored_depth = depth.and_then(|depth| self.apply_reference(depth, range));
@@ -373,7 +372,7 @@ mod tests {
         let mut scratch = RowScratch::default();
         let (mut fast, mut reference) = (vec![Some(-1.0); depths.len()], vec![Some(-1.0); depths.len()]);
         PixelNoise::new(params, 5, 9, row).apply_row(depths, range, &mut fast, &mut scratch);
-        PixelNoise::new(params, 5, 9, row).apply_row_reference(depths, range, &mut reference, &mut scratch);
+        PixelNoise::new(params, 5, 9, row).apply_row_reference(depths, range, &mut reference);
         [fast, reference]
     }
 
