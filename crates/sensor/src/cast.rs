@@ -179,25 +179,72 @@ impl FrameTargets {
         for &(_, [first, last]) in &targets {
             covered[first as usize..=last as usize].fill(true);
         }
-        let rays = self
-            .columns
-            .iter()
-            .zip(covered)
-            .map(|(&x, covered)| {
-                covered.then(|| {
-                    let ray = rig.ray_through(Vector3::new(x, y, 1.0));
-                    // As `World::cast_ray` does: normalise in f64, then cast in f32.
-                    let dir = to_glam(&ray.dir_in_world.normalize());
-                    RowRay {
-                        dir,
-                        inv_dir: Vector::ONE / dir,
-                        max: ray.max_distance as f32,
-                        length: ray.length,
-                    }
-                })
-            })
-            .collect();
+        let mut rays = Vec::with_capacity(covered.len());
+        for (columns, covered) in self.columns.chunks(Lanes::WIDTH).zip(covered.chunks(Lanes::WIDTH)) {
+            if !covered.contains(&true) {
+                rays.extend(covered.iter().map(|_| None));
+                continue;
+            }
+            let lanes = Lanes::new(rig, columns, y);
+            rays.extend(covered.iter().enumerate().map(|(l, &covered)| covered.then(|| lanes.ray(l))));
+        }
         RowTargets { targets, pipeline, v, rays }
+    }
+}
+
+/// The rays of up to [`Lanes::WIDTH`] neighbouring pixels of a row, one array
+/// per quantity, computed lane by lane: the compiler runs two pixels at a time
+/// through their square roots and divisions, which were about a fifth of the
+/// camera's samples at 640 × 480 when taken one pixel at a time.
+struct Lanes {
+    dir: [[f32; Lanes::WIDTH]; 3],
+    inv_dir: [[f32; Lanes::WIDTH]; 3],
+    max: [f32; Lanes::WIDTH],
+    length: [f64; Lanes::WIDTH],
+}
+
+impl Lanes {
+    const WIDTH: usize = 16;
+
+    /// The rays along the camera rays `(x, y, 1)` for each `x` of `columns`
+    /// (at most [`Lanes::WIDTH`]): each exactly [`Lanes::ray_reference`]'s
+    /// ([`unit_ray`], then cast to f32).
+    #[inline]
+    fn new(rig: &Rig, columns: &[f64], y: f64) -> Self {
+        let rotation = rig.world_from_camera.rotation;
+        let max_range = rig.model.max_range;
+        let mut lanes = Self {
+            dir: [[0.0; Self::WIDTH]; 3],
+            inv_dir: [[0.0; Self::WIDTH]; 3],
+            max: [0.0; Self::WIDTH],
+            length: [0.0; Self::WIDTH],
+        };
+        for (l, &x) in columns.iter().enumerate().take(Self::WIDTH) {
+            let (length, unit) = unit_ray(&rotation, x, y);
+            for ((dir, inv_dir), unit) in lanes.dir.iter_mut().zip(&mut lanes.inv_dir).zip(unit) {
+                dir[l] = unit as f32;
+                inv_dir[l] = 1.0 / dir[l];
+            }
+            lanes.max[l] = (max_range * length) as f32;
+            lanes.length[l] = length;
+        }
+        lanes
+    }
+
+    /// Lane `l`'s ray.
+    #[inline]
+    fn ray(&self, l: usize) -> RowRay {
+        let at = |lane: &[[f32; Self::WIDTH]; 3]| Vector::new(lane[0][l], lane[1][l], lane[2][l]);
+        RowRay { dir: at(&self.dir), inv_dir: at(&self.inv_dir), max: self.max[l], length: self.length[l] }
+    }
+
+    /// The ray along the camera ray `(x, y, 1)` as `World::cast_ray` takes
+    /// it: [`Rig::ray_through`], normalised in f64, then cast to f32.
+    #[cfg(test)]
+    fn ray_reference(rig: &Rig, x: f64, y: f64) -> RowRay {
+        let ray = rig.ray_through(Vector3::new(x, y, 1.0));
+        let dir = to_glam(&ray.dir_in_world.normalize());
+        RowRay { dir, inv_dir: Vector::ONE / dir, max: ray.max_distance as f32, length: ray.length }
     }
 }
 
@@ -233,6 +280,25 @@ impl RowTargets<'_, '_> {
         }
         (best < max).then(|| best as f64 / ray_length)
     }
+}
+
+/// The length of the camera ray `(x, y, 1)` and its world direction
+/// normalised, as `rotation * ray` then `normalize` compute them in nalgebra:
+/// the same operations in the same order (the norm as its `dot`, the rotation
+/// as its unit quaternion's product with a vector, `t = 2 q×r` then
+/// `t w + q×t + r`; Rust never fuses a multiply and an add), written on plain
+/// numbers so that a loop over pixels runs two at a time.
+#[inline]
+fn unit_ray(rotation: &UnitQuaternion<f64>, x: f64, y: f64) -> (f64, [f64; 3]) {
+    let q = rotation.quaternion().coords;
+    let (qi, qj, qk, w) = (q.x, q.y, q.z, q.w);
+    let z = 1.0;
+    let length = (x * x + y * y + z * z).sqrt();
+    let (tx, ty, tz) = ((qj * z - qk * y) * 2.0, (qk * x - qi * z) * 2.0, (qi * y - qj * x) * 2.0);
+    let (cx, cy, cz) = (qj * tz - qk * ty, qk * tx - qi * tz, qi * ty - qj * tx);
+    let (ox, oy, oz) = (tx * w + cx + x, ty * w + cy + y, tz * w + cz + z);
+    let norm = (ox * ox + oy * oy + oz * oz).sqrt();
+    (length, [ox / norm, oy / norm, oz / norm])
 }
 
 /// parry's `Cuboid::cast_local_ray` (solid) on the cuboid `-half ..= half`:
@@ -399,4 +465,56 @@ fn to_isometry(pose: &Pose) -> Isometry3<f64> {
     let rotation =
         UnitQuaternion::new_normalize(Quaternion::new(q.w as f64, q.x as f64, q.y as f64, q.z as f64));
     Isometry3::from_parts(Translation3::from(to_na(pose.translation)), rotation)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use sightline_core::PinholeCamera;
+
+    fn bits(ray: &RowRay) -> [u64; 8] {
+        let [dx, dy, dz] = ray.dir.to_array().map(|c| c.to_bits() as u64);
+        let [ix, iy, iz] = ray.inv_dir.to_array().map(|c| c.to_bits() as u64);
+        [dx, dy, dz, ix, iy, iz, ray.max.to_bits() as u64, ray.length.to_bits()]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+
+        /// Every lane, a full chunk or a row's last, partial one, from any
+        /// pose and camera: the same bits as the per-pixel nalgebra path, and
+        /// the same f64 direction before the cast to f32, including a ray
+        /// along an axis (zero components, infinite reciprocals).
+        #[test]
+        fn lanes_equal_the_per_pixel_rays(
+            axis in prop::array::uniform3(-1.0f64..1.0), angle in -4.0f64..4.0, level in any::<bool>(),
+            eye in prop::array::uniform3(-5.0f64..5.0),
+            width in 1u32..70, height in 1u32..50, hfov in 0.2f64..2.5, vfov in 0.2f64..2.0,
+            max_range in 0.5f64..12.0, v in 0u32..50,
+        ) {
+            let axis = nalgebra::Unit::try_new(Vector3::from(axis), 1e-6).unwrap_or(Vector3::z_axis());
+            // The identity's middle pixel (odd sizes) has a ray with zero components.
+            let rotation = if level { UnitQuaternion::identity() } else { UnitQuaternion::from_axis_angle(&axis, angle) };
+            let pose = Isometry3::from_parts(Translation3::from(Vector3::from(eye)), rotation);
+            let model = PinholeCamera::from_fov(width, height, hfov, vfov, 0.3, max_range);
+            let rig = Rig::new(&model, pose);
+            let v = v.min(height - 1);
+            let y = model.ray_in_camera(0, v).y;
+            let columns: Vec<f64> = (0..width).map(|u| model.ray_in_camera(u, 0).x).collect();
+            for (c, chunk) in columns.chunks(Lanes::WIDTH).enumerate() {
+                let lanes = Lanes::new(&rig, chunk, y);
+                for (l, &x) in chunk.iter().enumerate() {
+                    let u = c * Lanes::WIDTH + l;
+                    prop_assert_eq!(bits(&lanes.ray(l)), bits(&Lanes::ray_reference(&rig, x, y)), "pixel {}", u);
+                    // Before the cast to f32 (which hides most differences of an f64 rounding).
+                    let ray = Vector3::new(x, y, 1.0);
+                    let reference = (ray.norm(), (rotation * ray).normalize());
+                    let (length, unit) = unit_ray(&rotation, x, y);
+                    prop_assert_eq!(length.to_bits(), reference.0.to_bits());
+                    prop_assert_eq!(unit.map(f64::to_bits), reference.1.data.0[0].map(f64::to_bits), "pixel {}", u);
+                }
+            }
+        }
+    }
 }
