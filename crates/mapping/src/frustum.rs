@@ -66,6 +66,16 @@ pub struct RowSpan {
     pub end: u32,
 }
 
+/// [`Frustum::row_candidate_in`]: the voxels `first ≤ i < end` of a row hold
+/// every inside centre, and those with `sure_lo ≤ i ≤ sure_hi` are inside.
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    first: u32,
+    end: u32,
+    sure_lo: f64,
+    sure_hi: f64,
+}
+
 /// A frustum with what walking its row spans one layer at a time needs,
 /// computed once: for loops that go over the layers of the grid and visit
 /// several frusta in each (one layer's data then stays in cache).
@@ -93,6 +103,28 @@ impl LayerRows {
         let inside = (self.bounds.min[2]..self.bounds.end[2]).contains(&k);
         inside
             .then(|| self.frustum.layer_spans(&self.grid, &self.bounds, &self.corners, k))
+            .into_iter()
+            .flatten()
+    }
+
+    /// Runs of layer `k`'s rows, `j` ascending, that hold every voxel whose
+    /// centre is inside, and perhaps a voxel or two more at either end: the
+    /// spans of [`Self::layer`] before the point tests that trim them, for a
+    /// caller that tests each voxel anyway (the map's free-space pass, whose
+    /// tiles' spans cost a quarter of it when trimmed).
+    pub fn layer_candidates(&self, k: u32) -> impl Iterator<Item = RowSpan> + '_ {
+        let inside = (self.bounds.min[2]..self.bounds.end[2]).contains(&k);
+        inside
+            .then(|| {
+                let rows = self.frustum.layer_rows(&self.grid, &self.corners, k);
+                let rows = rows.start.max(self.bounds.min[1])..rows.end.min(self.bounds.end[1]);
+                let layer = self.frustum.layer(&self.grid, k);
+                rows.filter_map(move |j| {
+                    let Candidate { first, end, .. } =
+                        self.frustum.row_candidate_in(&self.grid, &layer, j)?;
+                    (first < end).then_some(RowSpan { j, k, first, end })
+                })
+            })
             .into_iter()
             .flatten()
     }
@@ -255,6 +287,26 @@ impl Frustum {
     /// [`Self::row_interval`] of row `j` in `layer`.
     #[inline]
     fn row_interval_in(&self, grid: &GridGeometry, layer: &Layer, j: u32) -> Option<(u32, u32)> {
+        let Candidate { first, end, sure_lo, sure_hi } = self.row_candidate_in(grid, layer, j)?;
+        let (mut first, mut end) = (first, end);
+        let sure = |i: u32| {
+            let t = i as f64;
+            t >= sure_lo && t <= sure_hi
+        };
+        while first < end && !sure(first) && !self.contains(&grid.centre(first, j, layer.k)) {
+            first += 1;
+        }
+        while end > first && !sure(end - 1) && !self.contains(&grid.centre(end - 1, j, layer.k)) {
+            end -= 1;
+        }
+        (first < end).then_some((first, end))
+    }
+
+    /// A run of row `j` in `layer` that holds every voxel whose centre is
+    /// inside, and within it the index interval of centres surely inside, or
+    /// `None` when the row surely holds none.
+    #[inline]
+    fn row_candidate_in(&self, grid: &GridGeometry, layer: &Layer, j: u32) -> Option<Candidate> {
         let dy = grid.centre_y(j) - self.apex.y;
 
         // A conservative interval of x (in index units), widened for rounding;
@@ -300,19 +352,12 @@ impl Frustum {
         let candidate = index_range(lo - widen, hi + widen, grid.nx);
         let sure_lo = if lo > sure_lo { lo } else { sure_lo };
         let sure_hi = if hi < sure_hi { hi } else { sure_hi };
-        let (sure_lo, sure_hi) = (sure_lo + widen, sure_hi - widen);
-        let (mut first, mut end) = (candidate.start, candidate.end);
-        let sure = |i: u32| {
-            let t = i as f64;
-            t >= sure_lo && t <= sure_hi
-        };
-        while first < end && !sure(first) && !self.contains(&grid.centre(first, j, layer.k)) {
-            first += 1;
-        }
-        while end > first && !sure(end - 1) && !self.contains(&grid.centre(end - 1, j, layer.k)) {
-            end -= 1;
-        }
-        (first < end).then_some((first, end))
+        Some(Candidate {
+            first: candidate.start,
+            end: candidate.end,
+            sure_lo: sure_lo + widen,
+            sure_hi: sure_hi - widen,
+        })
     }
 
     /// A box of voxels that contains every voxel whose centre is inside
@@ -578,7 +623,18 @@ pub(crate) mod tests {
             // Layer by layer, over and beyond the grid's layers: the same spans.
             let walk = LayerRows::new(f, &grid);
             let by_layer: Vec<RowSpan> = (0..grid.nz + 2).flat_map(|k| walk.layer(k).collect::<Vec<_>>()).collect();
-            prop_assert_eq!(by_layer, expected);
+            prop_assert_eq!(&by_layer, &expected);
+            // The candidates hold every span, each within its row's candidate.
+            let candidates: Vec<RowSpan> =
+                (0..grid.nz + 2).flat_map(|k| walk.layer_candidates(k).collect::<Vec<_>>()).collect();
+            prop_assert!(candidates.windows(2).all(|w| (w[0].k, w[0].j) < (w[1].k, w[1].j)));
+            for span in &expected {
+                let row = candidates.iter().find(|c| (c.j, c.k) == (span.j, span.k));
+                prop_assert!(
+                    row.is_some_and(|c| c.first <= span.first && span.end <= c.end),
+                    "{:?} within {:?}", span, row
+                );
+            }
         }
 
         /// Every point within the margin of an inside point is inside the

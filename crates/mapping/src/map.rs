@@ -701,7 +701,7 @@ impl VoxelMap {
                 // The voxels of the layer whose occupied reading changed.
                 let mut flipped = empty;
                 for tile in tiles.iter() {
-                    for RowSpan { j, first, end, .. } in tile.rows.layer(k) {
+                    for RowSpan { j, first, end, .. } in tile.rows.layer_candidates(k) {
                         let row = j as usize * nx;
                         let row_words = j as usize * words_per_row;
                         let hits = &marks[row_words..row_words + words_per_row];
@@ -718,14 +718,20 @@ impl VoxelMap {
                                 let q = view.in_camera(grid.centre_x(i as u32));
                                 let Some(pixel) = projector.pixel_of(q) else { continue };
                                 // The reference's third test, `frustum.contains`,
-                                // holds here without being made: the centre is in
-                                // the tile's ball (the span), which is no larger
-                                // than the covering frustum's, and it projects
-                                // into the image, whose window the covering
-                                // frustum's side planes clear by 5·10⁻¹⁰ rad, far
-                                // beyond any rounding. (It was about a quarter of
+                                // holds here without being made, but in a tile
+                                // whose range is the covering frustum's: the centre
+                                // projects into the image, whose window the
+                                // covering frustum's side planes clear by
+                                // 5·10⁻¹⁰ rad, far beyond any rounding; and seen
+                                // free through a pixel of the tile, it lies in
+                                // front of the tile's reach, so within the
+                                // tile's range of the apex, short of the covering
+                                // one by a millionth. (It was about a quarter of
                                 // `bench 2d`'s sensor update.)
-                                if tile.owns(pixel) && projector.passes_in_front(pixel, q[2]) {
+                                if tile.owns(pixel)
+                                    && projector.passes_in_front(pixel, q[2])
+                                    && (!tile.full_range || frustum.contains(&grid.centre(i as u32, j, k)))
+                                {
                                     debug_assert!(frustum.contains(&grid.centre(i as u32, j, k)));
                                     let before = layer[row + i];
                                     let value = log.apply(before, log.miss);
@@ -1072,6 +1078,9 @@ struct Tile {
     u: std::ops::Range<u32>,
     v: std::ops::Range<u32>,
     rows: LayerRows,
+    /// The tile's range is the covering frustum's: what it frees needs the
+    /// covering frustum's range test.
+    full_range: bool,
 }
 
 impl Tile {
@@ -1091,10 +1100,11 @@ impl Tile {
         // A point at optical depth z inside the window is at most z·spread from the apex.
         let spread = (1.0 + x[0].abs().max(x[1].abs()).powi(2) + y[0].abs().max(y[1].abs()).powi(2)).sqrt();
         let covering = projector.frustum.range();
-        let range = (f64::from(reach) * spread * (1.0 + 1e-6)).min(covering);
-        let frustum = Frustum::window(projector.frame.world_from_camera, x, y, range);
+        let range = f64::from(reach) * spread * (1.0 + 1e-6);
+        let full_range = range >= covering;
+        let frustum = Frustum::window(projector.frame.world_from_camera, x, y, range.min(covering));
         let to_u32 = |r: std::ops::Range<usize>| r.start as u32..r.end as u32;
-        Some(Self { u: to_u32(u), v: to_u32(v), rows: LayerRows::new(frustum, grid) })
+        Some(Self { u: to_u32(u), v: to_u32(v), rows: LayerRows::new(frustum, grid), full_range })
     }
 
     /// Whether the tile holds `pixel`.
