@@ -208,19 +208,9 @@ impl GridGeometry {
     /// (the same value, so the same result).
     #[inline]
     pub(crate) fn voxel_of_scaled(&self, p: &Point3<f64>, inv: f64) -> Option<[u32; 3]> {
-        self.voxel_of_grid_units(self.grid_units_scaled(p, inv))
-    }
-
-    /// A world point in grid units, `(p − origin)·inv` with `inv = 1 / voxel_size`.
-    #[inline]
-    pub(crate) fn grid_units_scaled(&self, p: &Point3<f64>, inv: f64) -> [f64; 3] {
-        [(p.x - self.origin.x) * inv, (p.y - self.origin.y) * inv, (p.z - self.origin.z) * inv]
-    }
-
-    /// The voxel holding the point at `(p − origin) / voxel_size = [fx, fy, fz]`
-    /// (grid units), `None` outside the grid.
-    #[inline]
-    pub(crate) fn voxel_of_grid_units(&self, [fx, fy, fz]: [f64; 3]) -> Option<[u32; 3]> {
+        let fx = (p.x - self.origin.x) * inv;
+        let fy = (p.y - self.origin.y) * inv;
+        let fz = (p.z - self.origin.z) * inv;
         // NaN fails every comparison, so it is rejected here too; on the
         // accepted, non-negative values truncation is the floor.
         let inside = fx >= 0.0

@@ -605,42 +605,31 @@ impl VoxelMap {
             .zip(self.row_reach.par_chunks_mut(columns.count().max(1)))
             .enumerate()
             .for_each(|(v, ((row, count), reach))| {
-                let pixels = v * width..v * width + width;
-                let depths = &frame.image.depth[pixels];
                 let mut n = 0;
                 let mut previous = HitVoxel::NONE;
-                let mut scaled = [[0.0; HIT_LANES]; 3];
-                let mut returned = [false; HIT_LANES];
-                for (c, depths) in depths.chunks(HIT_LANES).enumerate() {
-                    // The chunk's hit points in grid units first, lane by lane
-                    // and without a branch, then their voxels: pass 1 took
-                    // 0.70-0.72x the time at 640 x 480 (with the reach below).
-                    for (l, &depth) in depths.iter().enumerate() {
-                        let (hit, at) =
-                            projector.hit_scaled(&grid, (c * HIT_LANES + l) as f64, v as f64, depth);
-                        returned[l] = hit;
-                        for (lane, at) in scaled.iter_mut().zip(at) {
-                            lane[l] = at;
-                        }
-                    }
-                    for (l, &returned) in returned.iter().enumerate().take(depths.len()) {
-                        let at = scaled.map(|lane| lane[l]);
-                        let voxel = match grid.voxel_of_grid_units(at) {
-                            Some(c) if returned => HitVoxel::at(&grid, c),
-                            _ => HitVoxel::NONE,
-                        };
-                        // Written whether kept or not (n is at most the pixel's u, so in the slice), and
-                        // counted without a branch: depth noise moves a run's return
-                        // between two or three voxels along the ray, which made the
-                        // branch on it a coin toss.
-                        row[n] = voxel;
-                        n += (voxel != HitVoxel::NONE && voxel != previous) as usize;
-                        previous = voxel;
-                    }
+                for u in 0..row.len() {
+                    let voxel = projector
+                        .hit_coords(&grid, u as u32, v as u32)
+                        .map_or(HitVoxel::NONE, |c| HitVoxel::at(&grid, c));
+                    // Written whether kept or not (n ≤ u, so in the slice), and
+                    // counted without a branch: depth noise moves a run's return
+                    // between two or three voxels along the ray, which made the
+                    // branch on it a coin toss.
+                    row[n] = voxel;
+                    n += (voxel != HitVoxel::NONE && voxel != previous) as usize;
+                    previous = voxel;
                 }
                 *count = n;
                 for (t, reach) in reach.iter_mut().enumerate() {
-                    let (deepest, clears) = projector.free_reach(&depths[columns.range(t)]);
+                    let pixels = v * width..v * width + width;
+                    let depth = &frame.image.depth[pixels][columns.range(t)];
+                    // The deepest return, and whether a ray clears to its range.
+                    let (deepest, clears) = depth.iter().map(|&d| projector.free_reach(d)).fold(
+                        (0.0, false),
+                        |(deepest, clears), r| {
+                            if r == f32::INFINITY { (deepest, true) } else { (f32::max(deepest, r), clears) }
+                        },
+                    );
                     // A clearing ray sees free space to the end of its range, but
                     // no voxel lies beyond where its pixels' rays leave the grid
                     // (a ray towards the floor, which has no collider, leaves it
@@ -888,25 +877,17 @@ impl<'a> Projector<'a> {
     #[inline]
     fn hit_coords(&self, grid: &GridGeometry, u: u32, v: u32) -> Option<[u32; 3]> {
         let depth = self.frame.image.depth[v as usize * self.frame.image.width as usize + u as usize];
-        let (returned, at) = self.hit_scaled(grid, u as f64, v as f64, depth);
-        grid.voxel_of_grid_units(at).filter(|_| returned)
-    }
-
-    /// Whether pixel `(u, v)` reading `depth` has a return, and (if so) its
-    /// hit point in grid units (`GridGeometry::grid_units_scaled`), without a
-    /// branch: the same operations for one pixel ([`Self::hit_coords`]) or
-    /// for a row's lanes.
-    #[inline]
-    fn hit_scaled(&self, grid: &GridGeometry, uf: f64, vf: f64, depth: f32) -> (bool, [f64; 3]) {
-        // (NaN fails both comparisons.)
-        let returned = (depth > 0.0) & (depth < f32::INFINITY);
+        if !(depth.is_finite() && depth > 0.0) {
+            return None;
+        }
+        let (uf, vf) = (u as f64, v as f64);
         let ray = Vector3::new(
             (self.ray_00.x + vf * self.ray_dv.x) + uf * self.ray_du.x,
             (self.ray_00.y + vf * self.ray_dv.y) + uf * self.ray_du.y,
             (self.ray_00.z + vf * self.ray_dv.z) + uf * self.ray_du.z,
         );
         let hit_in_world = self.apex + ray * depth as f64;
-        (returned, grid.grid_units_scaled(&hit_in_world, self.inv_voxel_size))
+        grid.voxel_of_scaled(&hit_in_world, self.inv_voxel_size)
     }
 
     /// [`Self::sees_free`] for the centres of row `(j, k)`, with the row's
@@ -1032,24 +1013,18 @@ impl<'a> Projector<'a> {
         if bound.is_finite() { bound as f32 } else { f32::INFINITY }
     }
 
-    /// How far pixels reading `depths` see free space
-    /// ([`Self::passes_in_front`]): their deepest return (0 without one), and
-    /// whether one of them is a clearing ray that met nothing in range: eight
-    /// independent lanes without a branch (a maximum is exact in any order).
+    /// The largest optical depth a pixel reading `depth` sees free space to
+    /// ([`Self::passes_in_front`]): its return, infinity for a clearing ray
+    /// that met nothing in range, and 0 when it clears nothing.
     #[inline]
-    fn free_reach(&self, depths: &[f32]) -> (f32, bool) {
-        let mut deepest = [0.0f32; 8];
-        let mut clears = false;
-        for depths in depths.chunks(8) {
-            for (deepest, &depth) in deepest.iter_mut().zip(depths) {
-                // (NaN fails both comparisons.)
-                let returned = (depth > 0.0) & (depth < f32::INFINITY);
-                let reach = if returned { depth } else { 0.0 };
-                *deepest = if reach > *deepest { reach } else { *deepest };
-                clears |= depth == DepthImage::NOTHING_IN_RANGE;
-            }
+    fn free_reach(&self, depth: f32) -> f32 {
+        if depth.is_finite() && depth > 0.0 {
+            depth
+        } else if depth == DepthImage::NOTHING_IN_RANGE && self.clear_beyond_range {
+            f32::INFINITY
+        } else {
+            0.0
         }
-        (deepest.into_iter().fold(0.0, f32::max), clears && self.clear_beyond_range)
     }
 }
 
@@ -1138,9 +1113,6 @@ impl Tile {
         self.u.contains(&u) && self.v.contains(&v)
     }
 }
-
-/// Pixels of a row whose hit points pass 1 takes at once.
-const HIT_LANES: usize = 16;
 
 /// One grid row's share of a [`Projector`]'s camera transform.
 struct RowView<'a> {
