@@ -116,9 +116,7 @@ impl LayerRows {
         let inside = (self.bounds.min[2]..self.bounds.end[2]).contains(&k);
         inside
             .then(|| {
-                let rows = self.frustum.layer_rows(&self.grid, &self.corners, k);
-                let rows = rows.start.max(self.bounds.min[1])..rows.end.min(self.bounds.end[1]);
-                let layer = self.frustum.layer(&self.grid, k);
+                let (rows, layer) = self.frustum.layer_walk(&self.grid, &self.bounds, &self.corners, k);
                 rows.filter_map(move |j| {
                     let Candidate { first, end, .. } =
                         self.frustum.row_candidate_in(&self.grid, &layer, j)?;
@@ -396,12 +394,24 @@ impl Frustum {
         corners: &[Point3<f64>; 4],
         k: u32,
     ) -> impl Iterator<Item = RowSpan> + use<'a> {
-        let rows = self.layer_rows(grid, corners, k);
-        let rows = rows.start.max(bounds.min[1])..rows.end.min(bounds.end[1]);
-        let layer = self.layer(grid, k);
+        let (rows, layer) = self.layer_walk(grid, bounds, corners, k);
         rows.filter_map(move |j| {
             self.row_interval_in(grid, &layer, j).map(|(first, end)| RowSpan { j, k, first, end })
         })
+    }
+
+    /// The rows of layer `k` that can hold an inside centre, within `bounds`,
+    /// and what their intervals share ([`Self::layer_spans`],
+    /// [`LayerRows::layer_candidates`]).
+    fn layer_walk(
+        &self,
+        grid: &GridGeometry,
+        bounds: &VoxelBox,
+        corners: &[Point3<f64>; 4],
+        k: u32,
+    ) -> (std::ops::Range<u32>, Layer) {
+        let rows = self.layer_rows(grid, corners, k);
+        (rows.start.max(bounds.min[1])..rows.end.min(bounds.end[1]), self.layer(grid, k))
     }
 
     /// The four corners of the pyramid's base at depth `range`, in the world frame.
