@@ -108,8 +108,10 @@ impl LayerRows {
     }
 
     /// Runs of layer `k`'s rows, `j` ascending, that hold every voxel whose
-    /// centre is inside, and perhaps a voxel or two more at either end: the
-    /// spans of [`Self::layer`] before the point tests that trim them, for a
+    /// centre is inside, and perhaps more (a voxel or so at either end from
+    /// the rounding margins, or a whole row that a side plane nearly parallel
+    /// to it may cut): the spans of [`Self::layer`] before the point tests
+    /// that trim them, for a
     /// caller that tests each voxel anyway (the map's free-space pass, whose
     /// tiles' spans cost a quarter of it when trimmed).
     pub fn layer_candidates(&self, k: u32) -> impl Iterator<Item = RowSpan> + '_ {
