@@ -42,11 +42,13 @@ fn params_strategy() -> impl Strategy<Value = RewardParams> {
     )
 }
 
-/// Per-voxel stamps (often 0 = never, or near the update count) and swept times (often 0).
+/// Per-voxel stamps (often 0 = never, or near the update count) and swept
+/// times (often 0; in some cases nearly always, so that a sweep's box is a
+/// small part of the grid, as a robot's is).
 fn voxel_data(len: usize) -> impl Strategy<Value = (u32, Vec<u32>, Vec<u16>)> {
-    (0u32..60).prop_flat_map(move |update_count| {
+    (0u32..60, prop_oneof![Just(3u32), Just(60)]).prop_flat_map(move |(update_count, unswept)| {
         let stamp = prop_oneof![Just(0u32), 0..=update_count, Just(update_count)];
-        let time = prop_oneof![3 => Just(0u16), 1 => 1u16..12];
+        let time = prop_oneof![unswept => Just(0u16), 1 => 1u16..12];
         (Just(update_count), prop::collection::vec(stamp, len), prop::collection::vec(time, len))
     })
 }
@@ -257,6 +259,31 @@ fn a_view_of_the_whole_grid_is_bounded_exactly() {
         &mut BoundScratch::default(),
     );
     assert_eq!(scores, vec![Score::Exact(score), Score::Exact(score)]);
+}
+
+/// A sweep whose box shares the views' rows and layers but none of their
+/// columns: the bounds must skip it, not walk a row of negative length (the
+/// bounds proptest found this case on CI).
+#[test]
+fn a_sweep_beside_the_views_along_x_adds_nothing() {
+    // 16 × 4 × 4 voxels: four cubes along x, one along y and z.
+    let grid =
+        GridGeometry::new(&Workspace { nx: 16, ny: 4, nz: 4, voxel_size: 0.1, origin: Some([0.0; 3]) });
+    let stamps = vec![0u32; grid.len()];
+    // Swept only in the last column of voxels, x = 15.
+    let swept: Vec<u16> = (0..grid.len()).map(|n| u16::from(grid.coords(n)[0] == 15)).collect();
+    let params = RewardParams { c1: 1e6, c2: 1e4, c3: 2.0, near_steps: 4, tau_c: 0, max_age: 40 };
+    let observations = Observations::new(grid, &stamps, 10);
+    // From x = -0.5 looking along +x, 0.7 m: only the first cube's columns.
+    let view = Frustum::new(camera_pose(Point3::new(-0.5, 0.2, 0.2), 0.0, 0.0, 0.0), 1.0, 1.0, 0.7);
+    let sweep = Sweep { times: &swept, bounds: sweep_box(&grid, &swept) };
+    assert_eq!(sweep.bounds.min[0], 15);
+    assert!(view.bounding_box(&grid).end[0] <= 8, "the view reaches the sweep's columns");
+    let score = score_frustum_reference(&observations, &swept, &params, &view);
+    assert!(score > 0.0, "the view sees nothing");
+    let bounds = score_bounds(&observations, sweep, &params, &[], &[view], &mut BoundScratch::default())
+        .expect("whole rewards have bounds");
+    assert!(bounds[0] as f64 >= score, "bound {} below the score {}", bounds[0], score);
 }
 
 /// 2.4 m × 2.4 m × 1.6 m around the origin.
