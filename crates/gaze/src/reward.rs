@@ -862,9 +862,7 @@ impl<'a> CubeBounds<'a> {
                     row[last] = xs[last] * side(0, cubes.nx - 1) * side(1, jc) * side(2, kc);
                 }
             }
-            // A sweep beside the region along one axis only would otherwise
-            // walk rows of negative length along x.
-            let layers = if sweep.is_empty() { 0..0 } else { grid.cube_voxels(b, 2, kc) };
+            let layers = grid.cube_voxels(b, 2, kc);
             for k in layers.start.max(sweep.min[2])..layers.end.min(sweep.end[2]) {
                 for j in sweep.min[1]..sweep.end[1] {
                     let first = grid.row_start(j, k) + sweep.min[0] as usize;

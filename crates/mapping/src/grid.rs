@@ -52,12 +52,13 @@ impl VoxelBox {
         }
     }
 
-    /// The voxels in both (empty when they do not meet).
+    /// The voxels in both (empty when they do not meet). Never inverted: an
+    /// axis on which they do not meet ends where it starts, so a caller may
+    /// take `end - min` on any axis (boxes that met in rows and layers but
+    /// not in columns once gave the gaze's bounds a row of negative length).
     pub fn intersection(&self, other: &VoxelBox) -> VoxelBox {
-        VoxelBox {
-            min: [0, 1, 2].map(|a| self.min[a].max(other.min[a])),
-            end: [0, 1, 2].map(|a| self.end[a].min(other.end[a])),
-        }
+        let min = [0, 1, 2].map(|a| self.min[a].max(other.min[a]));
+        VoxelBox { min, end: [0, 1, 2].map(|a| self.end[a].min(other.end[a]).max(min[a])) }
     }
 
     pub fn contains(&self, [i, j, k]: [u32; 3]) -> bool {
@@ -301,6 +302,20 @@ mod tests {
 
     fn small() -> GridGeometry {
         GridGeometry::new(&Workspace { nx: 5, ny: 4, nz: 3, voxel_size: 0.1, origin: Some([1.0, -2.0, 0.5]) })
+    }
+
+    #[test]
+    fn an_intersection_is_never_inverted() {
+        let a = VoxelBox { min: [0, 2, 2], end: [4, 6, 6] };
+        let beside_in_x = VoxelBox { min: [8, 0, 0], end: [12, 8, 8] };
+        let cut = a.intersection(&beside_in_x);
+        assert!(cut.is_empty());
+        assert!((0..3).all(|axis| cut.min[axis] <= cut.end[axis]), "{cut:?}");
+        assert_eq!(cut.end[0] - cut.min[0], 0);
+        assert_eq!(
+            a.intersection(&VoxelBox { min: [1, 3, 0], end: [3, 9, 4] }),
+            VoxelBox { min: [1, 3, 2], end: [3, 6, 4] }
+        );
     }
 
     #[test]
