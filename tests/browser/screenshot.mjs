@@ -1,5 +1,6 @@
 // Opens a served rerun web viewer in headless Chromium, waits until a recording
-// is open and drawn, takes a screenshot and checks what a person would see:
+// is open (and, with --min-tick, has arrived up to that tick) and drawn, takes
+// a screenshot and checks what a person would see:
 //   - the recording's application id in the viewer (read back from the pixels
 //     with tesseract OCR: the viewer draws all its text into a canvas), and
 //   - a 3D view region that is not a blank background (edges and variance over
@@ -8,8 +9,13 @@
 // Usage:
 //   node tests/browser/screenshot.mjs --check     (are the tools there? exit 0 or 3)
 //   node tests/browser/screenshot.mjs --url URL --out shot.png
-//        [--app sightline] [--timeout-s 180] [--chromium /usr/bin/chromium]
+//        [--app sightline] [--timeout-s 180] [--min-tick N] [--chromium /usr/bin/chromium]
 //        [--width 1600] [--height 900] [--crop 0.22,0.10,0.62,0.42]
+//
+// A served file streams into the viewer over tens of seconds of software
+// rendering, and the viewer says nothing of how much is still to come: without
+// --min-tick the screenshot may show only the recording's first part. Give the
+// episode's last tick (its duration times the tick rate) to see all of it.
 //
 // The last line on stdout is a JSON verdict. Exit status: 0 all checks passed,
 // 1 a check failed, 3 a tool is missing (Chromium, playwright-core, pngjs,
@@ -40,6 +46,7 @@ function parseArgs(argv) {
     out: null,
     app: "sightline",
     timeoutS: 180,
+    minTick: 0,
     chromium: "/usr/bin/chromium",
     width: 1600,
     height: 900,
@@ -57,6 +64,7 @@ function parseArgs(argv) {
       case "--out": args.out = value; break;
       case "--app": args.app = value; break;
       case "--timeout-s": args.timeoutS = Number(value); break;
+      case "--min-tick": args.minTick = Number(value); break;
       case "--chromium": args.chromium = value; break;
       case "--width": args.width = Number(value); break;
       case "--height": args.height = Number(value); break;
@@ -70,6 +78,7 @@ function parseArgs(argv) {
     usage("--crop wants four fractions x0,y0,x1,y1 with x0 < x1 and y0 < y1");
   }
   if (!(args.timeoutS > 0)) usage("--timeout-s must be positive");
+  if (!(Number.isInteger(args.minTick) && args.minTick >= 0)) usage("--min-tick must be a tick, a whole number");
   return args;
 }
 
@@ -228,6 +237,7 @@ async function main() {
 
     // 1. The viewer has started and has a recording open that holds data on the `tick` timeline.
     let state = {};
+    let openedAfterS = null;
     while (Date.now() < deadline) {
       state = await page.evaluate(() => {
         const h = window.__sightline_viewer;
@@ -244,17 +254,22 @@ async function main() {
         }
         return { started: true, recording, range };
       });
-      if (state.panicked || (state.recording && state.range)) break;
+      if (state.recording && openedAfterS === null) openedAfterS = elapsedS();
+      if (state.panicked || (state.recording && state.range && state.range.max >= args.minTick)) break;
       await page.waitForTimeout(500);
     }
     verdict.viewer_started = !!state.started;
     verdict.recording_id = state.recording ?? null;
     verdict.tick_range = state.range ?? null;
-    verdict.recording_open_after_s = state.recording ? elapsedS() : null;
+    verdict.recording_open_after_s = openedAfterS;
+    if (args.minTick > 0) verdict.min_tick_after_s = state.range?.max >= args.minTick ? elapsedS() : null;
     if (state.panicked) verdict.failures.push(`the viewer panicked: ${state.panicked}`);
     else if (!state.started) verdict.failures.push("the viewer did not start");
     else if (!state.recording) verdict.failures.push("no recording was opened");
     else if (!state.range) verdict.failures.push("the recording has no data on the `tick` timeline");
+    else if (state.range.max < args.minTick) {
+      verdict.failures.push(`the recording arrived up to tick ${state.range.max} of ${args.minTick} in time`);
+    }
 
     // 2. The 3D view is drawn: poll screenshots until the crop is not a flat background.
     let png = null, stats = null, shot = null;
